@@ -1,0 +1,341 @@
+"""Body-fixed pinhole camera: rendering, projection, ground-truth boxes and camera shake.
+
+The camera looks along body +x, pitched down by ``pitch_down_deg`` and offset by
+``mount_offset_m`` (body FLU). Because it is rigidly fixed, every attitude change of the drone
+moves the image: that is the viewpoint jitter JitTrack is built for.
+
+Image conventions: pixel ``(u, v)`` covers ``[u, u+1) × [v, v+1)``, u to the right, v down; the
+principal point is the image centre ``(W/2, H/2)``. Boxes are ``(x, y, w, h)`` in pixels with
+``(x, y)`` the top-left corner.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet as pb
+
+from jitgym.sim.frames import camera_rotation, rotation_angle_between
+from jitgym.sim.people import Person
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width: int = 256
+    height: int = 144
+    hfov_deg: float = 90.0
+    pitch_down_deg: float = 20.0
+    mount_offset_m: tuple[float, float, float] = (0.15, 0.0, -0.03)  # body FLU
+    near_m: float = 0.1
+    far_m: float = 80.0
+
+    def __post_init__(self) -> None:
+        if not 10.0 < self.hfov_deg < 170.0:
+            raise ValueError(f"hfov_deg must be in (10, 170), got {self.hfov_deg!r}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 16 <= v <= 4096):
+                raise ValueError(f"{name} must be an int in [16, 4096], got {v!r}")
+        if not -90.0 <= self.pitch_down_deg <= 90.0:
+            raise ValueError(f"pitch_down_deg must be in [-90, 90], got {self.pitch_down_deg!r}")
+        if not 0 < self.near_m < self.far_m:
+            raise ValueError(f"need 0 < near_m < far_m, got {self.near_m!r}, {self.far_m!r}")
+
+    @property
+    def fx(self) -> float:
+        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def vfov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """(3, 3) pinhole matrix K (square pixels, principal point at the image centre)."""
+        f = self.fx
+        return np.array([[f, 0.0, self.width / 2.0], [0.0, f, self.height / 2.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Lens position (3,) world and rotation (3, 3) world←optical."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+
+
+@dataclass(frozen=True)
+class PersonGroundTruth:
+    """Per-person truth for one frame.
+
+    ``visible_box``: bbox of the person's pixels in the segmentation mask (None if none visible).
+    ``full_box``: bbox of the unoccluded silhouette (may extend past the image; None if behind).
+    ``box3d``: bbox of the projected 3-D box corners (None if any corner is behind the camera).
+    ``visibility``: visible pixels / silhouette pixels (0 when not seen), as MOTChallenge marks it.
+    """
+
+    body_id: int
+    role: str
+    visible_box: np.ndarray | None
+    full_box: np.ndarray | None
+    box3d: np.ndarray | None
+    visibility: float
+    depth_m: float
+
+
+@dataclass(frozen=True)
+class Shake:
+    """Camera motion between consecutive frames."""
+
+    rotation_deg: float
+    displacement_px: float
+
+
+class Camera:
+    def __init__(self, config: CameraConfig | None = None) -> None:
+        self.config = cfg = config or CameraConfig()
+        self.K = cfg.intrinsics
+        proj = list(pb.computeProjectionMatrixFOV(
+            fov=cfg.vfov_deg, aspect=cfg.width / cfg.height, nearVal=cfg.near_m, farVal=cfg.far_m
+        ))
+        # TinyRenderer samples pixel centres at integer window coordinates; shift the image by
+        # half a pixel (column-major entries of the third column) so a pixel (u, v) covers
+        # [u, u+1) × [v, v+1) as our intrinsics assume. test_render_matches_projection checks it.
+        proj[8] += 1.0 / cfg.width
+        proj[9] += 1.0 / cfg.height
+        self._proj = proj
+        self._prev_rotation: np.ndarray | None = None
+
+    # ---- geometry ---------------------------------------------------------------------------
+    def pose(self, position: np.ndarray, r_world_body: np.ndarray) -> CameraPose:
+        """Camera pose for a drone at ``position`` (3,) with body rotation (3, 3)."""
+        cfg = self.config
+        lens = np.asarray(position, dtype=np.float64) + r_world_body @ np.array(cfg.mount_offset_m)
+        return CameraPose(lens, camera_rotation(r_world_body, cfg.pitch_down_deg))
+
+    def project(self, points_world: np.ndarray, pose: CameraPose) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) and depths (N,) (optical z, m) of world points (N, 3)."""
+        pc = (np.asarray(points_world, dtype=np.float64) - pose.position) @ pose.rotation
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.K[0, 0] * pc[:, 0] / z + self.K[0, 2]
+            v = self.K[1, 1] * pc[:, 1] / z + self.K[1, 2]
+        return np.stack([u, v], axis=1), z
+
+    def ray_directions(self, pixels: np.ndarray, pose: CameraPose) -> np.ndarray:
+        """Unit world directions (N, 3) through pixel coordinates (N, 2)."""
+        px = np.asarray(pixels, dtype=np.float64)
+        d = np.stack(
+            [(px[:, 0] - self.K[0, 2]) / self.K[0, 0], (px[:, 1] - self.K[1, 2]) / self.K[1, 1],
+             np.ones(len(px))], axis=1,
+        )
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d @ pose.rotation.T
+
+    # ---- rendering --------------------------------------------------------------------------
+    def render(
+        self,
+        client,
+        pose: CameraPose,
+        light_direction=(0.3, 0.2, 1.0),
+        light_ambient: float = 0.6,
+        segmentation: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """RGB uint8 (H, W, 3) and body-id segmentation int32 (H, W) (-1 = background/none)."""
+        cfg = self.config
+        fwd = pose.rotation[:, 2]
+        up = -pose.rotation[:, 1]
+        view = pb.computeViewMatrix(
+            cameraEyePosition=pose.position.tolist(),
+            cameraTargetPosition=(pose.position + fwd).tolist(),
+            cameraUpVector=up.tolist(),
+        )
+        flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
+        _, _, rgba, _, seg = client.getCameraImage(
+            cfg.width, cfg.height, view, self._proj,
+            renderer=pb.ER_TINY_RENDERER, shadow=0, lightDirection=list(light_direction),
+            lightAmbientCoeff=light_ambient, lightDiffuseCoeff=0.6, lightSpecularCoeff=0.05,
+            flags=flags,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
+        if not segmentation:
+            return np.ascontiguousarray(rgb), None
+        return np.ascontiguousarray(rgb), np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
+
+    # ---- ground truth -----------------------------------------------------------------------
+    def silhouette(self, person: Person, pose: CameraPose) -> tuple[np.ndarray | None, int]:
+        """Analytic unoccluded silhouette of ``person``: bbox (x, y, w, h) and pixel count.
+
+        Box parts are filled as the convex hull of their projected corners, the head as a disc.
+        The raster covers the silhouette's own extent, so parts outside the image count too.
+        """
+        polys = []
+        for part in person.parts():
+            corners = np.array(
+                [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
+            ) * part.half_extents
+            world = part.center + corners @ part.rotation.T
+            uv, z = self.project(world, pose)
+            if np.any(z <= self.config.near_m):
+                return None, 0
+            polys.append(uv)
+        hc, hr = person.head()
+        uvh, zh = self.project(hc[None], pose)
+        if zh[0] <= self.config.near_m:
+            return None, 0
+        rad = self.K[0, 0] * hr / zh[0]
+        allpts = np.vstack(polys + [uvh + [[-rad, -rad]], uvh + [[rad, rad]]])
+        x0, y0 = np.floor(allpts.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(allpts.max(axis=0)).astype(int)
+        w, h = x1 - x0 + 1, y1 - y0 + 1
+        if w * h > 4_000_000 or w <= 0 or h <= 0:
+            return None, 0
+        # Rasterise 4× supersampled; a pixel belongs to the silhouette when at least half of it
+        # is covered, which matches the renderer's pixel-centre rule to within sampling noise.
+        ss = 4
+        canvas = np.zeros((h * ss, w * ss), dtype=np.uint8)
+        shift = 2
+        scale = ss << shift
+        for uv in polys:
+            hull = cv2.convexHull(((uv - [x0, y0]) * scale).round().astype(np.int32))
+            cv2.fillConvexPoly(canvas, hull, 1, lineType=cv2.LINE_8, shift=shift)
+        c = ((uvh[0] - [x0, y0]) * scale).round().astype(int)
+        cv2.circle(canvas, (int(c[0]), int(c[1])), int(round(rad * scale)), 1, -1, cv2.LINE_8, shift)
+        coverage = canvas.reshape(h, ss, w, ss).mean(axis=(1, 3))
+        ys, xs = np.nonzero(coverage >= 0.5)
+        if len(xs) == 0:
+            return None, 0
+        box = np.array(
+            [x0 + xs.min(), y0 + ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1],
+            dtype=np.float32,
+        )
+        return box, int(len(xs))
+
+    def box3d(self, person: Person, pose: CameraPose) -> np.ndarray | None:
+        uv, z = self.project(person.box3d_corners(), pose)
+        if np.any(z <= self.config.near_m):
+            return None
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float32)
+
+    def in_view(self, person: Person, pose: CameraPose) -> bool:
+        """Cheap test: does the person's 3-D box overlap the image (all corners in front)?"""
+        b = self.box3d(person, pose)
+        if b is None:
+            return False
+        cfg = self.config
+        return b[0] < cfg.width and b[1] < cfg.height and b[0] + b[2] > 0 and b[1] + b[3] > 0
+
+    def ground_truth(
+        self, people: list[Person], pose: CameraPose, seg: np.ndarray
+    ) -> list[PersonGroundTruth]:
+        """Per-person truth from a rendered segmentation mask ``seg`` (H, W) of body ids."""
+        out = []
+        ids = np.array([p.body_id for p in people])
+        # One pass over the mask: bbox and count per body id present.
+        flat = seg.ravel()
+        present = np.isin(flat, ids)
+        idx = np.nonzero(present)[0]
+        vals = flat[idx]
+        rows, cols = np.divmod(idx, seg.shape[1])
+        for person in people:
+            sel = vals == person.body_id
+            n_vis = int(sel.sum())
+            full, n_full = self.silhouette(person, pose) if self.in_view(person, pose) else (None, 0)
+            vis_box = None
+            if n_vis:
+                r, c = rows[sel], cols[sel]
+                vis_box = np.array(
+                    [c.min(), r.min(), c.max() - c.min() + 1, r.max() - r.min() + 1], dtype=np.float32
+                )
+            visibility = min(1.0, n_vis / n_full) if n_full else 0.0
+            depth = float(self.project(person.position[None] + [[0, 0, 1.0]], pose)[1][0])
+            out.append(
+                PersonGroundTruth(person.body_id, person.role, vis_box, full, self.box3d(person, pose),
+                                  visibility, depth)
+            )
+        return out
+
+    def geometric_ground_truth(
+        self, client, people: list[Person], pose: CameraPose
+    ) -> list[PersonGroundTruth]:
+        """Truth without rendering: silhouette box, and visibility from ray tests.
+
+        Visibility is the fraction of the person's sample points that are inside the image and
+        whose ray from the lens reaches the person first. The visible box is the silhouette box
+        clipped to the image when any sample point is visible. One ``rayTestBatch`` per frame.
+        """
+        cfg = self.config
+        samples, owners = [], []
+        for k, person in enumerate(people):
+            pts = person.sample_points()
+            samples.append(pts)
+            owners.append(np.full(len(pts), k))
+        pts = np.vstack(samples)
+        owner = np.concatenate(owners)
+        uv, z = self.project(pts, pose)
+        inside = (z > cfg.near_m) & (uv[:, 0] >= 0) & (uv[:, 0] < cfg.width) & (uv[:, 1] >= 0) & (
+            uv[:, 1] < cfg.height
+        )
+        seen = np.zeros(len(pts), dtype=bool)
+        if inside.any():
+            sel = np.nonzero(inside)[0]
+            # Sample points lie inside the parts; run each ray 5 cm past its point so it surely
+            # reaches the person's surface unless something nearer blocks it.
+            d = pts[sel] - pose.position
+            dist = np.linalg.norm(d, axis=1, keepdims=True)
+            to = pose.position + d * (1.0 + 0.05 / dist)
+            hits = client.rayTestBatch([pose.position.tolist()] * len(sel), to.tolist())
+            ids = np.array([people[owner[i]].body_id for i in sel])
+            seen[sel] = np.array([h[0] for h in hits]) == ids
+        out = []
+        for k, person in enumerate(people):
+            m = owner == k
+            vis = float(seen[m].mean())
+            full = self.silhouette(person, pose)[0] if vis > 0 else None
+            vis_box = None
+            if vis > 0 and full is not None:
+                vis_box = clip_box(full, cfg.width, cfg.height)
+            depth = float(self.project(person.position[None] + [[0, 0, 1.0]], pose)[1][0])
+            out.append(PersonGroundTruth(person.body_id, person.role, vis_box, full,
+                                         self.box3d(person, pose), vis, depth))
+        return out
+
+    # ---- shake ------------------------------------------------------------------------------
+    def shake(self, pose: CameraPose) -> Shake:
+        """Rotation since the previous call (deg) and the image motion it implies (px).
+
+        The displacement is the mean over the image centre and four inset corners of how far a
+        point at infinity moves under the pure rotation (homography ``K R K⁻¹``).
+        """
+        prev, self._prev_rotation = self._prev_rotation, pose.rotation
+        if prev is None:
+            return Shake(0.0, 0.0)
+        angle = math.degrees(rotation_angle_between(prev, pose.rotation))
+        cfg = self.config
+        w, h = cfg.width, cfg.height
+        px = np.array([[w / 2, h / 2], [w / 4, h / 4], [3 * w / 4, h / 4], [w / 4, 3 * h / 4],
+                       [3 * w / 4, 3 * h / 4]])
+        rays_prev = np.linalg.solve(self.K, np.hstack([px, np.ones((5, 1))]).T)  # optical, prev
+        rays_now = pose.rotation.T @ prev @ rays_prev
+        with np.errstate(divide="ignore", invalid="ignore"):
+            proj = self.K @ rays_now
+            uv = (proj[:2] / proj[2]).T
+        disp = np.linalg.norm(uv - px, axis=1)
+        disp = float(np.mean(disp[np.isfinite(disp)])) if np.isfinite(disp).any() else float("inf")
+        return Shake(angle, disp)
+
+    def reset_shake(self) -> None:
+        self._prev_rotation = None
+
+
+def clip_box(box: np.ndarray, width: int, height: int) -> np.ndarray | None:
+    """Clip an ``(x, y, w, h)`` box to the image; None if nothing is left."""
+    x0, y0 = max(box[0], 0.0), max(box[1], 0.0)
+    x1, y1 = min(box[0] + box[2], float(width)), min(box[1] + box[3], float(height))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return np.array([x0, y0, x1 - x0, y1 - y0], dtype=np.float32)
