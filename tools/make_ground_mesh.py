@@ -2,8 +2,10 @@
 per triangle, so smaller triangles avoid visible seams and clipping artefacts)."""
 
 n, size, tile = 16, 120.0, 4.0
-lines = [f"# {size:g} m x {size:g} m ground, {n}x{n} cells, texture repeated every {tile:g} m "
-         "(made by tools/make_ground_mesh.py)"]
+lines = [
+    f"# {size:g} m x {size:g} m ground, {n}x{n} cells, texture repeated every {tile:g} m "
+    "(made by tools/make_ground_mesh.py)"
+]
 for j in range(n + 1):
     for i in range(n + 1):
         lines.append(f"v {-size / 2 + size * i / n:.3f} {-size / 2 + size * j / n:.3f} 0.0")

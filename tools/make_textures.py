@@ -1,10 +1,17 @@
 """Generate the shipped ground textures (deterministic)."""
-import numpy as np, cv2
+
+import cv2
+import numpy as np
+
 rng = np.random.default_rng(7)
 S = 128
+
+
 def noise(scale):
     n = rng.random((S // scale + 1, S // scale + 1))
     return cv2.resize(n, (S, S), interpolation=cv2.INTER_CUBIC)
+
+
 out = "jitgym/assets/textures/"
 # grass
 g = 0.6 * noise(16) + 0.4 * noise(4)
@@ -21,6 +28,8 @@ cv2.imwrite(out + "ground_sand.png", img[..., ::-1].clip(0, 255).astype(np.uint8
 # paving tiles
 t = np.full((S, S, 3), 150.0)
 t += 20 * noise(8)[..., None]
-t[::32, :] = 90; t[:, ::32] = 90
-t[1::32, :] = 90; t[:, 1::32] = 90
+t[::32, :] = 90
+t[:, ::32] = 90
+t[1::32, :] = 90
+t[:, 1::32] = 90
 cv2.imwrite(out + "ground_tiles.png", t.clip(0, 255).astype(np.uint8))

@@ -108,7 +108,10 @@ class PX4Cascade:
     """
 
     def __init__(
-        self, params: QuadrotorParams, config: CascadeConfig | None = None, physics_hz: float = 240.0
+        self,
+        params: QuadrotorParams,
+        config: CascadeConfig | None = None,
+        physics_hz: float = 240.0,
     ) -> None:
         self.params = params
         self.config = cfg = config or CascadeConfig()
@@ -135,7 +138,11 @@ class PX4Cascade:
         self.vel_sp = [0.0, 0.0, 0.0]
         self.yaw_sp = yaw
         self.yaw_rate_sp = 0.0
-        self.excitation = (0.0, 0.0, 0.0)  # roll offset, pitch offset (rad), yaw-rate offset (rad/s)
+        self.excitation = (
+            0.0,
+            0.0,
+            0.0,
+        )  # roll offset, pitch offset (rad), yaw-rate offset (rad/s)
         self._vel_int = [0.0, 0.0, 0.0]
         self._prev_vel = None
         self._rate_int = [0.0, 0.0, 0.0]
@@ -181,9 +188,11 @@ class PX4Cascade:
         pos, vel = s.position, s.velocity
         if self.mode is SetpointMode.POSITION:
             # Position P → velocity setpoint; the horizontal limit keeps the error's direction.
-            vsp = [cfg.xy_pos_p * (self.pos_sp[0] - pos[0]),
-                   cfg.xy_pos_p * (self.pos_sp[1] - pos[1]),
-                   cfg.z_pos_p * (self.pos_sp[2] - pos[2])]
+            vsp = [
+                cfg.xy_pos_p * (self.pos_sp[0] - pos[0]),
+                cfg.xy_pos_p * (self.pos_sp[1] - pos[1]),
+                cfg.z_pos_p * (self.pos_sp[2] - pos[2]),
+            ]
             target = vsp
         else:
             self.yaw_sp += (self.yaw_rate_sp + self.excitation[2]) * dt
@@ -309,7 +318,9 @@ class PX4Cascade:
             # Integrate only while the output is not saturated in the error's direction.
             if not ((ui >= 1.0 and e > 0) or (ui <= -1.0 and e < 0)):
                 self._rate_int[i] = _clamp(
-                    self._rate_int[i] + cfg.rate_i[i] * e * dt, -cfg.rate_int_limit, cfg.rate_int_limit
+                    self._rate_int[i] + cfg.rate_i[i] * e * dt,
+                    -cfg.rate_int_limit,
+                    cfg.rate_int_limit,
                 )
         tm = self._tau_max
         # ω × Iω is small for this airframe at these rates and is left to the PID.

@@ -5,6 +5,15 @@ from jitgym.sensors.lidar import Lidar, LidarConfig, LidarScan
 from jitgym.sensors.odometry import Odometry, OdometryConfig, OdometryReading
 
 __all__ = [
-    "Camera", "CameraConfig", "CameraPose", "PersonGroundTruth", "Shake",
-    "Lidar", "LidarConfig", "LidarScan", "Odometry", "OdometryConfig", "OdometryReading",
+    "Camera",
+    "CameraConfig",
+    "CameraPose",
+    "PersonGroundTruth",
+    "Shake",
+    "Lidar",
+    "LidarConfig",
+    "LidarScan",
+    "Odometry",
+    "OdometryConfig",
+    "OdometryReading",
 ]

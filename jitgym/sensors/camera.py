@@ -98,9 +98,14 @@ class Camera:
     def __init__(self, config: CameraConfig | None = None) -> None:
         self.config = cfg = config or CameraConfig()
         self.K = cfg.intrinsics
-        proj = list(pb.computeProjectionMatrixFOV(
-            fov=cfg.vfov_deg, aspect=cfg.width / cfg.height, nearVal=cfg.near_m, farVal=cfg.far_m
-        ))
+        proj = list(
+            pb.computeProjectionMatrixFOV(
+                fov=cfg.vfov_deg,
+                aspect=cfg.width / cfg.height,
+                nearVal=cfg.near_m,
+                farVal=cfg.far_m,
+            )
+        )
         # TinyRenderer samples pixel centres at integer window coordinates; shift the image by
         # half a pixel (column-major entries of the third column) so a pixel (u, v) covers
         # [u, u+1) × [v, v+1) as our intrinsics assume. test_render_matches_projection checks it.
@@ -129,8 +134,12 @@ class Camera:
         """Unit world directions (N, 3) through pixel coordinates (N, 2)."""
         px = np.asarray(pixels, dtype=np.float64)
         d = np.stack(
-            [(px[:, 0] - self.K[0, 2]) / self.K[0, 0], (px[:, 1] - self.K[1, 2]) / self.K[1, 1],
-             np.ones(len(px))], axis=1,
+            [
+                (px[:, 0] - self.K[0, 2]) / self.K[0, 0],
+                (px[:, 1] - self.K[1, 2]) / self.K[1, 1],
+                np.ones(len(px)),
+            ],
+            axis=1,
         )
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return d @ pose.rotation.T
@@ -155,15 +164,24 @@ class Camera:
         )
         flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
         _, _, rgba, _, seg = client.getCameraImage(
-            cfg.width, cfg.height, view, self._proj,
-            renderer=pb.ER_TINY_RENDERER, shadow=0, lightDirection=list(light_direction),
-            lightAmbientCoeff=light_ambient, lightDiffuseCoeff=0.6, lightSpecularCoeff=0.05,
+            cfg.width,
+            cfg.height,
+            view,
+            self._proj,
+            renderer=pb.ER_TINY_RENDERER,
+            shadow=0,
+            lightDirection=list(light_direction),
+            lightAmbientCoeff=light_ambient,
+            lightDiffuseCoeff=0.6,
+            lightSpecularCoeff=0.05,
             flags=flags,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
         if not segmentation:
             return np.ascontiguousarray(rgb), None
-        return np.ascontiguousarray(rgb), np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
+        return np.ascontiguousarray(rgb), np.asarray(seg, dtype=np.int32).reshape(
+            cfg.height, cfg.width
+        )
 
     # ---- ground truth -----------------------------------------------------------------------
     def silhouette(self, person: Person, pose: CameraPose) -> tuple[np.ndarray | None, int]:
@@ -174,9 +192,13 @@ class Camera:
         """
         polys = []
         for part in person.parts():
-            corners = np.array(
-                [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
-            ) * part.half_extents
+            corners = (
+                np.array(
+                    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+                    dtype=np.float64,
+                )
+                * part.half_extents
+            )
             world = part.center + corners @ part.rotation.T
             uv, z = self.project(world, pose)
             if np.any(z <= self.config.near_m):
@@ -203,7 +225,9 @@ class Camera:
             hull = cv2.convexHull(((uv - [x0, y0]) * scale).round().astype(np.int32))
             cv2.fillConvexPoly(canvas, hull, 1, lineType=cv2.LINE_8, shift=shift)
         c = ((uvh[0] - [x0, y0]) * scale).round().astype(int)
-        cv2.circle(canvas, (int(c[0]), int(c[1])), int(round(rad * scale)), 1, -1, cv2.LINE_8, shift)
+        cv2.circle(
+            canvas, (int(c[0]), int(c[1])), int(round(rad * scale)), 1, -1, cv2.LINE_8, shift
+        )
         coverage = canvas.reshape(h, ss, w, ss).mean(axis=(1, 3))
         ys, xs = np.nonzero(coverage >= 0.5)
         if len(xs) == 0:
@@ -244,18 +268,28 @@ class Camera:
         for person in people:
             sel = vals == person.body_id
             n_vis = int(sel.sum())
-            full, n_full = self.silhouette(person, pose) if self.in_view(person, pose) else (None, 0)
+            full, n_full = (
+                self.silhouette(person, pose) if self.in_view(person, pose) else (None, 0)
+            )
             vis_box = None
             if n_vis:
                 r, c = rows[sel], cols[sel]
                 vis_box = np.array(
-                    [c.min(), r.min(), c.max() - c.min() + 1, r.max() - r.min() + 1], dtype=np.float32
+                    [c.min(), r.min(), c.max() - c.min() + 1, r.max() - r.min() + 1],
+                    dtype=np.float32,
                 )
             visibility = min(1.0, n_vis / n_full) if n_full else 0.0
             depth = float(self.project(person.position[None] + [[0, 0, 1.0]], pose)[1][0])
             out.append(
-                PersonGroundTruth(person.body_id, person.role, vis_box, full, self.box3d(person, pose),
-                                  visibility, depth)
+                PersonGroundTruth(
+                    person.body_id,
+                    person.role,
+                    vis_box,
+                    full,
+                    self.box3d(person, pose),
+                    visibility,
+                    depth,
+                )
             )
         return out
 
@@ -277,8 +311,12 @@ class Camera:
         pts = np.vstack(samples)
         owner = np.concatenate(owners)
         uv, z = self.project(pts, pose)
-        inside = (z > cfg.near_m) & (uv[:, 0] >= 0) & (uv[:, 0] < cfg.width) & (uv[:, 1] >= 0) & (
-            uv[:, 1] < cfg.height
+        inside = (
+            (z > cfg.near_m)
+            & (uv[:, 0] >= 0)
+            & (uv[:, 0] < cfg.width)
+            & (uv[:, 1] >= 0)
+            & (uv[:, 1] < cfg.height)
         )
         seen = np.zeros(len(pts), dtype=bool)
         if inside.any():
@@ -300,8 +338,11 @@ class Camera:
             if vis > 0 and full is not None:
                 vis_box = clip_box(full, cfg.width, cfg.height)
             depth = float(self.project(person.position[None] + [[0, 0, 1.0]], pose)[1][0])
-            out.append(PersonGroundTruth(person.body_id, person.role, vis_box, full,
-                                         self.box3d(person, pose), vis, depth))
+            out.append(
+                PersonGroundTruth(
+                    person.body_id, person.role, vis_box, full, self.box3d(person, pose), vis, depth
+                )
+            )
         return out
 
     # ---- shake ------------------------------------------------------------------------------
@@ -317,8 +358,15 @@ class Camera:
         angle = math.degrees(rotation_angle_between(prev, pose.rotation))
         cfg = self.config
         w, h = cfg.width, cfg.height
-        px = np.array([[w / 2, h / 2], [w / 4, h / 4], [3 * w / 4, h / 4], [w / 4, 3 * h / 4],
-                       [3 * w / 4, 3 * h / 4]])
+        px = np.array(
+            [
+                [w / 2, h / 2],
+                [w / 4, h / 4],
+                [3 * w / 4, h / 4],
+                [w / 4, 3 * h / 4],
+                [3 * w / 4, 3 * h / 4],
+            ]
+        )
         rays_prev = np.linalg.solve(self.K, np.hstack([px, np.ones((5, 1))]).T)  # optical, prev
         rays_now = pose.rotation.T @ prev @ rays_prev
         with np.errstate(divide="ignore", invalid="ignore"):

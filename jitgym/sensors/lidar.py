@@ -44,14 +44,19 @@ class LidarConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rays_per_scan, int) and 1 <= self.rays_per_scan <= 200_000):
-            raise ValueError(f"rays_per_scan must be an int in [1, 200000], got {self.rays_per_scan!r}")
+            raise ValueError(
+                f"rays_per_scan must be an int in [1, 200000], got {self.rays_per_scan!r}"
+            )
         if self.pattern_size < self.rays_per_scan:
             raise ValueError(
-                f"pattern_size ({self.pattern_size}) must be >= rays_per_scan ({self.rays_per_scan})"
+                f"pattern_size ({self.pattern_size}) must be >= rays_per_scan "
+                f"({self.rays_per_scan})"
             )
         lo, hi = self.elevation_range_deg
         if not -90.0 <= lo < hi <= 90.0:
-            raise ValueError(f"elevation_range_deg must satisfy -90 <= lo < hi <= 90, got {(lo, hi)!r}")
+            raise ValueError(
+                f"elevation_range_deg must satisfy -90 <= lo < hi <= 90, got {(lo, hi)!r}"
+            )
         if not 0 <= self.blind_zone_m < self.max_range_m:
             raise ValueError("need 0 <= blind_zone_m < max_range_m")
         if self.range_noise_std_m < 0:
@@ -107,9 +112,16 @@ class Lidar:
     ) -> LidarScan:
         """Cast one scan from a drone at ``position`` with body rotation ``r_world_body``."""
         cfg = self.config
-        origin = np.asarray(position, dtype=np.float64) + r_world_body @ np.array(cfg.mount_offset_m)
+        origin = np.asarray(position, dtype=np.float64) + r_world_body @ np.array(
+            cfg.mount_offset_m
+        )
         dirs = self.directions_for_next_scan() @ r_world_body.T
-        to = origin + dirs * cfg.max_range_m
+        # Rays that point down end 5 cm below the ground plane (z = 0) instead of at max range:
+        # nothing lies beyond the ground, and shorter rays are cheaper in Bullet's broadphase.
+        length = np.full(len(dirs), cfg.max_range_m)
+        down = dirs[:, 2] < -1e-6
+        length[down] = np.minimum(length[down], (origin[2] + 0.05) / -dirs[down, 2])
+        to = origin + dirs * length[:, None]
         n = len(dirs)
         frm = [origin.tolist()] * min(n, MAX_RAYS_PER_BATCH)
         ids = np.empty(n, dtype=np.int32)
@@ -117,15 +129,17 @@ class Lidar:
         for s in range(0, n, MAX_RAYS_PER_BATCH):
             e = min(s + MAX_RAYS_PER_BATCH, n)
             res = client.rayTestBatch(
-                frm[: e - s], to[s:e].tolist(), numThreads=cfg.num_threads,
+                frm[: e - s],
+                to[s:e].tolist(),
+                numThreads=cfg.num_threads,
                 collisionFilterMask=RAY_MASK,
             )
             ids[s:e] = [r[0] for r in res]
             frac[s:e] = [r[2] for r in res]
-        ranges = frac * cfg.max_range_m
+        ranges = frac * length
         if cfg.range_noise_std_m > 0:
             ranges = ranges + rng.normal(0.0, cfg.range_noise_std_m, size=n)
-        keep = (ids >= 0) & (ranges >= cfg.blind_zone_m)
+        keep = (ids >= 0) & (ranges >= cfg.blind_zone_m) & (ranges <= cfg.max_range_m)
         d = dirs[keep]
         r = ranges[keep]
         pts = (origin + d * r[:, None]).astype(np.float32)

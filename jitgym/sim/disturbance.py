@@ -46,11 +46,17 @@ JITTER_LEVELS: dict[str, JitterConfig] = {
     "none": JitterConfig(),
     "low": JitterConfig(roll_amp_deg=2.0, pitch_amp_deg=2.0, yaw_rate_amp_dps=10.0, gust_std_n=0.3),
     "medium": JitterConfig(
-        roll_amp_deg=6.0, pitch_amp_deg=6.0, yaw_rate_amp_dps=30.0, gust_std_n=1.0,
+        roll_amp_deg=6.0,
+        pitch_amp_deg=6.0,
+        yaw_rate_amp_dps=30.0,
+        gust_std_n=1.0,
         freq_range_hz=(0.4, 2.5),
     ),
     "high": JitterConfig(
-        roll_amp_deg=12.0, pitch_amp_deg=10.0, yaw_rate_amp_dps=60.0, gust_std_n=2.5,
+        roll_amp_deg=12.0,
+        pitch_amp_deg=10.0,
+        yaw_rate_amp_dps=60.0,
+        gust_std_n=2.5,
         freq_range_hz=(0.5, 3.0),
     ),
 }

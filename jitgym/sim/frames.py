@@ -133,6 +133,8 @@ def camera_rotation(r_world_body: np.ndarray, pitch_down_deg: float) -> np.ndarr
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Wrap radians to ``[-pi, pi)``."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (
-        (a + math.pi) % (2 * math.pi) - math.pi
+    return (
+        (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+        if isinstance(a, np.ndarray)
+        else ((a + math.pi) % (2 * math.pi) - math.pi)
     )

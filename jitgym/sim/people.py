@@ -64,6 +64,20 @@ class Appearance:
     def shoulder_height(self) -> float:
         return self.hip_height + 2 * self.torso_half[2] - 0.02 * self.height_m
 
+    def limbs(self) -> list[tuple[np.ndarray, tuple[float, float, float], tuple]]:
+        """Left leg, right leg, left arm, right arm: (pivot relative to the pelvis in the
+        person's frame (3,), box half extents, RGBA). Each box hangs below its pivot."""
+        th, lh, ah = self.torso_half, self.leg_half, self.arm_half
+        hip_y = th[1] - lh[1]
+        sh_y = th[1] + ah[1]
+        sh_z = self.shoulder_height - self.hip_height
+        return [
+            (np.array([0.0, hip_y, 0.0]), lh, self.pants_rgba),
+            (np.array([0.0, -hip_y, 0.0]), lh, self.pants_rgba),
+            (np.array([0.0, sh_y, sh_z]), ah, self.shirt_rgba),
+            (np.array([0.0, -sh_y, sh_z]), ah, self.shirt_rgba),
+        ]
+
     @property
     def footprint_half(self) -> tuple[float, float]:
         """Half extents (forward, lateral) of the person's bounding box on the ground."""
@@ -124,7 +138,8 @@ class CrossingPath(Path):
     """A person who walks with ``base`` but sweeps back and forth across it.
 
     ``p(t) = b(t) + along · h(t) + lateral(t) · n(t)`` where ``h`` is the base heading, ``n`` its
-    left normal and ``lateral`` a triangle wave of amplitude ``amplitude_m`` at ``lateral_speed_mps``.
+    left normal and ``lateral`` a triangle wave of amplitude ``amplitude_m`` moving at
+    ``lateral_speed_mps``.
     With ``along < 0`` the crossings happen between the base person and a follower behind them.
     """
 
@@ -203,21 +218,8 @@ class Person:
         base = self.position + np.array([0.0, 0.0, ap.hip_height])
         th = np.array(ap.torso_half)
         out = [PartPose(base + r @ np.array([0.0, 0.0, th[2]]), r, th, ap.shirt_rgba)]
-        lh, ah = np.array(ap.leg_half), np.array(ap.arm_half)
-        hip_y = th[1] - lh[1]
-        sh_y = th[1] + ah[1]
-        sh_z = ap.shoulder_height - ap.hip_height
-        angles = self.joint_angles()
-        for (side, pivot, half, rgba), ang in zip(
-            [
-                (1, np.array([0.0, hip_y, 0.0]), lh, ap.pants_rgba),
-                (-1, np.array([0.0, -hip_y, 0.0]), lh, ap.pants_rgba),
-                (1, np.array([0.0, sh_y, sh_z]), ah, ap.shirt_rgba),
-                (-1, np.array([0.0, -sh_y, sh_z]), ah, ap.shirt_rgba),
-            ],
-            angles,
-        ):
-            del side
+        for (pivot, half, rgba), ang in zip(ap.limbs(), self.joint_angles(), strict=True):
+            half = np.array(half)
             c, s = math.cos(ang), math.sin(ang)
             ry = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
             rot = r @ ry

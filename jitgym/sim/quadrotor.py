@@ -56,7 +56,9 @@ class QuadrotorParams:
         if not self.mass_kg > 0:
             raise ValueError(f"mass_kg must be > 0, got {self.mass_kg!r}")
         if len(self.inertia_kgm2) != 3 or min(self.inertia_kgm2) <= 0:
-            raise ValueError(f"inertia_kgm2 must be three positive values, got {self.inertia_kgm2!r}")
+            raise ValueError(
+                f"inertia_kgm2 must be three positive values, got {self.inertia_kgm2!r}"
+            )
         for name in ("arm_m", "kf", "km", "max_rpm", "motor_time_constant_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -199,8 +201,9 @@ class Quadrotor:
         mx, my, ys = self._mx, self._my, self._ys
         tx = my[0] * f0 + my[1] * f1 + my[2] * f2 + my[3] * f3
         ty = -(mx[0] * f0 + mx[1] * f1 + mx[2] * f2 + mx[3] * f3)
-        tz = km * (ys[0] * rpm[0] ** 2 + ys[1] * rpm[1] ** 2 + ys[2] * rpm[2] ** 2
-                   + ys[3] * rpm[3] ** 2)
+        tz = km * (
+            ys[0] * rpm[0] ** 2 + ys[1] * rpm[1] ** 2 + ys[2] * rpm[2] ** 2 + ys[3] * rpm[3] ** 2
+        )
 
         qx, qy, qz, qw = s.quaternion
         # Rotation matrix columns (body axes in world).

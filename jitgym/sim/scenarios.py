@@ -24,8 +24,14 @@ from jitgym.sim.world import GROUND_TEXTURES, ObstacleSpec, obstacle_clearance
 PATH_KINDS = ("straight", "turning", "random", "back_and_forth")
 
 _SHIRTS = [
-    (0.80, 0.10, 0.10), (0.10, 0.35, 0.80), (0.95, 0.85, 0.20), (0.10, 0.60, 0.25),
-    (0.95, 0.95, 0.95), (0.15, 0.15, 0.15), (0.90, 0.45, 0.10), (0.55, 0.20, 0.60),
+    (0.80, 0.10, 0.10),
+    (0.10, 0.35, 0.80),
+    (0.95, 0.85, 0.20),
+    (0.10, 0.60, 0.25),
+    (0.95, 0.95, 0.95),
+    (0.15, 0.15, 0.15),
+    (0.90, 0.45, 0.10),
+    (0.55, 0.20, 0.60),
 ]
 _PANTS = [(0.15, 0.15, 0.35), (0.10, 0.10, 0.10), (0.35, 0.30, 0.25), (0.30, 0.35, 0.45)]
 _SKIN = [(0.90, 0.72, 0.58), (0.76, 0.57, 0.42), (0.55, 0.38, 0.26), (0.36, 0.24, 0.16)]
@@ -59,7 +65,9 @@ class ScenarioConfig:
             raise ValueError(f"target_path must be one of {PATH_KINDS}, got {self.target_path!r}")
         lo, hi = self.target_speed_mps
         if not 0.3 <= lo <= hi <= 3.0:
-            raise ValueError(f"target_speed_mps must be within [0.3, 3.0], got {self.target_speed_mps!r}")
+            raise ValueError(
+                f"target_speed_mps must be within [0.3, 3.0], got {self.target_speed_mps!r}"
+            )
         if self.n_distractors < 0:
             raise ValueError(f"n_distractors must be >= 0, got {self.n_distractors!r}")
         if not self.follow_distance_m > 0.5:
@@ -108,19 +116,27 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     "straight": ScenarioConfig(name="straight", target_path="straight"),
     "turning": ScenarioConfig(name="turning", target_path="turning"),
     "aggressive": ScenarioConfig(
-        name="aggressive", target_path="turning", jitter=JITTER_LEVELS["high"],
+        name="aggressive",
+        target_path="turning",
+        jitter=JITTER_LEVELS["high"],
         target_speed_mps=(1.0, 1.8),
     ),
     "occlusion": ScenarioConfig(
         name="occlusion", target_path="straight", n_distractors=1, jitter=JITTER_LEVELS["medium"]
     ),
     "cluttered": ScenarioConfig(
-        name="cluttered", target_path="random", n_path_obstacles=(10, 16),
+        name="cluttered",
+        target_path="random",
+        n_path_obstacles=(10, 16),
         n_scenery_obstacles=(4, 8),
     ),
     "crowd": ScenarioConfig(
-        name="crowd", target_path="random", n_distractors=2, n_bystanders=(10, 28),
-        bystander_min_path_distance_m=0.0, jitter=JITTER_LEVELS["medium"],
+        name="crowd",
+        target_path="random",
+        n_distractors=2,
+        n_bystanders=(10, 28),
+        bystander_min_path_distance_m=0.0,
+        jitter=JITTER_LEVELS["medium"],
     ),
 }
 
@@ -157,7 +173,8 @@ def make_scenario(name: str | ScenarioConfig, seed: int, **overrides) -> Scenari
     pants = _PANTS[int(rng.integers(len(_PANTS)))]
     target_ap = Appearance(
         height_m=float(rng.uniform(1.65, 1.85)),
-        shirt_rgba=(*shirt, 1.0), pants_rgba=(*pants, 1.0),
+        shirt_rgba=(*shirt, 1.0),
+        pants_rgba=(*pants, 1.0),
         skin_rgba=(*_SKIN[int(rng.integers(len(_SKIN)))], 1.0),
     )
     specs = [PersonSpec("target", target_ap, target_path, float(rng.uniform(0, 2 * np.pi)))]
@@ -184,7 +201,8 @@ def make_scenario(name: str | ScenarioConfig, seed: int, **overrides) -> Scenari
         similar = rng.random() < 0.3  # part of the crowd dresses like the target
         sh = shirt if similar else _SHIRTS[int(rng.integers(len(_SHIRTS)))]
         ap = Appearance(
-            height_m=float(rng.uniform(1.55, 1.9)), shirt_rgba=(*sh, 1.0),
+            height_m=float(rng.uniform(1.55, 1.9)),
+            shirt_rgba=(*sh, 1.0),
             pants_rgba=(*_PANTS[int(rng.integers(len(_PANTS)))], 1.0),
             skin_rgba=(*_SKIN[int(rng.integers(len(_SKIN)))], 1.0),
         )
@@ -201,7 +219,11 @@ def make_scenario(name: str | ScenarioConfig, seed: int, **overrides) -> Scenari
     )
     az = rng.uniform(0, 2 * np.pi)
     el = rng.uniform(0.5, 1.2)
-    light = (float(math.cos(az) * math.cos(el)), float(math.sin(az) * math.cos(el)), float(math.sin(el)))
+    light = (
+        float(math.cos(az) * math.cos(el)),
+        float(math.sin(az) * math.cos(el)),
+        float(math.sin(el)),
+    )
     return Scenario(
         config=cfg,
         seed=int(seed),
@@ -221,7 +243,7 @@ def _name_key(name: str) -> int:
 
 def _densify(waypoints: np.ndarray, step: float) -> np.ndarray:
     out = [waypoints[0]]
-    for a, b in zip(waypoints[:-1], waypoints[1:]):
+    for a, b in zip(waypoints[:-1], waypoints[1:], strict=False):
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
         out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
     return np.array(out)
@@ -294,13 +316,21 @@ def _place_obstacles(cfg: ScenarioConfig, dense: np.ndarray, rng: np.random.Gene
         kind = ("box", "pillar", "tree")[int(rng.integers(3))]
         grey = rng.uniform(0.35, 0.8)
         if kind == "box":
-            size = (float(rng.uniform(0.8, 2.5)), float(rng.uniform(0.8, 2.5)), float(rng.uniform(1.0, 5.0)))
+            size = (
+                float(rng.uniform(0.8, 2.5)),
+                float(rng.uniform(0.8, 2.5)),
+                float(rng.uniform(1.0, 5.0)),
+            )
             rgba = (grey, grey * rng.uniform(0.8, 1.0), grey * rng.uniform(0.7, 1.0), 1.0)
         elif kind == "pillar":
             size = (float(rng.uniform(0.15, 0.4)), float(rng.uniform(3.5, 7.0)), 0.0)
             rgba = (grey, grey, grey, 1.0)
         else:
-            size = (float(rng.uniform(0.12, 0.25)), float(rng.uniform(2.5, 3.5)), float(rng.uniform(0.9, 1.5)))
+            size = (
+                float(rng.uniform(0.12, 0.25)),
+                float(rng.uniform(2.5, 3.5)),
+                float(rng.uniform(0.9, 1.5)),
+            )
             rgba = (0.15, float(rng.uniform(0.35, 0.6)), 0.15, 1.0)
         return ObstacleSpec(kind, float(x), float(y), size, float(rng.uniform(0, np.pi)), rgba)
 
@@ -320,7 +350,10 @@ def _place_obstacles(cfg: ScenarioConfig, dense: np.ndarray, rng: np.random.Gene
         # The person must be able to walk: keep 1 m between the route and the footprint.
         if np.min(np.linalg.norm(dense - [o.x, o.y], axis=1)) - o.footprint_radius < 1.0:
             continue
-        if obstacle_clearance(tuple(obstacles), np.array([[o.x, o.y]]))[0] < o.footprint_radius + 0.5:
+        if (
+            obstacle_clearance(tuple(obstacles), np.array([[o.x, o.y]]))[0]
+            < o.footprint_radius + 0.5
+        ):
             continue
         obstacles.append(o)
 
@@ -335,7 +368,10 @@ def _place_obstacles(cfg: ScenarioConfig, dense: np.ndarray, rng: np.random.Gene
         d = np.min(np.linalg.norm(dense - [o.x, o.y], axis=1)) - o.footprint_radius
         if d < cfg.scenery_min_path_distance_m:
             continue
-        if obstacle_clearance(tuple(obstacles), np.array([[o.x, o.y]]))[0] < o.footprint_radius + 0.5:
+        if (
+            obstacle_clearance(tuple(obstacles), np.array([[o.x, o.y]]))[0]
+            < o.footprint_radius + 0.5
+        ):
             continue
         obstacles.append(o)
         placed += 1

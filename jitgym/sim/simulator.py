@@ -27,7 +27,9 @@ from jitgym.sim.world import World
 def control_decimation(physics_hz: float, control_hz: float) -> int:
     """Physics steps per control step; raises unless ``physics_hz / control_hz`` is an integer."""
     if not physics_hz > 0 or not control_hz > 0:
-        raise ValueError(f"rates must be > 0, got physics_hz={physics_hz!r}, control_hz={control_hz!r}")
+        raise ValueError(
+            f"rates must be > 0, got physics_hz={physics_hz!r}, control_hz={control_hz!r}"
+        )
     ratio = physics_hz / control_hz
     n = round(ratio)
     if n < 1 or abs(ratio - n) > 1e-9:
@@ -67,7 +69,9 @@ class Simulator:
         self.physics_dt = 1.0 / self.config.physics_hz
         self.control_dt = 1.0 / self.config.control_hz
         self.drone = Quadrotor(self.config.quadrotor)
-        self.controller = PX4Cascade(self.config.quadrotor, self.config.cascade, self.config.physics_hz)
+        self.controller = PX4Cascade(
+            self.config.quadrotor, self.config.cascade, self.config.physics_hz
+        )
         self.world = World(self.config.quadrotor)
         self.scenario: Scenario | None = None
         self.disturbance = Disturbance(JitterConfig(), np.random.default_rng(0))
@@ -109,7 +113,9 @@ class Simulator:
         self.world.pose_people()
 
     # ---- setpoints (world ENU, or the yaw frame for body-frame velocity) ---------------------
-    def command_velocity_body(self, forward: float, left: float, up: float, yaw_rate: float) -> None:
+    def command_velocity_body(
+        self, forward: float, left: float, up: float, yaw_rate: float
+    ) -> None:
         """Velocity in the drone's yaw frame (m/s) and yaw rate (rad/s, CCW)."""
         v = yaw_frame_matrix(self.drone_yaw) @ np.array([forward, left, up])
         self.controller.set_velocity(v, yaw_rate)

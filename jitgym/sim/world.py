@@ -82,7 +82,9 @@ class World:
     ) -> None:
         """Clear the client and create ground, obstacles, people and the drone body."""
         if ground_texture not in GROUND_TEXTURES:
-            raise ValueError(f"ground_texture must be one of {GROUND_TEXTURES}, got {ground_texture!r}")
+            raise ValueError(
+                f"ground_texture must be one of {GROUND_TEXTURES}, got {ground_texture!r}"
+            )
         c = self.client
         c.resetSimulation()
         self._textures = {}
@@ -121,38 +123,64 @@ class World:
             return c.createMultiBody(0, col, vis, [o.x, o.y, h / 2], q)
         r, h, rc = o.size
         col = c.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h)
-        vis = c.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=h, rgbaColor=(0.4, 0.27, 0.15, 1))
+        vis = c.createVisualShape(
+            pb.GEOM_CYLINDER, radius=r, length=h, rgbaColor=(0.4, 0.27, 0.15, 1)
+        )
         ccol = c.createCollisionShape(pb.GEOM_SPHERE, radius=rc)
         cvis = c.createVisualShape(pb.GEOM_SPHERE, radius=rc, rgbaColor=o.rgba)
         return c.createMultiBody(
-            0, col, vis, [o.x, o.y, h / 2], q,
-            linkMasses=[0], linkCollisionShapeIndices=[ccol], linkVisualShapeIndices=[cvis],
-            linkPositions=[[0, 0, h / 2 + 0.7 * rc]], linkOrientations=[[0, 0, 0, 1]],
-            linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
-            linkParentIndices=[0], linkJointTypes=[pb.JOINT_FIXED], linkJointAxis=[[0, 0, 1]],
+            0,
+            col,
+            vis,
+            [o.x, o.y, h / 2],
+            q,
+            linkMasses=[0],
+            linkCollisionShapeIndices=[ccol],
+            linkVisualShapeIndices=[cvis],
+            linkPositions=[[0, 0, h / 2 + 0.7 * rc]],
+            linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0]],
+            linkInertialFrameOrientations=[[0, 0, 0, 1]],
+            linkParentIndices=[0],
+            linkJointTypes=[pb.JOINT_FIXED],
+            linkJointAxis=[[0, 0, 1]],
         )
 
     def _make_person(self, person: Person) -> int:
         """Torso as base (origin at the pelvis), head fixed, legs and arms revolute about +y."""
         c = self.client
         ap = person.appearance
-        th, lh, ah = ap.torso_half, ap.leg_half, ap.arm_half
-        base_col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=th, collisionFramePosition=[0, 0, th[2]])
+        th = ap.torso_half
+        base_col = c.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=th, collisionFramePosition=[0, 0, th[2]]
+        )
         base_vis = c.createVisualShape(
             pb.GEOM_BOX, halfExtents=th, rgbaColor=ap.shirt_rgba, visualFramePosition=[0, 0, th[2]]
         )
         head_r = ap.head_radius
         hz = ap.head_center_height - ap.hip_height
-        hip_y = th[1] - lh[1]
-        sh_y = th[1] + ah[1]
-        sh_z = ap.shoulder_height - ap.hip_height
+        # Link 0 is the head (fixed); links 1-4 the limbs of Appearance.limbs(), revolute about +y.
         shapes = [
-            (pb.GEOM_SPHERE, {"radius": head_r}, ap.skin_rgba, [0, 0, hz], [0, 0, 0], pb.JOINT_FIXED),
-            (pb.GEOM_BOX, {"halfExtents": lh}, ap.pants_rgba, [0, hip_y, 0], [0, 0, -lh[2]], pb.JOINT_REVOLUTE),
-            (pb.GEOM_BOX, {"halfExtents": lh}, ap.pants_rgba, [0, -hip_y, 0], [0, 0, -lh[2]], pb.JOINT_REVOLUTE),
-            (pb.GEOM_BOX, {"halfExtents": ah}, ap.shirt_rgba, [0, sh_y, sh_z], [0, 0, -ah[2]], pb.JOINT_REVOLUTE),
-            (pb.GEOM_BOX, {"halfExtents": ah}, ap.shirt_rgba, [0, -sh_y, sh_z], [0, 0, -ah[2]], pb.JOINT_REVOLUTE),
+            (
+                pb.GEOM_SPHERE,
+                {"radius": head_r},
+                ap.skin_rgba,
+                [0, 0, hz],
+                [0, 0, 0],
+                pb.JOINT_FIXED,
+            )
         ]
+        for pivot, half, rgba in ap.limbs():
+            shapes.append(
+                (
+                    pb.GEOM_BOX,
+                    {"halfExtents": half},
+                    rgba,
+                    pivot.tolist(),
+                    [0, 0, -half[2]],
+                    pb.JOINT_REVOLUTE,
+                )
+            )
         cols, viss, poss, types = [], [], [], []
         for geom, kw, rgba, pos, off, jt in shapes:
             cols.append(c.createCollisionShape(geom, collisionFramePosition=off, **kw))
@@ -161,12 +189,21 @@ class World:
             types.append(jt)
         n = len(shapes)
         return c.createMultiBody(
-            0, base_col, base_vis, [0, 0, 0], [0, 0, 0, 1],
-            linkMasses=[0] * n, linkCollisionShapeIndices=cols, linkVisualShapeIndices=viss,
-            linkPositions=poss, linkOrientations=[[0, 0, 0, 1]] * n,
+            0,
+            base_col,
+            base_vis,
+            [0, 0, 0],
+            [0, 0, 0, 1],
+            linkMasses=[0] * n,
+            linkCollisionShapeIndices=cols,
+            linkVisualShapeIndices=viss,
+            linkPositions=poss,
+            linkOrientations=[[0, 0, 0, 1]] * n,
             linkInertialFramePositions=[[0, 0, 0]] * n,
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
-            linkParentIndices=[0] * n, linkJointTypes=types, linkJointAxis=[[0, 1, 0]] * n,
+            linkParentIndices=[0] * n,
+            linkJointTypes=types,
+            linkJointAxis=[[0, 1, 0]] * n,
         )
 
     # ---- posing -----------------------------------------------------------------------------

@@ -6,7 +6,7 @@ import pytest
 
 from jitgym.sensors.camera import Camera, CameraConfig, clip_box
 from jitgym.sim.frames import quat_from_euler, quat_to_matrix
-from jitgym.sim.people import Appearance, PolylinePath, Person
+from jitgym.sim.people import Appearance, Person, PolylinePath
 from jitgym.sim.quadrotor import QuadrotorParams
 from jitgym.sim.world import World
 
@@ -79,7 +79,9 @@ def test_render_matches_projection(world):
 
 
 def _person_at(x, y, heading, t=0.3):
-    path = PolylinePath(np.array([[x, y], [x + 20 * math.cos(heading), y + 20 * math.sin(heading)]]), 1.2)
+    path = PolylinePath(
+        np.array([[x, y], [x + 20 * math.cos(heading), y + 20 * math.sin(heading)]]), 1.2
+    )
     p = Person(path, Appearance(height_m=1.75), "target")
     p.update(t)
     return p

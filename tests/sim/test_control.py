@@ -47,7 +47,9 @@ def test_position_step_overshoot_below_20_percent_and_settles():
     assert xs.max() > 1.95  # it actually got there
 
 
-@pytest.mark.parametrize("vel", [(2.0, 0.0, 0.0), (0.0, -3.0, 0.0), (1.5, 1.5, 1.0), (0.0, 0.0, -1.0)])
+@pytest.mark.parametrize(
+    "vel", [(2.0, 0.0, 0.0), (0.0, -3.0, 0.0), (1.5, 1.5, 1.0), (0.0, 0.0, -1.0)]
+)
 def test_velocity_setpoint_tracked_within_10_percent(vel):
     drone, ctrl = make(z=20.0)
     ctrl.set_velocity(vel, 0.0)

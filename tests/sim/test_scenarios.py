@@ -7,7 +7,14 @@ from jitgym.sim.world import obstacle_clearance
 
 
 def test_registry_has_the_documented_scenarios():
-    assert set(scenario_names()) >= {"straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"}
+    assert set(scenario_names()) >= {
+        "straight",
+        "turning",
+        "aggressive",
+        "occlusion",
+        "cluttered",
+        "crowd",
+    }
 
 
 def test_unknown_scenario_lists_valid_names():
@@ -19,14 +26,18 @@ def test_unknown_scenario_lists_valid_names():
         make_scenario("straight", -1)
 
 
-@pytest.mark.parametrize("name", ["straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"])
+@pytest.mark.parametrize(
+    "name", ["straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"]
+)
 def test_same_seed_same_scenario_other_seed_different(name):
     a, b, c = make_scenario(name, 5), make_scenario(name, 5), make_scenario(name, 6)
     assert a.obstacles == b.obstacles and a.drone_start_position == b.drone_start_position
     pa = [p.path.position(7.3) for p in a.people()]
     pb_ = [p.path.position(7.3) for p in b.people()]
     assert np.allclose(pa, pb_)
-    assert a.obstacles != c.obstacles or not np.allclose(a.target_path.position(10), c.target_path.position(10))
+    assert a.obstacles != c.obstacles or not np.allclose(
+        a.target_path.position(10), c.target_path.position(10)
+    )
 
 
 def test_people_walk_at_their_speed():
@@ -69,4 +80,7 @@ def test_cluttered_obstacles_near_but_not_on_the_route():
 
 
 def test_aggressive_shakes_harder_than_straight():
-    assert make_scenario("aggressive", 0).config.jitter.roll_amp_deg > make_scenario("straight", 0).config.jitter.roll_amp_deg
+    assert (
+        make_scenario("aggressive", 0).config.jitter.roll_amp_deg
+        > make_scenario("straight", 0).config.jitter.roll_amp_deg
+    )

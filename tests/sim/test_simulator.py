@@ -28,10 +28,15 @@ def rollout(seed, steps=40, render=False):
         for k in range(steps):
             sim.command_velocity_body(1.0, 0.3 * math.sin(k / 5), 0.0, 0.2)
             sim.step()
-            states.append(np.concatenate([sim.drone.position, sim.drone.quaternion,
-                                          *[p.position for p in sim.people]]))
+            states.append(
+                np.concatenate(
+                    [sim.drone.position, sim.drone.quaternion, *[p.position for p in sim.people]]
+                )
+            )
             if render and k % 10 == 0:
-                images.append(cam.render(sim.client, cam.pose(sim.drone.position, sim.drone.rotation))[0])
+                images.append(
+                    cam.render(sim.client, cam.pose(sim.drone.position, sim.drone.rotation))[0]
+                )
         return np.array(states), images
     finally:
         sim.close()
@@ -41,7 +46,7 @@ def test_same_seed_gives_identical_trajectories_and_images():
     a, ia = rollout(4, render=True)
     b, ib = rollout(4, render=True)
     assert np.array_equal(a, b)
-    assert all(np.array_equal(x, y) for x, y in zip(ia, ib))
+    assert all(np.array_equal(x, y) for x, y in zip(ia, ib, strict=True))
     c, _ = rollout(5)
     assert not np.allclose(a[:, :7], c[:, :7])  # drone pose differs with another seed
 
@@ -61,7 +66,9 @@ def test_jitter_shakes_the_attitude():
     calm_shakes = []
     for _ in range(50):
         calm.step()
-        calm_shakes.append(cam2.shake(cam2.pose(calm.drone.position, calm.drone.rotation)).rotation_deg)
+        calm_shakes.append(
+            cam2.shake(cam2.pose(calm.drone.position, calm.drone.rotation)).rotation_deg
+        )
     assert np.mean(shakes[1:]) > 3 * np.mean(calm_shakes[1:])
     assert sim.collision is None
 

@@ -1,0 +1,1 @@
+"""Benchmarks that print JSON (speed, accuracy, follow success). Numbers, not timed tests."""

@@ -1,0 +1,165 @@
+"""Drawing boxes on frames, writing MP4 videos, and flight plots (one place for all of it)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROLE_COLORS = {  # RGB
+    "target": (40, 220, 40),
+    "distractor": (230, 40, 40),
+    "bystander": (240, 200, 40),
+    "locked": (40, 160, 255),
+    "track": (255, 255, 255),
+}
+
+
+def draw_box(
+    rgb: np.ndarray,
+    box_xywh: np.ndarray,
+    color=(255, 255, 255),
+    label: str | None = None,
+    thickness: int = 1,
+    scale: int = 1,
+) -> None:
+    """Draw ``box_xywh`` (pixels of the unscaled frame) on ``rgb`` (H·scale, W·scale, 3)."""
+    x, y, w, h = (float(v) * scale for v in box_xywh)
+    p0 = (int(round(x)), int(round(y)))
+    p1 = (int(round(x + w)) - 1, int(round(y + h)) - 1)
+    cv2.rectangle(rgb, p0, p1, tuple(int(c) for c in color), thickness)
+    if label:
+        cv2.putText(
+            rgb,
+            label,
+            (p0[0], max(p0[1] - 3, 8)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.3 * scale,
+            tuple(int(c) for c in color),
+            1,
+            cv2.LINE_AA,
+        )
+
+
+def upscale(rgb: np.ndarray, scale: int) -> np.ndarray:
+    if scale == 1:
+        return rgb.copy()
+    return cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def put_text(rgb: np.ndarray, text: str, row: int = 0) -> None:
+    cv2.putText(
+        rgb,
+        text,
+        (4, 12 + 14 * row),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.4,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
+
+
+class VideoWriter:
+    """MP4 (MPEG-4 part 2, ``mp4v``: the codec OpenCV's wheels can always write) from RGB frames."""
+
+    def __init__(self, path: str | Path, fps: float) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fps = fps
+        self._writer: cv2.VideoWriter | None = None
+        self.frames = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"frames must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+        if self._writer is None:
+            h, w = rgb.shape[:2]
+            self._writer = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h)
+            )
+            if not self._writer.isOpened():
+                raise RuntimeError(f"OpenCV could not open {self.path} for writing")
+        self._writer.write(np.ascontiguousarray(rgb[:, :, ::-1]))
+        self.frames += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def plot_flight(
+    path: str | Path,
+    times: np.ndarray,
+    drone_xyz: np.ndarray,
+    people_xy: dict[str, np.ndarray],
+    obstacles: Sequence = (),
+    series: dict[str, np.ndarray] | None = None,
+    title: str = "",
+) -> None:
+    """Top-down trajectories (left) and time series (right) to a PNG.
+
+    ``drone_xyz``: (T, 3) world ENU; ``people_xy``: label → (T, 2); ``series``: label → (T,).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Rectangle
+
+    series = series or {}
+    n = max(1, len(series))
+    fig = plt.figure(figsize=(12, 6))
+    ax = fig.add_subplot(1, 2, 1)
+    for o in obstacles:
+        if o.kind == "box":
+            ax.add_patch(
+                Rectangle(
+                    (o.x - o.size[0] / 2, o.y - o.size[1] / 2),
+                    o.size[0],
+                    o.size[1],
+                    angle=np.degrees(o.yaw),
+                    rotation_point="center",
+                    color="0.6",
+                )
+            )
+        else:
+            ax.add_patch(
+                Circle(
+                    (o.x, o.y),
+                    o.footprint_radius,
+                    color="0.6" if o.kind == "pillar" else "tab:olive",
+                )
+            )
+    colors = {"target": "tab:green", "distractor": "tab:red"}
+    for label, xy in people_xy.items():
+        ax.plot(
+            xy[:, 0], xy[:, 1], "-", color=colors.get(label.split()[0], "tab:orange"), label=label
+        )
+    ax.plot(drone_xyz[:, 0], drone_xyz[:, 1], "-", color="tab:blue", label="drone")
+    ax.plot(drone_xyz[0, 0], drone_xyz[0, 1], "o", color="tab:blue")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or "flight (top view)")
+    for k, (label, values) in enumerate(series.items()):
+        a = fig.add_subplot(n, 2, 2 * (k + 1))
+        a.plot(times, values, lw=1)
+        a.set_ylabel(label, fontsize=8)
+        a.grid(alpha=0.3)
+        if k == n - 1:
+            a.set_xlabel("time (s)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

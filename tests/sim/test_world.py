@@ -1,0 +1,45 @@
+import math
+
+import numpy as np
+
+from jitgym.sim.people import Appearance, Person, PolylinePath
+from jitgym.sim.quadrotor import QuadrotorParams
+from jitgym.sim.world import World
+
+
+def test_pybullet_figure_matches_the_analytic_parts():
+    """The rendered body and Person.parts() (used for silhouettes) are the same geometry."""
+    path = PolylinePath(np.array([[1.0, 2.0], [1.0 + 10 * math.cos(0.7), 2.0 + 10 * math.sin(0.7)]]), 1.4)
+    person = Person(path, Appearance(height_m=1.8), "target", gait_phase=0.4)
+    world = World(QuadrotorParams())
+    try:
+        world.build((), [person], "sand")
+        for t in (0.0, 0.35, 1.1):
+            person.update(t)
+            world.pose_people()
+            parts = person.parts()
+            assert abs(person.swing) > 0 or t == 0.0
+            for link, part in zip(range(1, 5), parts[1:], strict=True):
+                state = world.client.getLinkState(person.body_id, link)
+                pivot = np.array(state[4])
+                rot = np.array(world.client.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+                center = pivot + rot @ np.array([0.0, 0.0, -part.half_extents[2]])
+                assert np.allclose(center, part.center, atol=1e-6)
+                assert np.allclose(rot, part.rotation, atol=1e-6)
+            head = np.array(world.client.getLinkState(person.body_id, 0)[4])
+            assert np.allclose(head, person.head()[0], atol=1e-6)
+    finally:
+        world.close()
+
+
+def test_drone_contacts_ignore_the_ground_but_see_people():
+    path = PolylinePath(np.array([[5.0, 0.0], [6.0, 0.0]]), 1.0)
+    person = Person(path, Appearance(), "bystander")
+    world = World(QuadrotorParams())
+    try:
+        world.build((), [person], "grass")
+        assert world.drone_contacts([0.0, 0.0, 0.08], [0, 0, 0, 1]) == []  # resting on the ground
+        assert world.drone_contacts([5.0, 0.0, 1.2], [0, 0, 0, 1]) == [person.body_id]
+        assert world.body_name(person.body_id) == "bystander"
+    finally:
+        world.close()
