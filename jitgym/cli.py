@@ -53,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--runs", type=int, default=5)
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=_cmd_bench_sim)
+
+    from jitgym.tracking.commands import add_commands as add_track_commands
+
+    add_track_commands(sub)
     return parser
 
 

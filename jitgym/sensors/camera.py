@@ -22,6 +22,11 @@ from jitgym.sim.frames import camera_rotation, rotation_angle_between
 from jitgym.sim.people import Person
 
 
+_UNIT_CORNERS = np.array(
+    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
+)
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     width: int = 256
@@ -192,14 +197,7 @@ class Camera:
         """
         polys = []
         for part in person.parts():
-            corners = (
-                np.array(
-                    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
-                    dtype=np.float64,
-                )
-                * part.half_extents
-            )
-            world = part.center + corners @ part.rotation.T
+            world = part.center + (_UNIT_CORNERS * part.half_extents) @ part.rotation.T
             uv, z = self.project(world, pose)
             if np.any(z <= self.config.near_m):
                 return None, 0
@@ -237,6 +235,26 @@ class Camera:
             dtype=np.float32,
         )
         return box, int(len(xs))
+
+    def parts_box(self, person: Person, pose: CameraPose) -> np.ndarray | None:
+        """Fast silhouette bbox: extent of the projected part corners and the head disc.
+
+        Slightly larger than :meth:`silhouette`'s box (hull corners, no rasterising); used where
+        no image is rendered. None if any part is behind the camera.
+        """
+        corners = [
+            part.center + (_UNIT_CORNERS * part.half_extents) @ part.rotation.T
+            for part in person.parts()
+        ]
+        uv, z = self.project(np.vstack(corners), pose)
+        hc, hr = person.head()
+        uvh, zh = self.project(hc[None], pose)
+        if np.any(z <= self.config.near_m) or zh[0] <= self.config.near_m:
+            return None
+        rad = self.K[0, 0] * hr / zh[0]
+        lo = np.minimum(uv.min(axis=0), uvh[0] - rad)
+        hi = np.maximum(uv.max(axis=0), uvh[0] + rad)
+        return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float32)
 
     def box3d(self, person: Person, pose: CameraPose) -> np.ndarray | None:
         uv, z = self.project(person.box3d_corners(), pose)
@@ -299,8 +317,9 @@ class Camera:
         """Truth without rendering: silhouette box, and visibility from ray tests.
 
         Visibility is the fraction of the person's sample points that are inside the image and
-        whose ray from the lens reaches the person first. The visible box is the silhouette box
-        clipped to the image when any sample point is visible. One ``rayTestBatch`` per frame.
+        whose ray from the lens reaches the person first. ``full_box`` is :meth:`parts_box` and
+        the visible box is it clipped to the image when any sample point is visible. One
+        ``rayTestBatch`` per frame.
         """
         cfg = self.config
         samples, owners = [], []
@@ -333,7 +352,7 @@ class Camera:
         for k, person in enumerate(people):
             m = owner == k
             vis = float(seen[m].mean())
-            full = self.silhouette(person, pose)[0] if vis > 0 else None
+            full = self.parts_box(person, pose) if vis > 0 else None
             vis_box = None
             if vis > 0 and full is not None:
                 vis_box = clip_box(full, cfg.width, cfg.height)

@@ -1,0 +1,1 @@
+"""The follow environment, its task and its Gymnasium registration."""

@@ -1,0 +1,371 @@
+"""The follow environment: ``gymnasium.make("jitgym/Follow-v0")``."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from jitgym.envs.config import FollowConfig
+from jitgym.envs.observation import ObservationLayout, default_fields
+from jitgym.envs.task import FollowTask, TruthStep, truth_step
+from jitgym.perception.backends import Frame, make_backend
+from jitgym.perception.fusion import TargetEstimate, TargetFusion
+from jitgym.perception.target_lock import TargetLock
+from jitgym.sensors.camera import Camera, CameraConfig
+from jitgym.sensors.lidar import Lidar, LidarScan
+from jitgym.sensors.odometry import Odometry, OdometryReading
+from jitgym.sim.frames import euler_from_quat, yaw_frame_matrix
+from jitgym.sim.scenarios import make_scenario
+from jitgym.sim.simulator import SimConfig, Simulator
+from jitgym.tracking.model.track import Track
+from jitgym.viz import ROLE_COLORS, draw_box, put_text, upscale
+
+STAGES = ("physics", "lidar", "perception", "fusion", "task")
+
+
+@dataclass(frozen=True)
+class SensorData:
+    """What a real drone has after a step (the planner's documented accessor).
+
+    ``lidar``: the scan (world-frame points, hit ids are *not* for policies: use only points);
+    ``odometry``: noisy pose and velocity; ``estimate``: the fused target; ``tracks``: every
+    track this step; ``locked``: the locked track or None; ``camera_pose``: from odometry.
+    """
+
+    lidar: LidarScan
+    odometry: OdometryReading
+    estimate: TargetEstimate
+    tracks: list[Track]
+    locked: Track | None
+    camera_pose: object
+    time_s: float
+
+
+class FollowEnv(gym.Env):
+    """Follow a walking person with a quadrotor whose body-fixed camera shakes.
+
+    ## Description
+    A 1.5 kg LiDAR quadrotor (PyBullet world, PX4-style control cascade at 240 Hz) must keep a
+    walking person in its camera's view at the follow distance and height while look-alike
+    distractors cross in front, obstacles stand around and attitude changes shake the image.
+    The policy never sees ground truth: its observation is built from the perception backend's
+    locked track, the LiDAR–Kalman fused target estimate, odometry and LiDAR ranges.
+
+    ## Action Space
+    ``Box(-1, 1, (4,), float32)``: forward, left, up velocity in the drone's yaw frame and yaw
+    rate, scaled by ``action_limits`` (defaults 3 m/s, 3 m/s, 1 m/s, 90 °/s) and executed by the
+    PX4-style cascade for one control period (0.1 s at 10 Hz). Out-of-range actions are clipped
+    to [-1, 1].
+
+    ## Observation Space
+    One float32 vector; ``env.unwrapped.observation_layout[name]`` gives the slice of a field.
+    Values are clipped to the bounds below and are always finite (zeros when nothing is tracked).
+
+    {observation_table}
+
+    ## Rewards
+    ``track = clip(1 − |θ|/(FOV/2) − |d − d*|/d*, −1, 1)`` with θ the ground-truth bearing of the
+    target from the drone's heading and d its horizontal distance (d* = ``follow_distance_m``);
+    ``altitude = −min(1, |z − z*|/z*)``; ``collision = −1`` on a collision; ``smoothness =
+    −‖a − a_prev‖²/4``. Reward = Σ weight × term (``reward_weights``: 1.0, 0.2, 10, 0.05); each
+    weighted term is in ``info["reward_terms"]``.
+
+    ## Starting State
+    The scenario (a fresh seed drawn from the env's generator, or ``options["scenario_seed"]``)
+    places the target; the drone hovers ``follow_distance_m`` behind it at ``follow_height_m``,
+    facing it, with ±0.3 m position and ±10° yaw noise. The target is designated (locked) from its
+    true box in the first frames, as an operator would click it.
+
+    ## Episode End
+    Terminated: collision or crash; target out of view (visibility < 0.2) for more than
+    ``lost_timeout_s`` (5 s); the locked track on another person for more than
+    ``mislead_timeout_s`` (2 s). Truncated: the time limit of the registration (500 steps =
+    50 s). ``info["success"]``: no failure so far; at the last step it is the episode's success
+    (followed for the full length, never lost > 5 s, never mislead > 2 s, no collision).
+
+    ## Arguments
+    ``gymnasium.make("jitgym/Follow-v0", scenario="occlusion", perception="oracle", ...)``: the
+    fields of :class:`~jitgym.envs.config.FollowConfig` (scenario, perception and its kwargs,
+    camera size / FOV / pitch, control_hz, follow distance and height, timeouts, LiDAR rays,
+    reward_weights, action_limits, render_mode ``None`` | ``"rgb_array"``). Bad values raise
+    ``ValueError`` naming the value and what is accepted.
+
+    ## Version History
+    * v0: first release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__()
+        self.config = cfg = FollowConfig.from_kwargs(**kwargs)
+        self.render_mode = cfg.render_mode
+        self.metadata = {**self.metadata, "render_fps": cfg.control_hz}
+        self.observation_layout = ObservationLayout(default_fields(cfg.lidar_sectors))
+        self.observation_space = gym.spaces.Box(
+            self.observation_layout.low, self.observation_layout.high, dtype=np.float32
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self._action_scale = np.array(cfg.action_limits.scale)
+        self.camera = Camera(CameraConfig(
+            width=cfg.camera_width, height=cfg.camera_height, hfov_deg=cfg.camera_hfov_deg,
+            pitch_down_deg=cfg.camera_pitch_down_deg,
+        ))
+        self.lidar = Lidar(cfg.lidar)
+        self.odometry = Odometry(cfg.odometry)
+        self.backend = make_backend(cfg.perception, **dict(cfg.perception_kwargs))
+        self.fusion = TargetFusion(self.camera, cfg.fusion)
+        self.lock = TargetLock(cfg.lock)
+        self.task = FollowTask(cfg)
+        self.sim: Simulator | None = None
+        self.timing = dict.fromkeys(STAGES, 0.0)
+        self._sensor_data: SensorData | None = None
+        self._last_rgb: np.ndarray | None = None
+        self._truth: TruthStep | None = None
+
+    # ---- pickling (SubprocVecEnv ships factories; a pickled env restarts fresh) ---------------
+    def __getstate__(self) -> dict:
+        return {"config": asdict(self.config)}
+
+    def __setstate__(self, state: dict) -> None:
+        cfg = state["config"]
+        kwargs = {k: v for k, v in cfg.items()}
+        self.__init__(**kwargs)
+
+    # ---- gym API ----------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        cfg = self.config
+        options = options or {}
+        seeds = self.np_random.integers(0, 2**31 - 1, size=6)
+        scenario_seed = int(options.get("scenario_seed", seeds[0]))
+        self.scenario = make_scenario(
+            cfg.scenario, scenario_seed, follow_distance_m=cfg.follow_distance_m,
+            follow_height_m=cfg.follow_height_m,
+        )
+        if self.sim is None:
+            self.sim = Simulator(SimConfig(physics_hz=cfg.physics_hz, control_hz=cfg.control_hz))
+        sim = self.sim
+        self._rng_sim = np.random.default_rng(int(seeds[1]))
+        self._rng_sensors = np.random.default_rng(int(seeds[2]))
+        start_rng = np.random.default_rng(int(seeds[3]))
+        sim.reset(self.scenario, self._rng_sim)
+        pos = np.array(self.scenario.drone_start_position)
+        pos[:2] += start_rng.uniform(-1, 1, 2) * cfg.start_position_noise_m
+        yaw = self.scenario.drone_start_yaw + math.radians(
+            start_rng.uniform(-1, 1) * cfg.start_yaw_noise_deg
+        )
+        sim.drone.reset(pos, yaw)
+        sim.controller.reset(yaw=yaw, position=pos)
+        self.backend.reset(int(seeds[4]))
+        self.lidar.reset()
+        self.camera.reset_shake()
+        self.fusion.reset()
+        self.lock.reset()
+        self.task.reset()
+        self.timing = dict.fromkeys(STAGES, 0.0)
+        self._prev_action = np.zeros(4, dtype=np.float32)
+        self._time_since_seen = 0.0
+        self._lock_time = 0.0
+        obs = self._sense_and_observe(first=True)
+        info = self._info({"track": 0.0, "altitude": 0.0, "collision": 0.0, "smoothness": 0.0})
+        info["scenario_seed"] = scenario_seed
+        return obs, info
+
+    def step(self, action):
+        if self.sim is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float32).reshape(-1)
+        if a.shape != (4,):
+            raise ValueError(f"action must have 4 values, got shape {np.shape(action)}")
+        a = np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
+        cmd = a.astype(np.float64) * self._action_scale
+        t0 = time.perf_counter()
+        self.sim.command_velocity_body(*cmd)
+        self.sim.step()
+        self.timing["physics"] += time.perf_counter() - t0
+        obs = self._sense_and_observe(first=False, action=a)
+        t0 = time.perf_counter()
+        collided = self.sim.collision is not None
+        reward, terms = self.task.reward(self._truth, a, self._prev_action, collided)
+        terminated, reason = self.task.step(self._truth, collided, self.sim.control_dt)
+        self._prev_action = a
+        info = self._info(terms)
+        info["termination_reason"] = reason
+        self.timing["task"] += time.perf_counter() - t0
+        return obs, reward, terminated, False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        sim = self.sim
+        if sim is None:
+            raise RuntimeError("call reset() before render()")
+        rgb = self._last_rgb
+        if rgb is None:
+            pose = self.camera.pose(sim.drone.position, sim.drone.rotation)
+            rgb, _ = self.camera.render(sim.client, pose, self.scenario.light_direction,
+                                        self.scenario.light_ambient, segmentation=False)
+        frame = upscale(rgb, 2)
+        sd = self._sensor_data
+        if sd is not None:
+            for t in sd.tracks:
+                draw_box(frame, t.box_xywh_px, ROLE_COLORS["track"], str(t.id), scale=2)
+            if sd.locked is not None:
+                draw_box(frame, sd.locked.box_xywh_px, ROLE_COLORS["locked"], f"LOCK {sd.locked.id}",
+                         thickness=2, scale=2)
+        tr = self._truth
+        if tr is not None:
+            put_text(frame, f"t={sim.time:4.1f}s d={tr.distance_m:4.1f}m "
+                            f"bearing={math.degrees(tr.bearing_rad):+5.1f}deg lock={tr.locked_on}")
+        return frame
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
+
+    # ---- sensor accessor ----------------------------------------------------------------------
+    def sensor_data(self) -> SensorData:
+        """The latest LiDAR scan, odometry, fused estimate and tracks (no ground truth)."""
+        if self._sensor_data is None:
+            raise RuntimeError("call reset() before sensor_data()")
+        return self._sensor_data
+
+    # ---- internals --------------------------------------------------------------------------
+    def _sense_and_observe(self, first: bool, action: np.ndarray | None = None) -> np.ndarray:
+        cfg = self.config
+        sim = self.sim
+        rng = self._rng_sensors
+        drone = sim.drone
+        true_pose = self.camera.pose(drone.position, drone.rotation)
+
+        t0 = time.perf_counter()
+        odo = self.odometry.read(drone, rng)
+        scan = self.lidar.scan(sim.client, drone.position, drone.rotation, rng)
+        self.timing["lidar"] += time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        rgb = None
+        if self.backend.needs_image or self.render_mode == "rgb_array":
+            rgb, seg = self.camera.render(sim.client, true_pose, self.scenario.light_direction,
+                                          self.scenario.light_ambient)
+            gts = self.camera.ground_truth(sim.people, true_pose, seg)
+        else:
+            gts = self.camera.geometric_ground_truth(sim.client, sim.people, true_pose)
+        self._last_rgb = rgb
+        frame = Frame(sim.time, rgb, true_pose, gts)
+        tracks = self.backend.update(frame)
+        self.timing["perception"] += time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        odo_pose = self.camera.pose(odo.position, odo.rotation)
+        target_gt = next(g for g in gts if g.role == "target")
+        designation = target_gt.visible_box if self.lock.frame < cfg.lock.designation_frames else None
+        locked = self.lock.select(tracks, self.fusion, odo_pose, scan.points, designation)
+        estimate, applied = self.fusion.step(
+            0.0 if first else sim.control_dt, None if locked is None else locked.box_xywh_px,
+            odo_pose, scan.points,
+        )
+        if locked is not None:
+            self.lock.report_measurement(applied)
+        self.timing["fusion"] += time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        self._truth = truth_step(cfg, drone.position, sim.drone_yaw, sim.target.position, gts,
+                                 tracks, locked)
+        self._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
+        obs = self._observation(odo, estimate, locked, scan, action)
+        self.timing["task"] += time.perf_counter() - t0
+        return obs
+
+    def _observation(self, odo, estimate, locked, scan, action) -> np.ndarray:
+        cfg = self.config
+        dt = self.sim.control_dt
+        w, h = cfg.camera_width, cfg.camera_height
+        if locked is not None:
+            x, y, bw, bh = locked.box_xywh_px
+            box = np.array([(x + bw / 2) / w, (y + bh / 2) / h, bw / w, bh / h])
+            score = locked.score
+            self._time_since_seen = 0.0
+            self._lock_time += dt
+        else:
+            box = np.zeros(4)
+            score = 0.0
+            self._time_since_seen += dt
+            if self.lock.locked_id is None:
+                self._lock_time = 0.0
+        roll, pitch, yaw = euler_from_quat(odo.quaternion)
+        r_yaw = yaw_frame_matrix(yaw)
+        if estimate.initialized:
+            rel = r_yaw.T @ (estimate.position - odo.position)
+            vel = r_yaw.T @ estimate.velocity
+            std = np.sqrt(np.clip(np.diag(estimate.covariance)[:3], 0, None))
+        else:
+            rel = vel = np.zeros(3)
+            std = np.full(3, 10.0)
+        parts = {
+            "box": box,
+            "box_score": score,
+            "box_visible": float(locked is not None),
+            "track_age": self._lock_time / 10.0,
+            "time_since_seen": self._time_since_seen / 5.0,
+            "target_rel_pos": rel,
+            "target_vel": vel,
+            "target_pos_std": std,
+            "estimate_valid": float(estimate.initialized),
+            "drone_vel": r_yaw.T @ odo.velocity,
+            "roll_pitch": (roll, pitch),
+            "yaw_rate": odo.body_rates[2],
+            "altitude": odo.position[2],
+            "lidar_sectors": lidar_sectors(scan.points, odo.position, yaw, cfg.lidar_sectors,
+                                           cfg.lidar_sector_range_m),
+            "prev_action": np.zeros(4) if action is None else action,
+        }
+        return self.observation_layout.pack(parts)
+
+    def _info(self, terms: dict[str, float]) -> dict:
+        tr = self._truth
+        return {
+            "distance_m": tr.distance_m,
+            "bearing_rad": tr.bearing_rad,
+            "target_in_view": tr.target_in_view,
+            "locked_is_target": tr.locked_is_target,
+            "locked_on": tr.locked_on,
+            "target_id_switches": self.task.id_switches,
+            "collision": None if self.sim.collision is None else self.sim.collision.kind,
+            "reward_terms": dict(terms),
+            "success": self.task.success,
+            "time_s": self.sim.time,
+        }
+
+
+def lidar_sectors(points: np.ndarray, origin: np.ndarray, yaw: float, n: int, max_range: float,
+                  band_m: float = 0.75) -> np.ndarray:
+    """(n,) nearest horizontal distance per sector / ``max_range`` (1 = nothing within range).
+
+    Points within ±``band_m`` of the drone's height; sector 0 is centred on the heading, CCW.
+    """
+    out = np.ones(n)
+    if len(points) == 0:
+        return out
+    d = points - origin
+    sel = np.abs(d[:, 2]) <= band_m
+    if not sel.any():
+        return out
+    d = d[sel]
+    rng = np.hypot(d[:, 0], d[:, 1])
+    ang = (np.arctan2(d[:, 1], d[:, 0]) - yaw + np.pi / n) % (2 * np.pi)
+    idx = np.minimum((ang / (2 * np.pi / n)).astype(int), n - 1)
+    np.minimum.at(out, idx, np.minimum(rng / max_range, 1.0))
+    return out
+
+
+FollowEnv.__doc__ = FollowEnv.__doc__.replace(
+    "{observation_table}",
+    ObservationLayout(default_fields(16)).markdown_table().replace("\n", "\n    "),
+)

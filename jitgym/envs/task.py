@@ -1,0 +1,150 @@
+"""The follow task: reward terms, termination and success bookkeeping against ground truth.
+
+It judges what the simulator and perception produced; it never steps anything.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from jitgym.envs.config import FollowConfig
+from jitgym.perception.oracle import box_iou
+from jitgym.sensors.camera import PersonGroundTruth
+from jitgym.sim.frames import wrap_angle
+from jitgym.tracking.model.track import Track
+
+
+@dataclass(frozen=True)
+class TruthStep:
+    """Ground truth of one step (what a benchmark needs and a policy may not see)."""
+
+    distance_m: float  # horizontal drone-target distance
+    bearing_rad: float  # target direction minus drone heading, horizontal, CCW positive
+    height_m: float  # drone altitude above ground
+    target_in_view: bool
+    target_box: np.ndarray | None
+    locked_is_target: bool
+    locked_on: str  # "target", "distractor", "bystander" or "none"
+    target_track_id: int | None  # id of the track covering the target (IoU ≥ threshold)
+
+
+def truth_step(
+    cfg: FollowConfig, drone_pos: np.ndarray, drone_yaw: float, target_pos: np.ndarray,
+    gts: list[PersonGroundTruth], tracks: list[Track], locked: Track | None,
+) -> TruthStep:
+    d = target_pos[:2] - drone_pos[:2]
+    dist = float(np.hypot(d[0], d[1]))
+    bearing = float(wrap_angle(math.atan2(d[1], d[0]) - drone_yaw))
+    tgt = next(g for g in gts if g.role == "target")
+    in_view = tgt.visible_box is not None and tgt.visibility >= cfg.in_view_visibility
+    locked_on = "none"
+    if locked is not None:
+        best, best_iou = "none", 0.0
+        for g in gts:
+            if g.visible_box is None:
+                continue
+            iou = box_iou(locked.box_xywh_px, g.visible_box)
+            if iou > best_iou:
+                best, best_iou = g.role, iou
+        locked_on = best if best_iou >= cfg.correct_lock_iou else "none"
+    target_track = None
+    if tgt.visible_box is not None and tracks:
+        ious = [box_iou(t.box_xywh_px, tgt.visible_box) for t in tracks]
+        k = int(np.argmax(ious))
+        if ious[k] >= cfg.correct_lock_iou:
+            target_track = tracks[k].id
+    return TruthStep(dist, bearing, float(drone_pos[2]), in_view, tgt.visible_box,
+                     locked_on == "target", locked_on, target_track)
+
+
+class FollowTask:
+    """Reward and episode bookkeeping. Call :meth:`reset` at episode start, :meth:`step` per step."""
+
+    def __init__(self, config: FollowConfig) -> None:
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        self.lost_time = 0.0
+        self.mislead_time = 0.0
+        self.max_lost_time = 0.0
+        self.max_mislead_time = 0.0
+        self.collided = False
+        self.id_switches = 0
+        self._last_target_id: int | None = None
+        self.steps = 0
+        self.steps_in_view = 0
+        self.steps_locked_correct = 0
+        self.sum_distance_error = 0.0
+        self.ever_mislead = False
+        self.ever_lost = False
+
+    def reward(
+        self, truth: TruthStep, action: np.ndarray, prev_action: np.ndarray, collided: bool
+    ) -> tuple[float, dict[str, float]]:
+        cfg = self.config
+        w = cfg.reward_weights
+        half_fov = math.radians(cfg.camera_hfov_deg) / 2.0
+        d_star = cfg.follow_distance_m
+        # Active-tracking reward: clip(1 − |θ|/(FOV/2) − |d − d*|/d*, −1, 1)
+        track = float(np.clip(1.0 - abs(truth.bearing_rad) / half_fov
+                              - abs(truth.distance_m - d_star) / d_star, -1.0, 1.0))
+        z_star = cfg.follow_height_m
+        altitude = -min(1.0, abs(truth.height_m - z_star) / z_star)
+        collision = -1.0 if collided else 0.0
+        smooth = -float(np.sum((action - prev_action) ** 2)) / 4.0
+        terms = {
+            "track": w.track * track,
+            "altitude": w.altitude * altitude,
+            "collision": w.collision * collision,
+            "smoothness": w.smoothness * smooth,
+        }
+        return float(sum(terms.values())), terms
+
+    def step(self, truth: TruthStep, collided: bool, dt: float) -> tuple[bool, str]:
+        """Update the bookkeeping; returns (terminated, reason)."""
+        cfg = self.config
+        self.steps += 1
+        self.lost_time = 0.0 if truth.target_in_view else self.lost_time + dt
+        self.mislead_time = (
+            self.mislead_time + dt if truth.locked_on in ("distractor", "bystander") else 0.0
+        )
+        self.max_lost_time = max(self.max_lost_time, self.lost_time)
+        self.max_mislead_time = max(self.max_mislead_time, self.mislead_time)
+        self.steps_in_view += int(truth.target_in_view)
+        self.steps_locked_correct += int(truth.locked_is_target)
+        self.sum_distance_error += abs(truth.distance_m - cfg.follow_distance_m)
+        if truth.target_track_id is not None:
+            if self._last_target_id is not None and truth.target_track_id != self._last_target_id:
+                self.id_switches += 1
+            self._last_target_id = truth.target_track_id
+        self.collided = self.collided or collided
+        if collided:
+            return True, "collision"
+        if self.lost_time > cfg.lost_timeout_s + 1e-9:  # tolerance for summed float dt
+            self.ever_lost = True
+            return True, "lost"
+        if self.mislead_time > cfg.mislead_timeout_s + 1e-9:
+            self.ever_mislead = True
+            return True, "mislead"
+        return False, ""
+
+    @property
+    def success(self) -> bool:
+        """Success so far: no collision, never lost > 5 s, never locked on another > 2 s."""
+        return not (self.collided or self.ever_lost or self.ever_mislead)
+
+    def summary(self) -> dict[str, float]:
+        n = max(self.steps, 1)
+        return {
+            "episode_steps": self.steps,
+            "fraction_in_view": self.steps_in_view / n,
+            "fraction_locked_on_target": self.steps_locked_correct / n,
+            "mean_distance_error_m": self.sum_distance_error / n,
+            "target_id_switches": self.id_switches,
+            "max_lost_time_s": self.max_lost_time,
+            "max_mislead_time_s": self.max_mislead_time,
+        }

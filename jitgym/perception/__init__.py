@@ -1,0 +1,1 @@
+"""Env-side perception: backends (oracle, trackers), target lock, LiDAR–Kalman target fusion."""

@@ -1,0 +1,70 @@
+"""Perception backends: what turns a frame into tracks, behind one interface and a name registry.
+
+A backend is reset with a seed at every episode start and then called once per control step with
+a :class:`Frame`. It returns :class:`~jitgym.tracking.model.track.Track` objects (id, box, score);
+ids belong to the backend instance.
+
+Registered names: ``oracle`` (ground truth with configurable misses, box noise and identity
+swaps; needs no rendered image) and, once their checkpoints are shipped, ``jittrack`` and
+``motr-baseline`` (the frozen trackers, which need the RGB frame).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from jitgym.sensors.camera import CameraPose, PersonGroundTruth
+from jitgym.tracking.model.track import Track
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What a backend may look at for one step.
+
+    ``rgb``: uint8 (H, W, 3) onboard image, or None when the backend does not need one.
+    ``ground_truth``: per-person truth (only the oracle may read it).
+    """
+
+    time_s: float
+    rgb: np.ndarray | None
+    camera_pose: CameraPose
+    ground_truth: list[PersonGroundTruth] | None
+
+
+class PerceptionBackend(Protocol):
+    needs_image: bool
+
+    def reset(self, seed: int) -> None: ...
+
+    def update(self, frame: Frame) -> list[Track]: ...
+
+
+_REGISTRY: dict[str, Callable[..., PerceptionBackend]] = {}
+
+
+def register_backend(name: str, factory: Callable[..., PerceptionBackend]) -> None:
+    _REGISTRY[name] = factory
+
+
+def backend_names() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def make_backend(name: str, **kwargs) -> PerceptionBackend:
+    """Construct backend ``name`` with its keyword arguments."""
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown perception backend {name!r}; valid: {sorted(_REGISTRY)}")
+    return _REGISTRY[name](**kwargs)
+
+
+def _load_builtin() -> None:
+    if "oracle" not in _REGISTRY:
+        from jitgym.perception.oracle import OracleBackend
+
+        register_backend("oracle", OracleBackend)

@@ -1,0 +1,282 @@
+"""The ``jitgym track ...`` command group.
+
+The main CLI calls :func:`add_commands` with its ``add_subparsers()`` object. Each subcommand
+is a registrar ``add_<name>_command(track_subparsers) -> None`` that adds one parser and sets
+``func=`` to a handler ``(args) -> int`` (the exit code). To add ``track train`` or
+``track run`` later, write such a registrar in the module that owns the command and either
+append it to :data:`TRACK_SUBCOMMANDS` or pass it through ``add_commands(..., extra=[...])``.
+Handlers import their heavy dependencies (TrackEval, trackers, torch) when they run, so
+building the parser stays cheap.
+
+Exit codes: 0 success, 2 bad input (missing file, malformed row; the message goes to stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+__all__ = ["TRACK_SUBCOMMANDS", "add_commands", "add_eval_command", "add_peers_command"]
+
+Registrar = Callable[[argparse._SubParsersAction], None]
+
+_BAD_INPUT = 2
+
+
+def add_commands(subparsers: argparse._SubParsersAction, extra: Iterable[Registrar] = ()) -> None:
+    """Add the ``track`` group with its subcommands to the main CLI's subparsers.
+
+    Args:
+        subparsers: The object ``ArgumentParser.add_subparsers()`` returned.
+        extra: More registrars (e.g. ``track train`` from the tracker module).
+    """
+    track = subparsers.add_parser(
+        "track",
+        help="multi-object tracking: scoring, peers",
+        description="Multi-object tracking data, scoring and peer trackers.",
+    )
+    track_subparsers = track.add_subparsers(dest="track_command", metavar="COMMAND", required=True)
+    for register in (*TRACK_SUBCOMMANDS, *extra):
+        register(track_subparsers)
+
+
+def _comma_list(text: str) -> list[str]:
+    items = [item.strip() for item in text.split(",") if item.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+    return items
+
+
+def _threshold_pair(text: str) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected LOW,HIGH (two numbers, 0 ≤ LOW ≤ HIGH), got {text!r}"
+        ) from error
+    return low, high
+
+
+def add_eval_command(track_subparsers: argparse._SubParsersAction) -> None:
+    """Register ``track eval``."""
+    parser = track_subparsers.add_parser(
+        "eval",
+        help="score MOT result files with TrackEval",
+        description=(
+            "Score tracker result files (<pred>/<seq>.txt) against MOTChallenge ground truth "
+            "(<gt>/<seq>/gt/gt.txt) with TrackEval: HOTA, MOTA, MOTP, IDF1, MT, ML, FP, FN, "
+            "IDs, recall, precision per sequence and combined, plus ID switches per 1,000 GT "
+            "boxes by camera shake when the sequences have shake.txt."
+        ),
+    )
+    parser.add_argument("--gt", type=Path, required=True, help="MOTChallenge split folder")
+    parser.add_argument("--pred", type=Path, required=True, help="folder of <seq>.txt results")
+    parser.add_argument(
+        "--sequences",
+        type=_comma_list,
+        default=None,
+        help="comma-separated sequences to score (default: all in --gt)",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print the results as one JSON object on the last line"
+    )
+    parser.add_argument(
+        "--jitter-png",
+        type=Path,
+        default=None,
+        help="write the shake / ID-switch figure of the sequence with most IDs",
+    )
+    parser.add_argument(
+        "--iou",
+        type=float,
+        default=0.5,
+        help="IoU threshold of CLEAR and IDF1 matches (default 0.5)",
+    )
+    parser.add_argument(
+        "--no-preprocess",
+        action="store_true",
+        help="skip MOTChallenge preprocessing (score every GT row with flag 1)",
+    )
+    parser.add_argument(
+        "--shake-measure",
+        choices=("rotation_deg", "displacement_px"),
+        default="rotation_deg",
+        help="shake column that bins the jitter analysis",
+    )
+    parser.add_argument(
+        "--shake-bins",
+        choices=("terciles", "fixed"),
+        default="terciles",
+        help="bin edges: terciles of the shake, or fixed thresholds",
+    )
+    parser.add_argument(
+        "--shake-thresholds",
+        type=_threshold_pair,
+        default=None,
+        metavar="LOW,HIGH",
+        help="fixed bin edges, implies --shake-bins fixed (default edges per measure)",
+    )
+    parser.set_defaults(func=_run_eval)
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    from jitgym.tracking.evaluation import (
+        EvaluationConfig,
+        evaluate,
+        format_results_table,
+        plot_jitter_figure,
+    )
+
+    try:
+        config = EvaluationConfig(
+            iou_threshold=args.iou,
+            preprocess=not args.no_preprocess,
+            shake_measure=args.shake_measure,
+            # Giving thresholds implies fixed bins.
+            shake_bins="fixed" if args.shake_thresholds is not None else args.shake_bins,
+            shake_thresholds=args.shake_thresholds,
+        )
+        results = evaluate(args.gt, args.pred, args.sequences, config)
+        figure = None
+        if args.jitter_png is not None:
+            figure = plot_jitter_figure(results, args.jitter_png)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"jitgym track eval: error: {error}", file=sys.stderr)
+        return _BAD_INPUT
+    print(format_results_table(results))
+    if figure is not None:
+        print(f"jitter figure: {figure}")
+    if args.json:
+        summary = results.to_dict()
+        summary["jitter_png"] = None if figure is None else str(figure)
+        print(json.dumps(summary))
+    return 0
+
+
+def add_peers_command(track_subparsers: argparse._SubParsersAction) -> None:
+    """Register ``track peers``."""
+    from jitgym.tracking.data.motchallenge import GT_FORMAT
+
+    parser = track_subparsers.add_parser(
+        "peers",
+        help="run SORT / ByteTrack / OC-SORT / BoT-SORT on detections",
+        description=(
+            "Run tracking-by-detection peers from the `trackers` package on every sequence of "
+            f"a MOTChallenge split (<seq>/gt/gt.txt rows {GT_FORMAT}) and write "
+            "<out>/<tracker>/<seq>.txt result files plus <out>/detections/<seq>.txt."
+        ),
+    )
+    parser.add_argument(
+        "--seq-root",
+        type=Path,
+        required=True,
+        help="MOTChallenge split folder (sequences with images)",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument(
+        "--trackers",
+        type=_comma_list,
+        default="sort,bytetrack,ocsort,botsort",
+        help="comma-separated peers (default: sort,bytetrack,ocsort,botsort)",
+    )
+    parser.add_argument(
+        "--detector",
+        choices=("noisy-gt",),
+        default="noisy-gt",
+        help="detection source (noisy ground truth until JitTrack's detector)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="detector seed (default 0)")
+    parser.add_argument(
+        "--miss-rate",
+        type=float,
+        default=0.1,
+        help="noisy-gt: probability of missing a box (default 0.1)",
+    )
+    parser.add_argument(
+        "--false-positives",
+        type=float,
+        default=0.5,
+        help="noisy-gt: mean false positives per frame (default 0.5)",
+    )
+    parser.add_argument(
+        "--box-noise",
+        type=float,
+        default=0.05,
+        help="noisy-gt: box noise std as a fraction of box size (default 0.05)",
+    )
+    parser.add_argument(
+        "--eval",
+        action="store_true",
+        help="score every tracker against --seq-root and print a table",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="with --eval: print the scores as one JSON object on the last line",
+    )
+    parser.set_defaults(func=_run_peers)
+
+
+def _run_peers(args: argparse.Namespace) -> int:
+    from jitgym.tracking.data.motchallenge import read_motchallenge_split
+    from jitgym.tracking.peers import (
+        PEER_TRACKERS,
+        NoisyDetectorConfig,
+        NoisyGroundTruthDetector,
+        run_peers,
+    )
+
+    names: list[str] = args.trackers
+    try:
+        unknown = [n for n in names if n not in PEER_TRACKERS]
+        if unknown:
+            raise ValueError(f"unknown trackers {unknown}; choose from {', '.join(PEER_TRACKERS)}")
+        detector = NoisyGroundTruthDetector(
+            NoisyDetectorConfig(
+                miss_rate=args.miss_rate,
+                false_positives_per_frame=args.false_positives,
+                box_noise_std=args.box_noise,
+            ),
+            seed=args.seed,
+        )
+        sequences = read_motchallenge_split(args.seq_root, require_images="botsort" in names)
+        result_dirs = run_peers(sequences, args.out, names, detector)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"jitgym track peers: error: {error}", file=sys.stderr)
+        return _BAD_INPUT
+    for name, folder in result_dirs.items():
+        print(f"{name}: {len(sequences)} result files in {folder}")
+    if not args.eval:
+        return 0
+
+    from jitgym.tracking.evaluation import evaluate
+
+    scores = {}
+    try:
+        for name, folder in result_dirs.items():
+            scores[name] = evaluate(args.seq_root, folder).combined
+    except (FileNotFoundError, ValueError) as error:
+        print(f"jitgym track peers: error: {error}", file=sys.stderr)
+        return _BAD_INPUT
+    width = max(len("tracker"), *(len(n) for n in scores))
+    print(
+        f"{'tracker':<{width}} {'HOTA':>7} {'MOTA':>7} {'MOTP':>7} {'IDF1':>7} {'IDs':>6} "
+        f"{'FP':>7} {'FN':>7}"
+    )
+    for name, s in scores.items():
+        print(
+            f"{name:<{width}} {s.hota:7.2f} {s.mota:7.2f} {s.motp:7.2f} {s.idf1:7.2f} "
+            f"{s.id_switches:6d} {s.false_positives:7d} {s.false_negatives:7d}"
+        )
+    if args.json:
+        from dataclasses import asdict
+
+        print(json.dumps({name: asdict(s) for name, s in scores.items()}))
+    return 0
+
+
+TRACK_SUBCOMMANDS: tuple[Registrar, ...] = (add_eval_command, add_peers_command)
+"""Registrars of the built-in ``track`` subcommands, in ``--help`` order."""

@@ -1,0 +1,324 @@
+"""Tracking-by-detection peers: SORT, ByteTrack, OC-SORT and BoT-SORT from ``trackers``.
+
+Every peer runs on the same per-frame detections and writes a MOTChallenge result file, so
+all trackers (and JitTrack) are scored by the same :func:`jitgym.tracking.evaluation.evaluate`.
+The trackers use the ``trackers`` package's default parameters, with the sequence's frame
+rate; BoT-SORT runs with its camera-motion compensation (sparse optical flow on the frames),
+so it needs the images, the other three ignore them.
+
+Until JitTrack's detector exists the detections come from :class:`NoisyGroundTruthDetector`,
+which perturbs the ground truth with documented, seeded noise.
+
+Output layout of :func:`run_peers` (``out_dir``)::
+
+    detections/<seq>.txt      the detections every tracker saw (frame,-1,x,y,w,h,conf,-1,-1,-1)
+    <tracker>/<seq>.txt       tracker results (frame,id,x,y,w,h,conf,-1,-1,-1), ids from 1
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import supervision as sv
+import trackers
+
+from jitgym.tracking.data.motchallenge import write_mot_detections, write_mot_results
+from jitgym.tracking.data.sequence import MotSequence, xywh_to_xyxy
+
+__all__ = [
+    "PEER_TRACKERS",
+    "FrameDetections",
+    "NoisyDetectorConfig",
+    "NoisyGroundTruthDetector",
+    "TrackResult",
+    "make_tracker",
+    "run_peers",
+    "run_tracker",
+]
+
+PEER_TRACKERS: Mapping[str, type] = {
+    "sort": trackers.SORTTracker,
+    "bytetrack": trackers.ByteTrackTracker,
+    "ocsort": trackers.OCSORTTracker,
+    "botsort": trackers.BoTSORTTracker,
+}
+"""Peer name (as on the command line) -> ``trackers`` class."""
+
+_NEEDS_FRAMES = frozenset({"botsort"})
+
+
+@dataclass(frozen=True, eq=False)
+class FrameDetections:
+    """Detections of one frame.
+
+    Attributes:
+        box_xywh: (N, 4) float32 ``xywh`` pixels (top-left x, y, width, height).
+        confidence: (N,) float32 scores in [0, 1].
+        is_false_positive: (N,) bool, True for detections not made from a ground-truth box
+            (known only for the noisy ground-truth detector; all False otherwise).
+    """
+
+    box_xywh: np.ndarray
+    confidence: np.ndarray
+    is_false_positive: np.ndarray
+
+
+@dataclass(frozen=True)
+class NoisyDetectorConfig:
+    """Noise model of :class:`NoisyGroundTruthDetector`.
+
+    Per ground-truth box (independently): it is missed with probability ``miss_rate``;
+    otherwise its detection is the box with Gaussian noise, ``x += N(0, (σ w)²)``,
+    ``y += N(0, (σ h)²)``, ``w *= exp(N(0, σ²))``, ``h *= exp(N(0, σ²))`` with
+    ``σ = box_noise_std``, clipped to the image, and a confidence drawn uniformly from
+    ``true_positive_confidence``. Per frame, ``Poisson(false_positives_per_frame)`` false
+    positives are added, each the size of a random ground-truth box of the sequence (5 % of the
+    image size if there is none) at a uniform position inside the image, with confidence from
+    ``false_positive_confidence``. Detections smaller than 1 px after clipping are dropped.
+
+    Attributes:
+        miss_rate: Probability of missing a box, in [0, 1).
+        false_positives_per_frame: Mean number of false positives per frame, ≥ 0.
+        box_noise_std: σ of the box noise as a fraction of the box size, ≥ 0.
+        true_positive_confidence: (low, high) uniform confidence range of real detections.
+        false_positive_confidence: (low, high) uniform confidence range of false positives.
+    """
+
+    miss_rate: float = 0.1
+    false_positives_per_frame: float = 0.5
+    box_noise_std: float = 0.05
+    true_positive_confidence: tuple[float, float] = (0.6, 1.0)
+    false_positive_confidence: tuple[float, float] = (0.1, 0.7)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.miss_rate < 1.0:
+            raise ValueError(f"miss_rate must be in [0, 1), got {self.miss_rate}")
+        if self.false_positives_per_frame < 0:
+            raise ValueError(
+                f"false_positives_per_frame must be ≥ 0, got {self.false_positives_per_frame}"
+            )
+        if self.box_noise_std < 0:
+            raise ValueError(f"box_noise_std must be ≥ 0, got {self.box_noise_std}")
+        for name in ("true_positive_confidence", "false_positive_confidence"):
+            low, high = getattr(self, name)
+            if not 0.0 <= low <= high <= 1.0:
+                raise ValueError(f"{name} must satisfy 0 ≤ low ≤ high ≤ 1, got {(low, high)}")
+
+
+class NoisyGroundTruthDetector:
+    """Detections made from ground truth with seeded noise (see :class:`NoisyDetectorConfig`).
+
+    Each sequence gets its own generator seeded from ``(seed, crc32(sequence name))``, so a
+    sequence's detections do not depend on which other sequences are detected or in what order.
+
+    Args:
+        config: The noise model.
+        seed: Base seed.
+    """
+
+    def __init__(self, config: NoisyDetectorConfig | None = None, seed: int = 0) -> None:
+        if seed < 0:
+            raise ValueError(f"seed must be ≥ 0 (numpy SeedSequence entropy), got {seed}")
+        self.config = NoisyDetectorConfig() if config is None else config
+        self.seed = seed
+
+    def detect_sequence(self, sequence: MotSequence) -> dict[int, FrameDetections]:
+        """Detections of every frame ``1 .. length`` of ``sequence``."""
+        c = self.config
+        rng = np.random.default_rng([self.seed, zlib.crc32(sequence.name.encode("utf-8"))])
+        sizes = np.concatenate([sequence.boxes[t][:, 2:4] for t in sequence.frames]).reshape(-1, 2)
+        if sizes.shape[0] == 0:
+            sizes = np.array([[0.05 * sequence.width, 0.05 * sequence.height]], np.float32)
+        out: dict[int, FrameDetections] = {}
+        for t in sequence.frames:
+            gt = sequence.boxes[t].astype(np.float64)
+            detected = gt[rng.random(gt.shape[0]) >= c.miss_rate]
+            sigma = c.box_noise_std
+            noisy = detected.copy()
+            noisy[:, 0] += rng.normal(0.0, 1.0, len(noisy)) * sigma * detected[:, 2]
+            noisy[:, 1] += rng.normal(0.0, 1.0, len(noisy)) * sigma * detected[:, 3]
+            noisy[:, 2] *= np.exp(rng.normal(0.0, sigma, len(noisy)))
+            noisy[:, 3] *= np.exp(rng.normal(0.0, sigma, len(noisy)))
+            tp_conf = rng.uniform(*c.true_positive_confidence, len(noisy))
+
+            n_fp = int(rng.poisson(c.false_positives_per_frame))
+            fp_size = sizes[rng.integers(0, sizes.shape[0], n_fp)].astype(np.float64)
+            fp_size = np.minimum(fp_size, [sequence.width, sequence.height])
+            fp_xy = rng.uniform(0.0, 1.0, (n_fp, 2)) * ([sequence.width, sequence.height] - fp_size)
+            fp = np.concatenate([fp_xy, fp_size], axis=1).reshape(-1, 4)
+            fp_conf = rng.uniform(*c.false_positive_confidence, n_fp)
+
+            boxes = _clip_xywh(np.concatenate([noisy, fp]), sequence.width, sequence.height)
+            confidence = np.concatenate([tp_conf, fp_conf])
+            is_fp = np.concatenate([np.zeros(len(noisy), bool), np.ones(n_fp, bool)])
+            keep = (boxes[:, 2] >= 1.0) & (boxes[:, 3] >= 1.0)
+            out[t] = FrameDetections(
+                box_xywh=boxes[keep].astype(np.float32),
+                confidence=confidence[keep].astype(np.float32),
+                is_false_positive=is_fp[keep],
+            )
+        return out
+
+
+def _clip_xywh(box_xywh: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(N, 4) ``xywh`` boxes clipped to the image ``[0, width] x [0, height]`` pixels."""
+    xyxy = xywh_to_xyxy(box_xywh)
+    xyxy[:, [0, 2]] = np.clip(xyxy[:, [0, 2]], 0.0, width)
+    xyxy[:, [1, 3]] = np.clip(xyxy[:, [1, 3]], 0.0, height)
+    return np.concatenate([xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]], axis=1)
+
+
+def make_tracker(name: str, frame_rate: float, **overrides: Any) -> Any:
+    """A fresh ``trackers`` tracker with the package defaults.
+
+    Args:
+        name: One of :data:`PEER_TRACKERS` (``sort``, ``bytetrack``, ``ocsort``, ``botsort``).
+        frame_rate: Sequence frame rate in frames per second (scales the lost-track buffer).
+        **overrides: Constructor arguments to change, e.g. ``lost_track_buffer=60``.
+    """
+    if name not in PEER_TRACKERS:
+        raise ValueError(f"unknown tracker {name!r}; choose from {', '.join(PEER_TRACKERS)}")
+    return PEER_TRACKERS[name](frame_rate=frame_rate, **overrides)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """One tracker's output on one sequence, one row per tracked box.
+
+    Attributes:
+        frame: (K,) int64 1-based frames.
+        track_id: (K,) int64 identities ≥ 1 (the ``trackers`` id + 1).
+        box_xywh: (K, 4) float32 ``xywh`` pixels (the associated detection's box).
+        confidence: (K,) float32 detection scores.
+    """
+
+    frame: np.ndarray
+    track_id: np.ndarray
+    box_xywh: np.ndarray
+    confidence: np.ndarray
+
+
+def run_tracker(
+    name: str,
+    sequence: MotSequence,
+    detections: Mapping[int, FrameDetections],
+    **overrides: Any,
+) -> TrackResult:
+    """Run one peer over a sequence.
+
+    Detections the tracker leaves unconfirmed (``tracker_id == -1``) are not reported.
+
+    Args:
+        name: Peer name (see :data:`PEER_TRACKERS`).
+        sequence: The sequence; BoT-SORT reads its images for camera-motion compensation.
+        detections: Frame -> detections, for every frame ``1 .. length`` (missing = none).
+        **overrides: Tracker constructor arguments (see :func:`make_tracker`).
+
+    Raises:
+        ValueError: unknown tracker, or BoT-SORT on a sequence without images.
+    """
+    tracker = make_tracker(name, sequence.frame_rate, **overrides)
+    if name in _NEEDS_FRAMES and not sequence.has_images:
+        raise ValueError(
+            f"{name} uses camera-motion compensation and needs frames, but sequence "
+            f"{sequence.name} was read without images"
+        )
+    frames: list[np.ndarray] = []
+    ids: list[np.ndarray] = []
+    boxes: list[np.ndarray] = []
+    scores: list[np.ndarray] = []
+    empty = FrameDetections(
+        np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, bool)
+    )
+    for t in sequence.frames:
+        found = detections.get(t, empty)
+        sv_detections = sv.Detections(
+            xyxy=xywh_to_xyxy(found.box_xywh.astype(np.float64)).reshape(-1, 4),
+            confidence=found.confidence.astype(np.float64),
+            class_id=np.zeros(len(found.confidence), dtype=int),
+        )
+        if name in _NEEDS_FRAMES:
+            image = cv2.imread(str(sequence.image_path(t)), cv2.IMREAD_COLOR)
+            if image is None:
+                raise FileNotFoundError(f"cannot read image {sequence.image_path(t)}")
+            tracked = tracker.update(sv_detections, frame=image)
+        else:
+            tracked = tracker.update(sv_detections)
+        if len(tracked) == 0:
+            continue
+        confirmed = np.asarray(tracked.tracker_id) >= 0
+        xyxy = np.asarray(tracked.xyxy, dtype=np.float64)[confirmed]
+        frames.append(np.full(int(confirmed.sum()), t, dtype=np.int64))
+        ids.append(np.asarray(tracked.tracker_id, dtype=np.int64)[confirmed] + 1)
+        boxes.append(np.concatenate([xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]], axis=1))
+        confidence = tracked.confidence
+        scores.append(
+            np.ones(int(confirmed.sum()))
+            if confidence is None
+            else np.asarray(confidence, dtype=np.float64)[confirmed]
+        )
+    if not frames:
+        return TrackResult(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros((0, 4), np.float32),
+            np.zeros(0, np.float32),
+        )
+    return TrackResult(
+        frame=np.concatenate(frames),
+        track_id=np.concatenate(ids),
+        box_xywh=np.concatenate(boxes).astype(np.float32),
+        confidence=np.concatenate(scores).astype(np.float32),
+    )
+
+
+def run_peers(
+    sequences: Sequence[MotSequence],
+    out_dir: Path,
+    tracker_names: Sequence[str],
+    detector: NoisyGroundTruthDetector,
+) -> dict[str, Path]:
+    """Detect every sequence once, run every named peer on the detections, write MOT files.
+
+    Args:
+        sequences: Sequences to track (with images when ``botsort`` is among the peers).
+        out_dir: Output folder (layout in the module docstring).
+        tracker_names: Peer names, each in :data:`PEER_TRACKERS`.
+        detector: The detection source.
+
+    Returns:
+        Tracker name -> its result folder (``out_dir / name``), ready for ``evaluate``.
+    """
+    unknown = [n for n in tracker_names if n not in PEER_TRACKERS]
+    if unknown or not tracker_names:
+        raise ValueError(
+            f"unknown or no trackers {unknown or list(tracker_names)}; choose from "
+            f"{', '.join(PEER_TRACKERS)}"
+        )
+    out_dir = Path(out_dir)
+    result_dirs = {name: out_dir / name for name in tracker_names}
+    for sequence in sequences:
+        detections = detector.detect_sequence(sequence)
+        det_frames = [np.full(len(d.confidence), t) for t, d in sorted(detections.items())]
+        write_mot_detections(
+            out_dir / "detections" / f"{sequence.name}.txt",
+            np.concatenate(det_frames) if det_frames else np.zeros(0, np.int64),
+            np.concatenate([d.box_xywh for _, d in sorted(detections.items())]).reshape(-1, 4),
+            np.concatenate([d.confidence for _, d in sorted(detections.items())]),
+        )
+        for name in tracker_names:
+            result = run_tracker(name, sequence, detections)
+            write_mot_results(
+                result_dirs[name] / f"{sequence.name}.txt",
+                result.frame,
+                result.track_id,
+                result.box_xywh,
+                result.confidence,
+            )
+    return result_dirs

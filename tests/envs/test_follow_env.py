@@ -1,0 +1,177 @@
+import math
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import jitgym  # noqa: F401  (registers the ids)
+from jitgym.envs.config import FollowConfig
+from jitgym.envs.follow_env import lidar_sectors
+from jitgym.envs.registration import ENV_IDS
+from jitgym.envs.task import FollowTask, TruthStep
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_checkers_pass_for_every_registered_id(env_id):
+    env = gym.make(env_id)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+    env.close()
+
+
+def test_make_with_module_prefix_and_kwargs():
+    env = gym.make("jitgym:jitgym/Follow-v0", scenario="turning", follow_distance_m=5.0)
+    assert env.unwrapped.config.scenario == "turning"
+    assert env.unwrapped.config.follow_distance_m == 5.0
+    assert env.spec.max_episode_steps == 500
+    env.close()
+
+
+def rollout(seed, steps=200, env_id="jitgym/FollowOcclusion-v0"):
+    env = gym.make(env_id)
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(123)
+    out = [(obs, 0.0, info)]
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, 4).astype(np.float32))
+        out.append((obs, r, info))
+        if term or trunc:
+            obs, info = env.reset()
+    env.close()
+    return out
+
+
+def test_same_seed_identical_different_seed_different():
+    a, b, c = rollout(7), rollout(7), rollout(8)
+    for (oa, ra, ia), (ob, rb, ib) in zip(a, b, strict=True):
+        assert np.array_equal(oa, ob) and ra == rb
+        assert ia == ib
+    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, c, strict=True))
+
+
+def test_env_pickles_and_runs_in_subproc_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    env = gym.make("jitgym/FollowStraight-v0")
+    env.reset(seed=0)
+    clone = pickle.loads(pickle.dumps(env.unwrapped))
+    obs, _ = clone.reset(seed=0)
+    assert obs.shape == env.observation_space.shape
+    clone.close()
+    env.close()
+    # Workers start fresh (forkserver): the "jitgym:" prefix imports the package there.
+    vec = SubprocVecEnv([lambda: gym.make("jitgym:jitgym/FollowStraight-v0")] * 2)
+    vec.seed(3)
+    obs = vec.reset()
+    for _ in range(5):
+        obs, rew, done, infos = vec.step(np.zeros((2, 4), dtype=np.float32))
+    assert obs.shape == (2, 45) and np.all(np.isfinite(obs)) and len(infos) == 2
+    vec.close()
+
+
+@pytest.mark.parametrize("scenario", ["straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"])
+def test_observations_finite_and_in_bounds_with_random_actions(scenario):
+    env = gym.make("jitgym/Follow-v0", scenario=scenario)
+    space = env.observation_space
+    obs, _ = env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    seen = [obs]
+    for _ in range(120):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        assert np.all(np.isfinite(obs)) and space.contains(obs) and np.isfinite(r)
+        seen.append(obs)
+        if term or trunc:
+            assert info["termination_reason"] in ("collision", "lost", "mislead", "")
+            obs, _ = env.reset()
+    assert np.ptp(np.array(seen), axis=0).max() > 0  # not a constant observation
+    env.close()
+
+
+def test_out_of_range_actions_are_clipped():
+    env = gym.make("jitgym/FollowStraight-v0")
+    env.reset(seed=2)
+    _, _, _, _, info = env.step(np.array([5.0, -7.0, 0.0, 0.0], dtype=np.float32))
+    assert np.allclose(env.unwrapped._prev_action, [1.0, -1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="4 values"):
+        env.step(np.zeros(3))
+    env.close()
+
+
+def _truth(distance, bearing, height):
+    return TruthStep(distance, bearing, height, True, None, True, "target", 1)
+
+
+def test_reward_terms_match_hand_computation():
+    cfg = FollowConfig(follow_distance_m=4.0, follow_height_m=3.0)
+    task = FollowTask(cfg)
+    a, prev = np.array([1.0, 0.0, 0.0, 0.5]), np.array([0.0, 0.0, 0.0, 0.5])
+    # θ = 15°, FOV/2 = 45°, d = 5 m: 1 − 15/45 − 1/4 = 0.41667
+    total, terms = task.reward(_truth(5.0, math.radians(15), 3.6), a, prev, collided=False)
+    assert math.isclose(terms["track"], 1 - 1 / 3 - 0.25)
+    assert math.isclose(terms["altitude"], -0.2 * 0.6 / 3.0)
+    assert math.isclose(terms["smoothness"], -0.05 * 1.0 / 4.0)
+    assert terms["collision"] == 0.0
+    assert math.isclose(total, sum(terms.values()))
+    # Far off and behind: the tracking term clips at −1; a collision costs the weight.
+    _, terms = task.reward(_truth(20.0, math.pi, 3.0), a, a, collided=True)
+    assert terms["track"] == -1.0 and terms["collision"] == -10.0 and terms["smoothness"] == 0.0
+
+
+def test_termination_rules():
+    cfg = FollowConfig()
+    task = FollowTask(cfg)
+    lost = TruthStep(4.0, 0.0, 3.0, False, None, False, "none", None)
+    for _ in range(50):
+        term, reason = task.step(lost, False, 0.1)
+        assert not term
+    term, reason = task.step(lost, False, 0.1)
+    assert term and reason == "lost" and not task.success
+    task.reset()
+    misled = TruthStep(4.0, 0.0, 3.0, True, None, False, "distractor", 2)
+    results = [task.step(misled, False, 0.1) for _ in range(21)]
+    assert results[19] == (False, "") and results[20] == (True, "mislead")
+
+
+def test_lidar_sectors_geometry():
+    pts = np.array([[3.0, 0.0, 3.0], [0.0, 2.0, 3.2], [-5.0, 0.0, 1.0]])  # ahead, left, below band
+    s = lidar_sectors(pts, np.array([0.0, 0.0, 3.0]), 0.0, 4, 10.0)
+    assert np.allclose(s, [0.3, 0.2, 1.0, 1.0])
+    s = lidar_sectors(pts, np.array([0.0, 0.0, 3.0]), math.pi / 2, 4, 10.0)  # facing north
+    assert np.allclose(s, [0.2, 1.0, 1.0, 0.3])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"scenario": "moon"}, "scenario must be one of"),
+        ({"perception": "yolo"}, "perception must be one of"),
+        ({"camera_hfov_deg": 200.0}, "camera_hfov_deg"),
+        ({"camera_width": 8}, "camera_width"),
+        ({"control_hz": 7.0}, "integer multiple"),
+        ({"control_hz": 0.0}, "control_hz"),
+        ({"follow_distance_m": 0.1}, "follow_distance_m"),
+        ({"render_mode": "depth"}, "render_mode"),
+        ({"reward_weights": {"track": -1.0}}, "reward weight track"),
+        ({"reward_weights": {"speed": 1.0}}, "unknown reward_weights fields"),
+        ({"action_limits": {"max_up_mps": 0.0}}, "max_up_mps"),
+        ({"wind": 3.0}, "unknown FollowEnv arguments"),
+        ({"lidar_rays": 5}, "lidar_rays"),
+    ],
+)
+def test_bad_kwargs_raise_clear_errors(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("jitgym/Follow-v0", **kwargs)
+
+
+def test_render_rgb_array_draws_the_lock():
+    env = gym.make("jitgym/FollowStraight-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(4, dtype=np.float32))
+    frame = env.render()
+    assert frame.shape == (288, 512, 3) and frame.dtype == np.uint8
+    blue = (frame[:, :, 2] > 200) & (frame[:, :, 0] < 80) & (frame[:, :, 1] > 120)
+    assert blue.sum() > 20  # the locked box outline
+    env.close()
