@@ -171,6 +171,7 @@ class FollowEnv(gym.Env):
         self._prev_action = np.zeros(4, dtype=np.float32)
         self._time_since_seen = 0.0
         self._lock_time = 0.0
+        self._sensor_data = None
         obs = self._sense_and_observe(first=True)
         info = self._info({"track": 0.0, "altitude": 0.0, "collision": 0.0, "smoothness": 0.0})
         info["scenario_seed"] = scenario_seed
@@ -246,7 +247,8 @@ class FollowEnv(gym.Env):
 
         t0 = time.perf_counter()
         odo = self.odometry.read(drone, rng)
-        scan = self.lidar.scan(sim.client, drone.position, drone.rotation, rng)
+        scan = self.lidar.scan(sim.client, drone.position, drone.rotation, rng,
+                               roi=self._lidar_roi(odo, 0.0 if first else sim.control_dt))
         self.timing["lidar"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -282,6 +284,30 @@ class FollowEnv(gym.Env):
         obs = self._observation(odo, estimate, locked, scan, action)
         self.timing["task"] += time.perf_counter() - t0
         return obs
+
+    def _lidar_roi(self, odo: OdometryReading, dt: float) -> tuple[np.ndarray, float] | None:
+        """Cone around where the fusion expects the target (full sensor density there).
+
+        From the filter's prediction when it is initialised, else along the last locked box's
+        ray; a ±1.0 m radius around the person. None when there is neither.
+        """
+        fusion = self.fusion
+        origin = odo.position
+        if fusion.initialized:
+            target = fusion.kf.x[:3] + fusion.kf.x[3:] * dt
+        elif self._sensor_data is not None and self._sensor_data.locked is not None:
+            sd = self._sensor_data
+            m = fusion.box_range_measurement(sd.locked.box_xywh_px, sd.camera_pose)
+            if m is None:
+                return None
+            target = m.position
+        else:
+            return None
+        d = target - origin
+        dist = float(np.linalg.norm(d))
+        if dist < 0.5:
+            return None
+        return d / dist, math.atan(1.0 / dist)
 
     def _observation(self, odo, estimate, locked, scan, action) -> np.ndarray:
         cfg = self.config

@@ -47,7 +47,7 @@ class FusionConfig:
     min_cluster_points: int = 3
     gate_chi2: float = 16.27
     max_speed_mps: float = 4.0
-    coast_timeout_s: float = 3.0
+    coast_timeout_s: float = 4.0  # Elastic-Tracker resets after 3 s; a 3 s occlusion must survive
     init_vel_std_mps: float = 1.5
 
     def __post_init__(self) -> None:

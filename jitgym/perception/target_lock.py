@@ -8,8 +8,9 @@ While locked, the locked id is followed. The lock is dropped when the id disappe
 fusion rejected the locked box's measurement ``max_rejections`` times in a row (the id now
 belongs to something that is not where the target can be, e.g. after an identity swap).
 
-Re-acquisition rule (while lost): a candidate is a track born after the lock was lost (a
-re-detected target gets a new id) whose box centre lies within ``image_gate_px`` (or 1.5 box
+Re-acquisition rule (while lost): if the previously locked id comes back (the tracker bridged a
+miss), it is locked again at once. Otherwise a candidate is a track born after the lock was lost
+(a re-detected target gets a new id) whose box centre lies within ``image_gate_px`` (or 1.5 box
 widths, whichever is larger) of the Kalman filter's predicted pixel and that has a 3-D
 measurement passing the filter's Mahalanobis gate. The candidate with the smallest Mahalanobis
 distance is locked. With no initialised filter there is no re-acquisition.
@@ -49,6 +50,7 @@ class TargetLock:
         self.frame = 0
         self.seen_ids: set[int] = set()
         self.ids_at_loss: set[int] = set()
+        self.last_locked_id: int | None = None
         self.rejections = 0
         self.frames_since_seen = 0
         self.lock_age = 0
@@ -94,9 +96,10 @@ class TargetLock:
         self.rejections = 0 if applied else self.rejections + 1
         if self.rejections >= self.config.max_rejections:
             self._lose()
+            self.last_locked_id = None  # do not come back to an id the fusion kept rejecting
 
     def _lock(self, track_id: int) -> None:
-        self.locked_id = track_id
+        self.locked_id = self.last_locked_id = track_id
         self.rejections = 0
         self.lock_age = 0
         self.ever_locked = True
@@ -107,6 +110,10 @@ class TargetLock:
 
     def _reacquire(self, tracks, fusion, pose, lidar_points) -> Track | None:
         cfg = self.config
+        for t in tracks:
+            if t.id == self.last_locked_id:
+                self._lock(t.id)
+                return t
         pred = fusion.predicted_pixel(pose)
         if pred is None:
             return None

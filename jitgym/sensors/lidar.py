@@ -1,10 +1,16 @@
 """A Livox MID-360-like LiDAR: 360° × 59° (−7° to +52° in the sensor), non-repetitive pattern.
 
-Each scan casts ``rays_per_scan`` rays (PyBullet ``rayTestBatch``, in chunks of at most 16,383
-rays: the call's limit is 16,384 with a known off-by-one there). Directions come from a fixed
-low-discrepancy pattern of ``pattern_size`` directions (golden-angle azimuth, R2-sequence
-elevation, uniform in solid angle over the band); scan ``k`` takes the next window of that
-pattern, so coverage fills in over successive scans as the MID-360's rosette does.
+The real sensor returns ≈20,000 points per 0.1 s frame; ``pattern_size`` directions (golden-angle
+azimuth, R2-sequence elevation, uniform in solid angle over the band) stand for one such frame.
+Casting all of them costs too much, so each scan casts
+
+* ``rays_per_scan`` of them (scan ``k`` takes the next window of the pattern, so coverage fills
+  in over successive scans as the MID-360's rosette does), and
+* optionally every pattern direction inside a region of interest (a cone given by the caller,
+  e.g. around the tracked target): there the scan is as dense as the real sensor's frame.
+
+Rays go through PyBullet ``rayTestBatch`` in chunks of at most 16,383 (the call's limit is
+16,384 with a known off-by-one there).
 
 Returned points are in the world frame with the identity of the body each ray hit. Ranges get
 Gaussian noise (``range_noise_std_m``, 2 cm like the MID-360); hits closer than the blind zone
@@ -108,14 +114,28 @@ class Lidar:
         return self.pattern[idx]
 
     def scan(
-        self, client, position: np.ndarray, r_world_body: np.ndarray, rng: np.random.Generator
+        self,
+        client,
+        position: np.ndarray,
+        r_world_body: np.ndarray,
+        rng: np.random.Generator,
+        roi: tuple[np.ndarray, float] | None = None,
     ) -> LidarScan:
-        """Cast one scan from a drone at ``position`` with body rotation ``r_world_body``."""
+        """Cast one scan from a drone at ``position`` with body rotation ``r_world_body``.
+
+        ``roi``: (unit direction (3,) world, half angle rad): also cast every pattern direction
+        within that cone (the full-density part of the frame).
+        """
         cfg = self.config
-        origin = np.asarray(position, dtype=np.float64) + r_world_body @ np.array(
-            cfg.mount_offset_m
-        )
+        mount = np.array(cfg.mount_offset_m)
+        origin = np.asarray(position, dtype=np.float64) + r_world_body @ mount
         dirs = self.directions_for_next_scan() @ r_world_body.T
+        if roi is not None:
+            roi_dir, half_angle = roi
+            local = r_world_body.T @ np.asarray(roi_dir, dtype=np.float64)
+            dense = self.pattern[self.pattern @ local > np.cos(half_angle)]
+            if len(dense):
+                dirs = np.vstack([dirs, dense @ r_world_body.T])
         # Rays that point down end 5 cm below the ground plane (z = 0) instead of at max range:
         # nothing lies beyond the ground, and shorter rays are cheaper in Bullet's broadphase.
         length = np.full(len(dirs), cfg.max_range_m)
