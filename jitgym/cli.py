@@ -35,6 +35,29 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dataset_make(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from jitgym.tracking.data.synthetic import DEFAULT_SEQUENCES, DatasetSpec, make_dataset
+
+    spec = DatasetSpec(
+        out=Path(args.out), split=args.split,
+        sequences=args.sequences or DEFAULT_SEQUENCES[args.split], frames=args.frames,
+        seed=args.seed, jitter=args.jitter, scenario=args.scenario,
+    )
+    t0 = time.perf_counter()
+    stats = make_dataset(spec, workers=args.workers)
+    result = {
+        "out": str(spec.out / spec.split), "sequences": len(stats), "frames": spec.frames,
+        "boxes": sum(s["boxes"] for s in stats),
+        "jitter_levels": {lv: sum(s["jitter"] == lv for s in stats) for lv in ("low", "medium", "high")},
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    _print_result(result, args.json)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jitgym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -53,6 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--runs", type=int, default=5)
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=_cmd_bench_sim)
+
+    ds = sub.add_parser("dataset", help="synthetic jittered MOT data sets")
+    dsub = ds.add_subparsers(dest="dataset", required=True)
+    dm = dsub.add_parser("make", help="render sequences in MOTChallenge layout")
+    dm.add_argument("--out", required=True, help="root folder; sequences go to OUT/SPLIT/")
+    dm.add_argument("--split", required=True, choices=["train", "val", "test"])
+    dm.add_argument("--sequences", type=int, default=None,
+                    help="number of sequences (default: train 60, val 10, test 20)")
+    dm.add_argument("--frames", type=int, default=200, help="frames per sequence (10 fps)")
+    dm.add_argument("--seed", type=int, default=0)
+    dm.add_argument("--jitter", default="mixed", choices=["none", "low", "medium", "high", "mixed"])
+    dm.add_argument("--scenario", default="crowd")
+    dm.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")
+    dm.add_argument("--json", action="store_true")
+    dm.set_defaults(func=_cmd_dataset_make)
 
     from jitgym.tracking.commands import add_commands as add_track_commands
 
