@@ -21,10 +21,16 @@ def _print_result(result: dict, as_json: bool) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from jitgym.scripted_demo import run_scripted_flight
+    from jitgym.demo import run_demo
 
-    result = run_scripted_flight(args.out, seconds=args.seconds, seed=args.seed)
-    _print_result(result, args.json)
+    results = run_demo(args.out, scenario=args.scenario, policy=args.policy,
+                       episodes=args.episodes, seed=args.seed)
+    if args.json:
+        print(json.dumps({"episodes": results}))
+    else:
+        for r in results:
+            _print_result(r, False)
+            print()
     return 0
 
 
@@ -58,13 +64,31 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_env(args: argparse.Namespace) -> int:
+    from jitgym.bench.env_bench import bench_env
+
+    _print_result(bench_env(perception=args.perception, scenario=args.scenario, runs=args.runs,
+                            steps=args.steps), args.json)
+    return 0
+
+
+def _cmd_bench_soak(args: argparse.Namespace) -> int:
+    from jitgym.bench.env_bench import soak
+
+    result = soak(resets=args.resets, steps=args.steps, scenario=args.scenario)
+    _print_result(result, args.json)
+    return 0 if result["exceptions"] == 0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jitgym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="run the main demo and write videos and plots")
     demo.add_argument("--out", default="runs/demo", help="output folder")
-    demo.add_argument("--seconds", type=float, default=30.0)
+    demo.add_argument("--scenario", default="occlusion")
+    demo.add_argument("--policy", default="pursuit")
+    demo.add_argument("--episodes", type=int, default=1)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--json", action="store_true")
     demo.set_defaults(func=_cmd_demo)
@@ -76,6 +100,19 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--runs", type=int, default=5)
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=_cmd_bench_sim)
+    be = bsub.add_parser("env", help="env steps/s with a per-stage breakdown")
+    be.add_argument("--perception", default="oracle")
+    be.add_argument("--scenario", default="occlusion")
+    be.add_argument("--runs", type=int, default=5)
+    be.add_argument("--steps", type=int, default=300)
+    be.add_argument("--json", action="store_true")
+    be.set_defaults(func=_cmd_bench_env)
+    bk = bsub.add_parser("soak", help="many resets and steps: RSS growth and exceptions")
+    bk.add_argument("--resets", type=int, default=1000)
+    bk.add_argument("--steps", type=int, default=20_000)
+    bk.add_argument("--scenario", default="occlusion")
+    bk.add_argument("--json", action="store_true")
+    bk.set_defaults(func=_cmd_bench_soak)
 
     ds = sub.add_parser("dataset", help="synthetic jittered MOT data sets")
     dsub = ds.add_subparsers(dest="dataset", required=True)

@@ -93,6 +93,8 @@ def flight(spec: DatasetSpec, index: int):
         spec.scenario, n_distractors=n_cross, n_bystanders=(max(0, n_people - 1 - n_cross),) * 2,
         jitter=JITTER_LEVELS[level], follow_height_m=altitude, follow_distance_m=distance,
         n_scenery_obstacles=(int(rng.integers(2, 8)),) * 2, target_speed_mps=(0.8, 1.8),
+        # A route only as long as the flight walks, so the crowd gathers where the camera is.
+        path_length_m=max(20.0, 1.8 * spec.frames / 10.0 + 10.0),
     )
     scenario = make_scenario(cfg, int(rng.integers(2**31 - 1)))
     sim = Simulator(SimConfig())
