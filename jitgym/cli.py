@@ -23,8 +23,9 @@ def _print_result(result: dict, as_json: bool) -> None:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from jitgym.demo import run_demo
 
-    results = run_demo(args.out, scenario=args.scenario, policy=args.policy,
-                       episodes=args.episodes, seed=args.seed)
+    results = run_demo(
+        args.out, scenario=args.scenario, policy=args.policy, episodes=args.episodes, seed=args.seed
+    )
     if args.json:
         print(json.dumps({"episodes": results}))
     else:
@@ -48,16 +49,24 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
     from jitgym.tracking.data.synthetic import DEFAULT_SEQUENCES, DatasetSpec, make_dataset
 
     spec = DatasetSpec(
-        out=Path(args.out), split=args.split,
-        sequences=args.sequences or DEFAULT_SEQUENCES[args.split], frames=args.frames,
-        seed=args.seed, jitter=args.jitter, scenario=args.scenario,
+        out=Path(args.out),
+        split=args.split,
+        sequences=args.sequences or DEFAULT_SEQUENCES[args.split],
+        frames=args.frames,
+        seed=args.seed,
+        jitter=args.jitter,
+        scenario=args.scenario,
     )
     t0 = time.perf_counter()
     stats = make_dataset(spec, workers=args.workers)
     result = {
-        "out": str(spec.out / spec.split), "sequences": len(stats), "frames": spec.frames,
+        "out": str(spec.out / spec.split),
+        "sequences": len(stats),
+        "frames": spec.frames,
         "boxes": sum(s["boxes"] for s in stats),
-        "jitter_levels": {lv: sum(s["jitter"] == lv for s in stats) for lv in ("low", "medium", "high")},
+        "jitter_levels": {
+            lv: sum(s["jitter"] == lv for s in stats) for lv in ("low", "medium", "high")
+        },
         "seconds": round(time.perf_counter() - t0, 1),
     }
     _print_result(result, args.json)
@@ -67,8 +76,12 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
 def _cmd_bench_env(args: argparse.Namespace) -> int:
     from jitgym.bench.env_bench import bench_env
 
-    _print_result(bench_env(perception=args.perception, scenario=args.scenario, runs=args.runs,
-                            steps=args.steps), args.json)
+    _print_result(
+        bench_env(
+            perception=args.perception, scenario=args.scenario, runs=args.runs, steps=args.steps
+        ),
+        args.json,
+    )
     return 0
 
 
@@ -119,8 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     dm = dsub.add_parser("make", help="render sequences in MOTChallenge layout")
     dm.add_argument("--out", required=True, help="root folder; sequences go to OUT/SPLIT/")
     dm.add_argument("--split", required=True, choices=["train", "val", "test"])
-    dm.add_argument("--sequences", type=int, default=None,
-                    help="number of sequences (default: train 60, val 10, test 20)")
+    dm.add_argument(
+        "--sequences",
+        type=int,
+        default=None,
+        help="number of sequences (default: train 60, val 10, test 20)",
+    )
     dm.add_argument("--frames", type=int, default=200, help="frames per sequence (10 fps)")
     dm.add_argument("--seed", type=int, default=0)
     dm.add_argument("--jitter", default="mixed", choices=["none", "low", "medium", "high", "mixed"])

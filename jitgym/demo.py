@@ -19,7 +19,11 @@ from jitgym.viz import VideoWriter, plot_flight
 
 
 def run_episode_with_video(
-    env_id: str, policy_name: str, seed: int, out_dir: Path, env_kwargs: dict | None = None,
+    env_id: str,
+    policy_name: str,
+    seed: int,
+    out_dir: Path,
+    env_kwargs: dict | None = None,
     progress: bool = True,
 ) -> dict:
     from policies import load_policy
@@ -40,8 +44,11 @@ def run_episode_with_video(
             total += r
             video.write(env.render())
             rot = u.sim.drone.rotation
-            shake = 0.0 if prev_rot is None else math.degrees(
-                math.acos(np.clip((np.trace(prev_rot.T @ rot) - 1) / 2, -1, 1)))
+            shake = (
+                0.0
+                if prev_rot is None
+                else math.degrees(math.acos(np.clip((np.trace(prev_rot.T @ rot) - 1) / 2, -1, 1)))
+            )
             prev_rot = rot
             log["t"].append(info["time_s"])
             log["drone"].append(u.sim.drone.position)
@@ -55,31 +62,48 @@ def run_episode_with_video(
     people = np.array(log["people"])
     labels = {p.role: people[:, k] for k, p in enumerate(u.sim.people) if p.role != "bystander"}
     plot_flight(
-        out_dir / f"{name}.png", np.array(log["t"]), np.array(log["drone"]), labels,
+        out_dir / f"{name}.png",
+        np.array(log["t"]),
+        np.array(log["drone"]),
+        labels,
         u.scenario.obstacles,
-        {"distance to target (m)": np.array(log["dist"]),
-         "bearing (deg)": np.array(log["bearing"]),
-         "lock on target": np.array(log["locked"]),
-         "body rotation per step (deg)": np.array(log["shake"])},
+        {
+            "distance to target (m)": np.array(log["dist"]),
+            "bearing (deg)": np.array(log["bearing"]),
+            "lock on target": np.array(log["locked"]),
+            "body rotation per step (deg)": np.array(log["shake"]),
+        },
         title=f"{policy_name} in {u.config.scenario}, seed {seed}",
     )
     result = {
-        "policy": policy_name, "scenario": u.config.scenario, "seed": seed,
-        "success": bool(info["success"]), "steps": len(log["t"]),
-        "end": info.get("termination_reason") or "time limit", "return": round(total, 1),
+        "policy": policy_name,
+        "scenario": u.config.scenario,
+        "seed": seed,
+        "success": bool(info["success"]),
+        "steps": len(log["t"]),
+        "end": info.get("termination_reason") or "time limit",
+        "return": round(total, 1),
         "target_id_switches": info["target_id_switches"],
-        "video": str(out_dir / f"{name}.mp4"), "plot": str(out_dir / f"{name}.png"),
+        "video": str(out_dir / f"{name}.mp4"),
+        "plot": str(out_dir / f"{name}.png"),
     }
     env.close()
     return result
 
 
-def run_demo(out_dir: str | Path, scenario: str = "occlusion", policy: str = "pursuit",
-             episodes: int = 1, seed: int = 0, progress: bool = True) -> list[dict]:
+def run_demo(
+    out_dir: str | Path,
+    scenario: str = "occlusion",
+    policy: str = "pursuit",
+    episodes: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+) -> list[dict]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return [
-        run_episode_with_video("jitgym/Follow-v0", policy, seed + k, out, {"scenario": scenario},
-                               progress)
+        run_episode_with_video(
+            "jitgym/Follow-v0", policy, seed + k, out, {"scenario": scenario}, progress
+        )
         for k in range(episodes)
     ]

@@ -50,8 +50,13 @@ class PursuitPolicy:
     @classmethod
     def for_env(cls, env, **kwargs) -> PursuitPolicy:
         u = env.unwrapped
-        return cls(u.observation_layout, u.config.action_limits, u.config.follow_distance_m,
-                   u.config.follow_height_m, **kwargs)
+        return cls(
+            u.observation_layout,
+            u.config.action_limits,
+            u.config.follow_distance_m,
+            u.config.follow_height_m,
+            **kwargs,
+        )
 
     def reset(self) -> None:
         pass

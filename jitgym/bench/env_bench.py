@@ -13,8 +13,13 @@ from tqdm import tqdm
 from jitgym.bench.common import machine, median, peak_rss_mb
 
 
-def bench_env(perception: str = "oracle", scenario: str = "occlusion", runs: int = 5,
-              steps: int = 300, seed: int = 0) -> dict:
+def bench_env(
+    perception: str = "oracle",
+    scenario: str = "occlusion",
+    runs: int = 5,
+    steps: int = 300,
+    seed: int = 0,
+) -> dict:
     """Medians over ``runs`` of env steps/s (random actions in [-0.3, 0.3]) and the share of
     each stage (physics, lidar, perception, fusion, task) in ms per step."""
     import jitgym  # noqa: F401
@@ -60,8 +65,10 @@ def _rss_mb() -> float:
     return pages * resource.getpagesize() / 2**20
 
 
-def soak(resets: int = 1000, steps: int = 20_000, scenario: str = "occlusion", seed: int = 0) -> dict:
-    """``resets`` resets and ``steps`` steps in one env; RSS growth (current RSS, MiB) and errors."""
+def soak(
+    resets: int = 1000, steps: int = 20_000, scenario: str = "occlusion", seed: int = 0
+) -> dict:
+    """``resets`` resets and ``steps`` steps in one env: RSS growth (MiB) and exceptions."""
     import jitgym  # noqa: F401
 
     env = gym.make("jitgym/Follow-v0", scenario=scenario)

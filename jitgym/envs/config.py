@@ -48,8 +48,12 @@ class ActionLimits:
     @property
     def scale(self) -> tuple[float, float, float, float]:
         """Multipliers from the action in [-1, 1] to (m/s, m/s, m/s, rad/s)."""
-        return (self.max_forward_mps, self.max_left_mps, self.max_up_mps,
-                math.radians(self.max_yaw_rate_dps))
+        return (
+            self.max_forward_mps,
+            self.max_left_mps,
+            self.max_up_mps,
+            math.radians(self.max_yaw_rate_dps),
+        )
 
 
 @dataclass(frozen=True)
@@ -93,11 +97,15 @@ class FollowConfig:
         from jitgym.perception.backends import backend_names
 
         if self.perception not in backend_names():
-            raise ValueError(f"perception must be one of {backend_names()}, got {self.perception!r}")
+            raise ValueError(
+                f"perception must be one of {backend_names()}, got {self.perception!r}"
+            )
         if self.render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {self.render_mode!r}")
         for name, lo, hi in (
-            ("camera_width", 32, 1920), ("camera_height", 32, 1080), ("lidar_rays", 16, 100_000),
+            ("camera_width", 32, 1920),
+            ("camera_height", 32, 1080),
+            ("lidar_rays", 16, 100_000),
             ("lidar_sectors", 4, 360),
         ):
             v = getattr(self, name)
@@ -108,7 +116,9 @@ class FollowConfig:
         if not 1.0 <= self.control_hz <= 60.0:
             raise ValueError(f"control_hz must be in [1, 60], got {self.control_hz!r}")
         if not 1.0 <= self.follow_distance_m <= 20.0:
-            raise ValueError(f"follow_distance_m must be in [1, 20], got {self.follow_distance_m!r}")
+            raise ValueError(
+                f"follow_distance_m must be in [1, 20], got {self.follow_distance_m!r}"
+            )
         if not 1.0 <= self.follow_height_m <= 15.0:
             raise ValueError(f"follow_height_m must be in [1, 15], got {self.follow_height_m!r}")
         for name in ("lost_timeout_s", "mislead_timeout_s", "lidar_sector_range_m"):
@@ -132,9 +142,13 @@ class FollowConfig:
         bad = sorted(set(kwargs) - valid)
         if bad:
             raise ValueError(f"unknown FollowEnv arguments {bad}; accepted: {sorted(valid)}")
-        for name, typ in (("reward_weights", RewardWeights), ("action_limits", ActionLimits),
-                          ("fusion", FusionConfig), ("lock", LockConfig),
-                          ("odometry", OdometryConfig)):
+        for name, typ in (
+            ("reward_weights", RewardWeights),
+            ("action_limits", ActionLimits),
+            ("fusion", FusionConfig),
+            ("lock", LockConfig),
+            ("odometry", OdometryConfig),
+        ):
             v = kwargs.get(name)
             if isinstance(v, dict):
                 allowed = {f.name for f in fields(typ)}

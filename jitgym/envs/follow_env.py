@@ -111,10 +111,14 @@ class FollowEnv(gym.Env):
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._action_scale = np.array(cfg.action_limits.scale)
-        self.camera = Camera(CameraConfig(
-            width=cfg.camera_width, height=cfg.camera_height, hfov_deg=cfg.camera_hfov_deg,
-            pitch_down_deg=cfg.camera_pitch_down_deg,
-        ))
+        self.camera = Camera(
+            CameraConfig(
+                width=cfg.camera_width,
+                height=cfg.camera_height,
+                hfov_deg=cfg.camera_hfov_deg,
+                pitch_down_deg=cfg.camera_pitch_down_deg,
+            )
+        )
         self.lidar = Lidar(cfg.lidar)
         self.odometry = Odometry(cfg.odometry)
         self.backend = make_backend(cfg.perception, **dict(cfg.perception_kwargs))
@@ -144,7 +148,9 @@ class FollowEnv(gym.Env):
         seeds = self.np_random.integers(0, 2**31 - 1, size=6)
         scenario_seed = int(options.get("scenario_seed", seeds[0]))
         self.scenario = make_scenario(
-            cfg.scenario, scenario_seed, follow_distance_m=cfg.follow_distance_m,
+            cfg.scenario,
+            scenario_seed,
+            follow_distance_m=cfg.follow_distance_m,
             follow_height_m=cfg.follow_height_m,
         )
         if self.sim is None:
@@ -209,20 +215,34 @@ class FollowEnv(gym.Env):
         rgb = self._last_rgb
         if rgb is None:
             pose = self.camera.pose(sim.drone.position, sim.drone.rotation)
-            rgb, _ = self.camera.render(sim.client, pose, self.scenario.light_direction,
-                                        self.scenario.light_ambient, segmentation=False)
+            rgb, _ = self.camera.render(
+                sim.client,
+                pose,
+                self.scenario.light_direction,
+                self.scenario.light_ambient,
+                segmentation=False,
+            )
         frame = upscale(rgb, 2)
         sd = self._sensor_data
         if sd is not None:
             for t in sd.tracks:
                 draw_box(frame, t.box_xywh_px, ROLE_COLORS["track"], str(t.id), scale=2)
             if sd.locked is not None:
-                draw_box(frame, sd.locked.box_xywh_px, ROLE_COLORS["locked"], f"LOCK {sd.locked.id}",
-                         thickness=2, scale=2)
+                draw_box(
+                    frame,
+                    sd.locked.box_xywh_px,
+                    ROLE_COLORS["locked"],
+                    f"LOCK {sd.locked.id}",
+                    thickness=2,
+                    scale=2,
+                )
         tr = self._truth
         if tr is not None:
-            put_text(frame, f"t={sim.time:4.1f}s d={tr.distance_m:4.1f}m "
-                            f"bearing={math.degrees(tr.bearing_rad):+5.1f}deg lock={tr.locked_on}")
+            put_text(
+                frame,
+                f"t={sim.time:4.1f}s d={tr.distance_m:4.1f}m "
+                f"bearing={math.degrees(tr.bearing_rad):+5.1f}deg lock={tr.locked_on}",
+            )
         return frame
 
     def close(self) -> None:
@@ -247,15 +267,21 @@ class FollowEnv(gym.Env):
 
         t0 = time.perf_counter()
         odo = self.odometry.read(drone, rng)
-        scan = self.lidar.scan(sim.client, drone.position, drone.rotation, rng,
-                               roi=self._lidar_roi(odo, 0.0 if first else sim.control_dt))
+        scan = self.lidar.scan(
+            sim.client,
+            drone.position,
+            drone.rotation,
+            rng,
+            roi=self._lidar_roi(odo, 0.0 if first else sim.control_dt),
+        )
         self.timing["lidar"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
         rgb = None
         if self.backend.needs_image or self.render_mode == "rgb_array":
-            rgb, seg = self.camera.render(sim.client, true_pose, self.scenario.light_direction,
-                                          self.scenario.light_ambient)
+            rgb, seg = self.camera.render(
+                sim.client, true_pose, self.scenario.light_direction, self.scenario.light_ambient
+            )
             gts = self.camera.ground_truth(sim.people, true_pose, seg)
         else:
             gts = self.camera.geometric_ground_truth(sim.client, sim.people, true_pose)
@@ -267,19 +293,24 @@ class FollowEnv(gym.Env):
         t0 = time.perf_counter()
         odo_pose = self.camera.pose(odo.position, odo.rotation)
         target_gt = next(g for g in gts if g.role == "target")
-        designation = target_gt.visible_box if self.lock.frame < cfg.lock.designation_frames else None
+        designation = (
+            target_gt.visible_box if self.lock.frame < cfg.lock.designation_frames else None
+        )
         locked = self.lock.select(tracks, self.fusion, odo_pose, scan.points, designation)
         estimate, applied = self.fusion.step(
-            0.0 if first else sim.control_dt, None if locked is None else locked.box_xywh_px,
-            odo_pose, scan.points,
+            0.0 if first else sim.control_dt,
+            None if locked is None else locked.box_xywh_px,
+            odo_pose,
+            scan.points,
         )
         if locked is not None:
             self.lock.report_measurement(applied)
         self.timing["fusion"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        self._truth = truth_step(cfg, drone.position, sim.drone_yaw, sim.target.position, gts,
-                                 tracks, locked)
+        self._truth = truth_step(
+            cfg, drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked
+        )
         self._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
         obs = self._observation(odo, estimate, locked, scan, action)
         self.timing["task"] += time.perf_counter() - t0
@@ -348,8 +379,9 @@ class FollowEnv(gym.Env):
             "roll_pitch": (roll, pitch),
             "yaw_rate": odo.body_rates[2],
             "altitude": odo.position[2],
-            "lidar_sectors": lidar_sectors(scan.points, odo.position, yaw, cfg.lidar_sectors,
-                                           cfg.lidar_sector_range_m),
+            "lidar_sectors": lidar_sectors(
+                scan.points, odo.position, yaw, cfg.lidar_sectors, cfg.lidar_sector_range_m
+            ),
             "prev_action": np.zeros(4) if action is None else action,
         }
         return self.observation_layout.pack(parts)
@@ -370,8 +402,14 @@ class FollowEnv(gym.Env):
         }
 
 
-def lidar_sectors(points: np.ndarray, origin: np.ndarray, yaw: float, n: int, max_range: float,
-                  band_m: float = 0.75) -> np.ndarray:
+def lidar_sectors(
+    points: np.ndarray,
+    origin: np.ndarray,
+    yaw: float,
+    n: int,
+    max_range: float,
+    band_m: float = 0.75,
+) -> np.ndarray:
     """(n,) nearest horizontal distance per sector / ``max_range`` (1 = nothing within range).
 
     Points within ±``band_m`` of the drone's height; sector 0 is centred on the heading, CCW.

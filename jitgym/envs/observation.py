@@ -19,15 +19,33 @@ class Field:
 
 def default_fields(n_sectors: int) -> list[Field]:
     return [
-        Field("box", 4, 0.0, 1.0, "image fraction",
-              "locked box centre x, centre y, width, height / image size (0 when none)"),
+        Field(
+            "box",
+            4,
+            0.0,
+            1.0,
+            "image fraction",
+            "locked box centre x, centre y, width, height / image size (0 when none)",
+        ),
         Field("box_score", 1, 0.0, 1.0, "-", "locked track's score (0 when none)"),
         Field("box_visible", 1, 0.0, 1.0, "bool", "1 when the locked track is present this step"),
         Field("track_age", 1, 0.0, 1.0, "× 10 s", "time the current lock has been held, / 10 s"),
-        Field("time_since_seen", 1, 0.0, 1.0, "× 5 s",
-              "time since the locked track was last seen, / 5 s"),
-        Field("target_rel_pos", 3, -20.0, 20.0, "m",
-              "fused target position minus drone position, yaw frame (fwd, left, up)"),
+        Field(
+            "time_since_seen",
+            1,
+            0.0,
+            1.0,
+            "× 5 s",
+            "time since the locked track was last seen, / 5 s",
+        ),
+        Field(
+            "target_rel_pos",
+            3,
+            -20.0,
+            20.0,
+            "m",
+            "fused target position minus drone position, yaw frame (fwd, left, up)",
+        ),
         Field("target_vel", 3, -5.0, 5.0, "m/s", "fused target velocity, yaw frame"),
         Field("target_pos_std", 3, 0.0, 10.0, "m", "fused position standard deviation per axis"),
         Field("estimate_valid", 1, 0.0, 1.0, "bool", "1 when the Kalman filter is initialised"),
@@ -35,9 +53,15 @@ def default_fields(n_sectors: int) -> list[Field]:
         Field("roll_pitch", 2, -np.pi, np.pi, "rad", "drone roll and pitch (odometry)"),
         Field("yaw_rate", 1, -10.0, 10.0, "rad/s", "drone body yaw rate"),
         Field("altitude", 1, -1.0, 30.0, "m", "drone height above ground (odometry)"),
-        Field("lidar_sectors", n_sectors, 0.0, 1.0, "× range",
-              "nearest LiDAR obstacle per horizontal sector within ±0.75 m of the drone's "
-              "height, / sector range (1 = free); sector 0 is straight ahead, CCW"),
+        Field(
+            "lidar_sectors",
+            n_sectors,
+            0.0,
+            1.0,
+            "× range",
+            "nearest LiDAR obstacle per horizontal sector within ±0.75 m of the drone's "
+            "height, / sector range (1 = free); sector 0 is straight ahead, CCW",
+        ),
         Field("prev_action", 4, -1.0, 1.0, "-", "previous action"),
     ]
 
@@ -78,5 +102,7 @@ class ObservationLayout:
         for f in self.fields:
             s = self.slices[f.name]
             idx = f"{s.start}" if f.size == 1 else f"{s.start}–{s.stop - 1}"
-            rows.append(f"| {idx} | `{f.name}` | {f.meaning} | {f.unit} | [{f.low:g}, {f.high:g}] |")
+            rows.append(
+                f"| {idx} | `{f.name}` | {f.meaning} | {f.unit} | [{f.low:g}, {f.high:g}] |"
+            )
         return "\n".join(rows)

@@ -32,8 +32,13 @@ class TruthStep:
 
 
 def truth_step(
-    cfg: FollowConfig, drone_pos: np.ndarray, drone_yaw: float, target_pos: np.ndarray,
-    gts: list[PersonGroundTruth], tracks: list[Track], locked: Track | None,
+    cfg: FollowConfig,
+    drone_pos: np.ndarray,
+    drone_yaw: float,
+    target_pos: np.ndarray,
+    gts: list[PersonGroundTruth],
+    tracks: list[Track],
+    locked: Track | None,
 ) -> TruthStep:
     d = target_pos[:2] - drone_pos[:2]
     dist = float(np.hypot(d[0], d[1]))
@@ -56,12 +61,20 @@ def truth_step(
         k = int(np.argmax(ious))
         if ious[k] >= cfg.correct_lock_iou:
             target_track = tracks[k].id
-    return TruthStep(dist, bearing, float(drone_pos[2]), in_view, tgt.visible_box,
-                     locked_on == "target", locked_on, target_track)
+    return TruthStep(
+        dist,
+        bearing,
+        float(drone_pos[2]),
+        in_view,
+        tgt.visible_box,
+        locked_on == "target",
+        locked_on,
+        target_track,
+    )
 
 
 class FollowTask:
-    """Reward and episode bookkeeping. Call :meth:`reset` at episode start, :meth:`step` per step."""
+    """Reward and episode bookkeeping: :meth:`reset` at episode start, :meth:`step` per step."""
 
     def __init__(self, config: FollowConfig) -> None:
         self.config = config
@@ -90,8 +103,13 @@ class FollowTask:
         half_fov = math.radians(cfg.camera_hfov_deg) / 2.0
         d_star = cfg.follow_distance_m
         # Active-tracking reward: clip(1 − |θ|/(FOV/2) − |d − d*|/d*, −1, 1)
-        track = float(np.clip(1.0 - abs(truth.bearing_rad) / half_fov
-                              - abs(truth.distance_m - d_star) / d_star, -1.0, 1.0))
+        track = float(
+            np.clip(
+                1.0 - abs(truth.bearing_rad) / half_fov - abs(truth.distance_m - d_star) / d_star,
+                -1.0,
+                1.0,
+            )
+        )
         z_star = cfg.follow_height_m
         altitude = -min(1.0, abs(truth.height_m - z_star) / z_star)
         collision = -1.0 if collided else 0.0

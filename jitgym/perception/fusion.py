@@ -51,8 +51,16 @@ class FusionConfig:
     init_vel_std_mps: float = 1.5
 
     def __post_init__(self) -> None:
-        for name in ("accel_std_xy", "accel_std_z", "lidar_pos_std_m", "box_range_rel_std",
-                     "person_height_m", "gate_chi2", "max_speed_mps", "coast_timeout_s"):
+        for name in (
+            "accel_std_xy",
+            "accel_std_z",
+            "lidar_pos_std_m",
+            "box_range_rel_std",
+            "person_height_m",
+            "gate_chi2",
+            "max_speed_mps",
+            "coast_timeout_s",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 <= self.box_shrink < 0.5:
@@ -80,7 +88,11 @@ class TargetEstimate:
 
 
 def lidar_points_in_box(
-    camera: Camera, pose: CameraPose, points: np.ndarray, box_xywh: np.ndarray, shrink: float,
+    camera: Camera,
+    pose: CameraPose,
+    points: np.ndarray,
+    box_xywh: np.ndarray,
+    shrink: float,
     ground_z: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """LiDAR points (N, 3) that project inside the (shrunk) box: (M, 3) points and (M,) ranges."""
@@ -93,8 +105,10 @@ def lidar_points_in_box(
     x, y, w, h = box_xywh
     inside = (
         (z > 0.1)
-        & (uv[:, 0] >= x + shrink * w) & (uv[:, 0] <= x + (1 - shrink) * w)
-        & (uv[:, 1] >= y + shrink * h) & (uv[:, 1] <= y + (1 - shrink) * h)
+        & (uv[:, 0] >= x + shrink * w)
+        & (uv[:, 0] <= x + (1 - shrink) * w)
+        & (uv[:, 1] >= y + shrink * h)
+        & (uv[:, 1] <= y + (1 - shrink) * h)
     )
     sel = pts[inside]
     return sel, np.linalg.norm(sel - pose.position, axis=1)
@@ -228,7 +242,7 @@ class TargetFusion:
         if self.initialized:
             return min(candidates, key=self.mahalanobis2)
         dist = [np.linalg.norm(c.position - pose.position) for c in candidates]
-        best = min(range(len(candidates)), key=lambda i: (dist[i] - 0.05 * candidates[i].n_points))
+        best = min(range(len(candidates)), key=lambda i: dist[i] - 0.05 * candidates[i].n_points)
         return candidates[best]
 
     def step(
@@ -246,8 +260,12 @@ class TargetFusion:
     def estimate(self) -> TargetEstimate:
         kf = self.kf
         return TargetEstimate(
-            self.initialized, kf.x[:3].copy(), kf.x[3:].copy(), kf.P.copy(),
-            self.time_since_update, self.last_source,
+            self.initialized,
+            kf.x[:3].copy(),
+            kf.x[3:].copy(),
+            kf.P.copy(),
+            self.time_since_update,
+            self.last_source,
         )
 
     def predicted_pixel(self, pose: CameraPose) -> np.ndarray | None:

@@ -21,7 +21,6 @@ import pybullet as pb
 from jitgym.sim.frames import camera_rotation, rotation_angle_between
 from jitgym.sim.people import Person
 
-
 _UNIT_CORNERS = np.array(
     [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
 )

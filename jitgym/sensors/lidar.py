@@ -14,8 +14,8 @@ Rays go through PyBullet ``rayTestBatch`` in chunks of at most 16,383 (the call'
 
 Returned points are in the world frame with the identity of the body each ray hit. Ranges get
 Gaussian noise (``range_noise_std_m``, 2 cm like the MID-360); hits closer than the blind zone
-(0.1 m) and misses are dropped. The drone's own collision body is excluded from the rays by a
-collision-filter group.
+(0.1 m) and misses are dropped. The drone's own collision body is parked below the ground
+between collision queries (see :mod:`jitgym.sim.world`), so rays never hit it.
 """
 
 from __future__ import annotations
@@ -25,12 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jitgym.sim.world import DRONE_COLLISION_GROUP
-
 MAX_RAYS_PER_BATCH = 16_383
-# Bullet's default filter groups: dynamic bodies 1, static bodies 2. The drone's collision body is
-# put in group 4 (see World.build) and the rays test every group but that one.
-RAY_MASK = 0xFFFF & ~DRONE_COLLISION_GROUP
 
 
 @dataclass(frozen=True)
@@ -46,7 +41,7 @@ class LidarConfig:
     # ground and a person below the drone. Set False for the top mount (−7° to +52°).
     inverted: bool = True
     mount_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.12)  # body FLU
-    num_threads: int = 0  # rayTestBatch threads; 0 lets Bullet decide
+    num_threads: int = 2  # rayTestBatch threads (0 lets Bullet decide)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rays_per_scan, int) and 1 <= self.rays_per_scan <= 200_000):
@@ -136,11 +131,9 @@ class Lidar:
             dense = self.pattern[self.pattern @ local > np.cos(half_angle)]
             if len(dense):
                 dirs = np.vstack([dirs, dense @ r_world_body.T])
-        # Rays that point down end 5 cm below the ground plane (z = 0) instead of at max range:
-        # nothing lies beyond the ground, and shorter rays are cheaper in Bullet's broadphase.
+        # Every ray runs to max range. (Ending down-pointing rays just below the ground was
+        # measured: it made rayTestBatch over twice as slow, 4.1 ms against 1.8 ms.)
         length = np.full(len(dirs), cfg.max_range_m)
-        down = dirs[:, 2] < -1e-6
-        length[down] = np.minimum(length[down], (origin[2] + 0.05) / -dirs[down, 2])
         to = origin + dirs * length[:, None]
         n = len(dirs)
         frm = [origin.tolist()] * min(n, MAX_RAYS_PER_BATCH)
@@ -152,7 +145,6 @@ class Lidar:
                 frm[: e - s],
                 to[s:e].tolist(),
                 numThreads=cfg.num_threads,
-                collisionFilterMask=RAY_MASK,
             )
             ids[s:e] = [r[0] for r in res]
             frac[s:e] = [r[2] for r in res]

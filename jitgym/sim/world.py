@@ -19,7 +19,10 @@ from jitgym.sim.people import Person
 from jitgym.sim.quadrotor import QuadrotorParams
 
 GROUND_TEXTURES = ("grass", "asphalt", "sand", "tiles")
-DRONE_COLLISION_GROUP = 4  # Bullet uses 1 for dynamic and 2 for static bodies
+# Where the drone's collision body waits between collision queries: far below the ground, so no
+# ray or render ever meets it (rays starting just outside its bounding box were also measured to
+# slow rayTestBatch down four-fold).
+PARKED_POSITION = (0.0, 0.0, -100.0)
 
 
 def asset_path(*parts: str) -> str:
@@ -104,9 +107,7 @@ class World:
             pb.GEOM_CYLINDER, radius=p.collision_radius_m, height=2 * p.collision_half_height_m
         )
         # Mass > 0 so Bullet reports contacts against the static (mass 0) scene; never stepped.
-        self.drone_id = c.createMultiBody(p.mass_kg, dcol, -1, [0, 0, -10])
-        # Own filter group so the LiDAR's rays skip it (jitgym.sensors.lidar.RAY_MASK).
-        c.setCollisionFilterGroupMask(self.drone_id, -1, DRONE_COLLISION_GROUP, 0xFFFF)
+        self.drone_id = c.createMultiBody(p.mass_kg, dcol, -1, list(PARKED_POSITION))
 
     def _make_obstacle(self, o: ObstacleSpec) -> int:
         c = self.client
@@ -230,6 +231,7 @@ class World:
         for cp in c.getContactPoints(bodyA=self.drone_id):
             if cp[2] != self.ground_id and cp[8] <= 0.0:
                 hits.add(cp[2])
+        c.resetBasePositionAndOrientation(self.drone_id, list(PARKED_POSITION), [0, 0, 0, 1])
         return sorted(hits)
 
     def body_name(self, body_id: int) -> str:

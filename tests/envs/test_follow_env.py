@@ -72,7 +72,9 @@ def test_env_pickles_and_runs_in_subproc_vec_env():
     vec.close()
 
 
-@pytest.mark.parametrize("scenario", ["straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"])
+@pytest.mark.parametrize(
+    "scenario", ["straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"]
+)
 def test_observations_finite_and_in_bounds_with_random_actions(scenario):
     env = gym.make("jitgym/Follow-v0", scenario=scenario)
     space = env.observation_space

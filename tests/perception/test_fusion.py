@@ -34,7 +34,10 @@ def test_kalman_filter_tracks_constant_velocity_exactly():
 def test_range_clusters_split_on_gaps():
     ranges = np.array([4.0, 4.1, 4.05, 7.0, 7.2, 7.1, 7.15, 12.0])
     clusters = range_clusters(ranges, gap=0.4, min_points=3)
-    assert [sorted(ranges[c].tolist()) for c in clusters] == [[4.0, 4.05, 4.1], [7.0, 7.1, 7.15, 7.2]]
+    assert [sorted(ranges[c].tolist()) for c in clusters] == [
+        [4.0, 4.05, 4.1],
+        [7.0, 7.1, 7.15, 7.2],
+    ]
 
 
 def test_box_range_fallback_recovers_distance():
@@ -59,8 +62,12 @@ def _follow(env_id, steps, hide=None, seed=3):
 
     def update(frame):  # hide the target from the tracker while hide(t) is true
         if hide is not None and hide(frame.time_s):
-            gts = [dataclasses.replace(g, visible_box=None, visibility=0.0) if g.role == "target" else g
-                   for g in frame.ground_truth]
+            gts = [
+                dataclasses.replace(g, visible_box=None, visibility=0.0)
+                if g.role == "target"
+                else g
+                for g in frame.ground_truth
+            ]
             frame = dataclasses.replace(frame, ground_truth=gts)
         return original(frame)
 
@@ -93,8 +100,11 @@ def test_fusion_survives_a_3s_occlusion_without_jumping_to_the_distractor():
             )
         if 6.2 <= t < 9.0:
             assert info["locked_on"] != "distractor"
-    after = [(info["locked_on"], np.linalg.norm(p - ppl["target"])) for t, ok, p, ppl, info in log
-             if t >= 10.5]
+    after = [
+        (info["locked_on"], np.linalg.norm(p - ppl["target"]))
+        for t, ok, p, ppl, info in log
+        if t >= 10.5
+    ]
     assert sum(lk == "target" for lk, _ in after) >= 0.8 * len(after)
     assert np.median([e for _, e in after]) < 0.4
 
@@ -104,11 +114,19 @@ def test_oracle_swaps_ids_and_renews_after_max_age():
     from jitgym.sensors.camera import PersonGroundTruth
 
     def gt(body, box, vis=1.0):
-        return PersonGroundTruth(body, "bystander", None if box is None else np.array(box, np.float32),
-                                 None, None, vis, 5.0)
+        return PersonGroundTruth(
+            body,
+            "bystander",
+            None if box is None else np.array(box, np.float32),
+            None,
+            None,
+            vis,
+            5.0,
+        )
 
-    oracle = OracleBackend(OracleConfig(miss_rate=0.0, id_swap_prob=1.0, box_noise_frac=0.0,
-                                        max_age_frames=2))
+    oracle = OracleBackend(
+        OracleConfig(miss_rate=0.0, id_swap_prob=1.0, box_noise_frac=0.0, max_age_frames=2)
+    )
     oracle.reset(0)
     frame = lambda gts: Frame(0.0, None, None, gts)  # noqa: E731
     t1 = oracle.update(frame([gt(1, [10, 10, 20, 40]), gt(2, [100, 10, 20, 40])]))
@@ -130,7 +148,9 @@ def test_lock_requires_designation_and_reacquires_same_id():
     from jitgym.tracking.model.track import Track
 
     tr = [Track(4, np.array([50, 50, 10, 30]), 0.9), Track(5, np.array([150, 50, 10, 30]), 0.9)]
-    got = lock.select(tr, fusion, None, np.zeros((0, 3)), designation_box=np.array([151, 50, 10, 30]))
+    got = lock.select(
+        tr, fusion, None, np.zeros((0, 3)), designation_box=np.array([151, 50, 10, 30])
+    )
     assert got.id == 5
     assert lock.select(tr[:1], fusion, None, np.zeros((0, 3))) is None  # missed this frame
     assert lock.select(tr, fusion, None, np.zeros((0, 3))).id == 5  # same id back: relocked

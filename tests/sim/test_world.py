@@ -9,7 +9,9 @@ from jitgym.sim.world import World
 
 def test_pybullet_figure_matches_the_analytic_parts():
     """The rendered body and Person.parts() (used for silhouettes) are the same geometry."""
-    path = PolylinePath(np.array([[1.0, 2.0], [1.0 + 10 * math.cos(0.7), 2.0 + 10 * math.sin(0.7)]]), 1.4)
+    path = PolylinePath(
+        np.array([[1.0, 2.0], [1.0 + 10 * math.cos(0.7), 2.0 + 10 * math.sin(0.7)]]), 1.4
+    )
     person = Person(path, Appearance(height_m=1.8), "target", gait_phase=0.4)
     world = World(QuadrotorParams())
     try:

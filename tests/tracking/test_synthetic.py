@@ -35,14 +35,18 @@ def test_written_boxes_match_the_segmentation(tmp_path):
     assert seq.length == 12 and seq.shake_deg is not None and seq.shake_deg[1:].max() > 0.3
     checked = 0
     for t, _, seg, gts, _, _ in flight(spec, 0):
-        rows = {int(i): (b, v) for i, b, v in zip(seq.ids[t], seq.boxes[t], seq.visibility[t],
-                                                   strict=True)}
+        rows = {
+            int(i): (b, v)
+            for i, b, v in zip(seq.ids[t], seq.boxes[t], seq.visibility[t], strict=True)
+        }
         for k, g in enumerate(gts):
             if g.visible_box is None:
                 assert k + 1 not in rows
                 continue
             box, vis = rows[k + 1]
-            assert np.allclose(box, g.full_box, atol=0.01) and np.isclose(vis, g.visibility, atol=1e-4)
+            assert np.allclose(box, g.full_box, atol=0.01) and np.isclose(
+                vis, g.visibility, atol=1e-4
+            )
             ys, xs = np.nonzero(seg == g.body_id)
             assert len(xs) > 0
             if g.visibility > 0.9 and box[3] > 10:  # unoccluded: mask bbox ≈ silhouette box

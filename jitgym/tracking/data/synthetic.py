@@ -90,9 +90,14 @@ def flight(spec: DatasetSpec, index: int):
     # camera sees the followed person: z = 0.9 + d · tan(angle), within 2.5–8 m.
     altitude = float(np.clip(0.9 + distance * math.tan(math.radians(rng.uniform(8, 35))), 2.5, 8.0))
     cfg = scenario_config(
-        spec.scenario, n_distractors=n_cross, n_bystanders=(max(0, n_people - 1 - n_cross),) * 2,
-        jitter=JITTER_LEVELS[level], follow_height_m=altitude, follow_distance_m=distance,
-        n_scenery_obstacles=(int(rng.integers(2, 8)),) * 2, target_speed_mps=(0.8, 1.8),
+        spec.scenario,
+        n_distractors=n_cross,
+        n_bystanders=(max(0, n_people - 1 - n_cross),) * 2,
+        jitter=JITTER_LEVELS[level],
+        follow_height_m=altitude,
+        follow_distance_m=distance,
+        n_scenery_obstacles=(int(rng.integers(2, 8)),) * 2,
+        target_speed_mps=(0.8, 1.8),
         # A route only as long as the flight walks, so the crowd gathers where the camera is.
         path_length_m=max(20.0, 1.8 * spec.frames / 10.0 + 10.0),
     )
@@ -116,7 +121,9 @@ def flight(spec: DatasetSpec, index: int):
             sim.command_position(goal, math.atan2(to_t[1], to_t[0]))
             sim.step()
             pose = cam.pose(sim.drone.position, sim.drone.rotation)
-            rgb, seg = cam.render(sim.client, pose, scenario.light_direction, scenario.light_ambient)
+            rgb, seg = cam.render(
+                sim.client, pose, scenario.light_direction, scenario.light_ambient
+            )
             shake = cam.shake(pose)
             yield t, rgb, seg, cam.ground_truth(sim.people, pose, seg), shake, sim
     finally:
@@ -146,21 +153,34 @@ def make_sequence(spec: DatasetSpec, index: int) -> dict:
             rows["vis"].append(g.visibility)
     n = len(rows["frame"])
     seq = MotSequence.from_flat(
-        name=name, frame_rate=SimConfig().control_hz, length=spec.frames, width=spec.width,
-        height=spec.height, image_paths=(), frame=np.array(rows["frame"], dtype=np.int64),
+        name=name,
+        frame_rate=SimConfig().control_hz,
+        length=spec.frames,
+        width=spec.width,
+        height=spec.height,
+        image_paths=(),
+        frame=np.array(rows["frame"], dtype=np.int64),
         track_id=np.array(rows["id"], dtype=np.int64),
         box_xywh=np.array(rows["box"], dtype=np.float32).reshape(n, 4),
         visibility=np.array(rows["vis"], dtype=np.float32),
         category=np.ones(n, dtype=np.int64),
-        shake_deg=np.array(shake_deg), shake_px=np.array(shake_px),
+        shake_deg=np.array(shake_deg),
+        shake_px=np.array(shake_px),
     )
     write_motchallenge_sequence(seq, seq_dir)
-    return {"name": name, "jitter": meta["jitter"], "people": meta["people"], "boxes": n,
-            "mean_shake_deg": float(np.mean(shake_deg[1:]))}
+    return {
+        "name": name,
+        "jitter": meta["jitter"],
+        "people": meta["people"],
+        "boxes": n,
+        "mean_shake_deg": float(np.mean(shake_deg[1:])),
+    }
 
 
-def make_dataset(spec: DatasetSpec, workers: int | None = None, progress: bool = True) -> list[dict]:
-    """Generate every sequence of ``spec`` (in ``workers`` processes); returns per-sequence stats."""
+def make_dataset(
+    spec: DatasetSpec, workers: int | None = None, progress: bool = True
+) -> list[dict]:
+    """Generate every sequence of ``spec`` in ``workers`` processes; returns per-sequence stats."""
     workers = workers or min(2, os.cpu_count() or 1)
     spec.out.mkdir(parents=True, exist_ok=True)
     indices = range(spec.sequences)
