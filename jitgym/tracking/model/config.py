@@ -1,0 +1,400 @@
+"""Typed, frozen configuration of the JitTrack model, its training losses and its runtime.
+
+One frozen dataclass per component, composed into :class:`TrackerConfig`. Every paper component
+is a switch on :class:`TrackerConfig`, so one code path runs the MOTR baseline (all off), each
+ablation row and full JitTrack:
+
+=========================  ==================================================================
+switch                     paper component
+=========================  ==================================================================
+``sqr``                    semantic query refinement (dilution strength ``sqr_dilution`` = λ)
+``mar``                    motion-aware query rectification + nuclear-norm loss
+``denoising="motion"``     motion-inspired denoising training (MIDT)
+``denoising="gaussian"``   Gaussian box denoising (DN-DETR / DTS style), the comparison row
+``drift_loss``             jitter-aware drift weight ``W_drift`` on the box loss terms
+=========================  ==================================================================
+
+CPU-convergence aids shared by every preset (they are not paper components, so the baseline
+keeps them too and the ablation compares like with like): detection-query reference boxes seeded
+from the top-K peaks of a CenterNet-style heatmap (``ModelConfig.heatmap_query_init``, DINO's
+"mixed query selection"); a Gaussian spatial prior (``spatial_prior``, SMCA-style) and a
+heatmap guidance term (``heatmap_attention``) on the decoder's cross-attention logits; stride-8
+tokens in the decoder memory (``fine_memory``); and the decoder's attention pointer (always on,
+see ``decoder.py``). Without the last three a from-scratch decoder learned to copy a track's
+old box instead of following the object within our CPU budgets.
+
+Coordinates everywhere in the model: boxes are ``(cx, cy, w, h)`` normalised by the model image
+width / height, so every coordinate lies in ``[0, 1]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+DenoisingKind = Literal["none", "gaussian", "motion"]
+DENOISING_KINDS: tuple[str, ...] = ("none", "gaussian", "motion")
+
+
+def _check_range(name: str, value: float, low: float, high: float, *, closed: bool = True) -> None:
+    ok = low <= value <= high if closed else low < value < high
+    if not ok or (isinstance(value, float) and math.isnan(value)):
+        bracket = f"[{low}, {high}]" if closed else f"({low}, {high})"
+        raise ValueError(f"{name}={value!r} is outside the accepted range {bracket}")
+
+
+def _check_int(name: str, value: int, low: int, high: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name}={value!r} must be an int in [{low}, {high}]")
+    _check_range(name, value, low, high)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Network sizes. The defaults run at about 10-15 ms per 256×144 frame on 2 CPU threads."""
+
+    image_width: int = 256
+    """Model input width in pixels; a multiple of 16 (the encoder stride)."""
+    image_height: int = 144
+    """Model input height in pixels; a multiple of 16."""
+    backbone_channels: tuple[int, int, int] = (16, 32, 64)
+    """Output channels of the stride-2, stride-4 and stride-8 CNN stages (stride 16 is d_model)."""
+    d_model: int = 96
+    """Transformer width (query and token dimension)."""
+    num_heads: int = 4
+    """Attention heads in every attention layer; must divide d_model."""
+    ffn_dim: int = 192
+    """Hidden width of the transformer feed-forward blocks."""
+    enc_layers: int = 2
+    """Transformer encoder layers over the stride-16 tokens (16×9 = 144 at 256×144)."""
+    dec_layers: int = 3
+    """DETR decoder layers; each one refines the boxes and is supervised (auxiliary losses)."""
+    num_det_queries: int = 60
+    """Fresh detection queries per frame (300 in the paper; few objects per frame here)."""
+    heatmap_query_init: bool = True
+    """Seed detection-query reference boxes from the top-K centre-heatmap peaks (mixed query
+    selection: positions from the heatmap, content learned). False: learned reference boxes."""
+    fine_memory: bool = True
+    """Decoder memory also holds the stride-8 features (H/8 · W/8 tokens) besides the encoder's
+    stride-16 tokens: finer localisation for box refinement from displaced references."""
+    spatial_prior: bool = True
+    """Add a Gaussian log-prior around each query's reference box to the cross-attention logits."""
+    heatmap_attention: bool = True
+    """Add ``g_h log(p + 0.01)`` of the (detached) centre heatmap to the cross-attention logits,
+    steering attention to object centres (with the attention pointer this lets the decoder
+    re-localise a displaced reference box early in training)."""
+    dropout: float = 0.0
+    """Dropout in the transformer blocks (0 for the small synthetic set)."""
+
+    def __post_init__(self) -> None:
+        for name in ("image_width", "image_height"):
+            value = getattr(self, name)
+            _check_int(name, value, 32, 4096)
+            if value % 16:
+                raise ValueError(f"{name}={value} must be a multiple of 16 (the encoder stride)")
+        if len(self.backbone_channels) != 3:
+            raise ValueError(
+                f"backbone_channels={self.backbone_channels!r} must hold 3 ints "
+                "(stride-2, stride-4, stride-8 stages)"
+            )
+        for i, ch in enumerate(self.backbone_channels):
+            _check_int(f"backbone_channels[{i}]", ch, 4, 1024)
+        _check_int("d_model", self.d_model, 8, 1024)
+        _check_int("num_heads", self.num_heads, 1, 64)
+        if self.d_model % self.num_heads:
+            raise ValueError(
+                f"d_model={self.d_model} must be divisible by num_heads={self.num_heads}"
+            )
+        if self.d_model % 8:
+            raise ValueError(f"d_model={self.d_model} must be a multiple of 8 (sine box embedding)")
+        _check_int("ffn_dim", self.ffn_dim, 8, 8192)
+        _check_int("enc_layers", self.enc_layers, 0, 12)
+        _check_int("dec_layers", self.dec_layers, 1, 12)
+        cells = (self.image_width // 8) * (self.image_height // 8)
+        _check_int("num_det_queries", self.num_det_queries, 1, cells)
+        _check_range("dropout", self.dropout, 0.0, 0.9)
+
+    @property
+    def image_wh(self) -> tuple[int, int]:
+        """(width, height) of the model input in pixels."""
+        return (self.image_width, self.image_height)
+
+
+@dataclass(frozen=True)
+class DenoisingConfig:
+    """Parameters of the denoising queries (used when ``TrackerConfig.denoising != "none"``).
+
+    Motion-inspired (MIDT), one simulated camera jitter per group, shared by all boxes in it:
+    yaw ``x' = x + (1 + ε_i) λ₁ w``, pitch ``y' = y + (1 + ε_i) λ₂ h`` with ``λ₁, λ₂ ~
+    U[-motion_shift_max, motion_shift_max]`` per group and ``ε_i ~ U[-ε, ε]`` per box (the
+    paper's "random perturbation ratio"); roll rotates the centre about the image centre in pixel
+    space by ``θ ~ U[-Θ, Θ]`` per group plus a per-box residual of up to ``ε·(w, h)``.
+
+    Gaussian (DTS / DN-DETR style), independent per box: ``cx += N(0, σ_c) w``, ``cy += N(0, σ_c)
+    h``, ``w, h *= exp(N(0, σ_s))``.
+    """
+
+    num_groups: int = 2
+    """Denoising groups per frame; each holds one noised copy of every ground-truth box."""
+    epsilon: float = 0.1
+    """ε, the random perturbation ratio (paper: 0.1)."""
+    roll_max_rad: float = math.pi / 30
+    """Θ, maximum roll rotation in radians (paper: π/30 = 6°)."""
+    motion_shift_max: float = 0.5
+    """Bound of λ₁, λ₂ (yaw / pitch shift in box widths / heights; not given in the paper)."""
+    gaussian_center_std: float = 0.2
+    """σ_c of the Gaussian variant, in box widths / heights."""
+    gaussian_size_std: float = 0.2
+    """σ_s of the Gaussian variant, log-scale of width and height."""
+
+    def __post_init__(self) -> None:
+        _check_int("num_groups", self.num_groups, 1, 32)
+        _check_range("epsilon", self.epsilon, 0.0, 1.0)
+        _check_range("roll_max_rad", self.roll_max_rad, 0.0, math.pi / 2)
+        _check_range("motion_shift_max", self.motion_shift_max, 0.0, 5.0)
+        _check_range("gaussian_center_std", self.gaussian_center_std, 0.0, 5.0)
+        _check_range("gaussian_size_std", self.gaussian_size_std, 0.0, 2.0)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights. Total ``L = L_drift + w_nuc L_nuc + w_dn L_dn + w_hm L_heatmap`` with
+    ``L_drift = w_cls L_cls + W_drift (w_l1 L_l1 + w_giou L_giou)`` summed over decoder layers.
+    """
+
+    cls_weight: float = 2.0
+    """λ_cls on the sigmoid focal classification loss (also the matching cost weight)."""
+    l1_weight: float = 5.0
+    """λ_bbox on the L1 box loss in normalised cxcywh (also the matching cost weight)."""
+    giou_weight: float = 2.0
+    """λ_giou on the 1 - GIoU loss (also the matching cost weight)."""
+    focal_alpha: float = 0.25
+    """α of the sigmoid focal loss."""
+    focal_gamma: float = 2.0
+    """γ of the sigmoid focal loss."""
+    nuc_weight: float = 1.0
+    """Weight of the nuclear-norm loss ‖B_m‖_* (paper: 1). Only with ``mar``."""
+    dn_weight: float = 25.0
+    """Weight of the L2 denoising reconstruction loss. The L2 term is in normalised units; with
+    25 its gradient at a 0.1 error (2·0.1·25 = 5) equals that of the L1 term (λ_bbox = 5)."""
+    heatmap_weight: float = 1.0
+    """Weight of the CenterNet heatmap loss (focal on centres + L1 on log-size and offset)."""
+    drift_alpha: float = 1.0
+    """α of ``W_drift = 1 + α · min(d / s, drift_cap)`` where ``d`` is the displacement in pixels
+    of the object's box centre since the previous frame of the clip and ``s = sqrt(w h)`` its
+    size in pixels (objects new in the clip get 1). Only with ``drift_loss``."""
+    drift_cap: float = 2.0
+    """Cap on the normalised displacement, so ``W_drift ∈ [1, 1 + α·cap]``."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            _check_range(f.name, value, 0.0, 1e4)
+        _check_range("focal_alpha", self.focal_alpha, 0.0, 1.0)
+        _check_range("focal_gamma", self.focal_gamma, 0.0, 10.0)
+        _check_range("drift_cap", self.drift_cap, 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class QIMConfig:
+    """Query interaction between frames in training (MOTR ``QueryInteractionModule``)."""
+
+    keep_iou: float = 0.5
+    """A track (or newly matched detection) propagates only if its box has IoU > this with its
+    ground truth."""
+    drop_prob: float = 0.1
+    """Probability of dropping each true track before propagation."""
+    false_track_prob: float = 0.3
+    """Per kept track, probability of inserting one false track: the unmatched detection query
+    whose box overlaps that track most (a hard negative, trained as background next frame)."""
+
+    def __post_init__(self) -> None:
+        _check_range("keep_iou", self.keep_iou, 0.0, 1.0)
+        _check_range("drop_prob", self.drop_prob, 0.0, 1.0)
+        _check_range("false_track_prob", self.false_track_prob, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Track birth / death at inference (MOTR ``RuntimeTrackerBase`` and output filter)."""
+
+    birth_score: float = 0.7
+    """A detection query with score ≥ this starts a new track."""
+    death_score: float = 0.6
+    """A track whose score stays below this for ``miss_tolerance`` frames dies."""
+    miss_tolerance: int = 5
+    """Consecutive low-score frames before a track dies."""
+    output_score: float = 0.7
+    """Tracks are reported by ``update`` only while their score ≥ this."""
+    min_area_px: float = 16.0
+    """Tracks whose box is smaller than this (input-image pixels²) are not reported (MOTR uses
+    100 px² at 1080p; objects here are 10-40 px tall at 256×144)."""
+    max_tracks: int = 64
+    """Upper bound on live tracks: births beyond it are skipped (best-scoring born first)."""
+
+    def __post_init__(self) -> None:
+        _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
+        _check_range("death_score", self.death_score, 0.0, 1.0, closed=False)
+        _check_range("output_score", self.output_score, 0.0, 1.0, closed=False)
+        if self.death_score > self.birth_score:
+            raise ValueError(
+                f"death_score={self.death_score} must not exceed birth_score={self.birth_score}"
+            )
+        _check_int("miss_tolerance", self.miss_tolerance, 1, 10_000)
+        _check_range("min_area_px", self.min_area_px, 0.0, 1e8)
+        _check_int("max_tracks", self.max_tracks, 1, 10_000)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """The whole JitTrack configuration: sizes, paper switches, losses, QIM and runtime."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    sqr: bool = False
+    """Semantic query refinement: ``Q̃ = Q_sem (1 - λ W)``,
+    ``Q_sem = SelfAttn(CrossAttn(Q_d, F))``."""
+    sqr_dilution: float = 0.5
+    """λ, the dilution strength (not given in the paper)."""
+    mar: bool = False
+    """Motion-aware query rectification ``P_t' = P_t + B_m``, ``B_m = MHA(Q_t, H_t)``."""
+    mar_max_offset: float = 0.25
+    """Bound on each motion-bias component, in normalised image units (tanh-scaled)."""
+    denoising: DenoisingKind = "none"
+    """Denoising queries in training: ``"none"``, ``"gaussian"`` (DTS) or ``"motion"`` (MIDT)."""
+    dn: DenoisingConfig = field(default_factory=DenoisingConfig)
+    drift_loss: bool = False
+    """Weight the L1 and GIoU terms of each object by ``W_drift`` (see ``LossConfig``)."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    qim: QIMConfig = field(default_factory=QIMConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def __post_init__(self) -> None:
+        if self.denoising not in DENOISING_KINDS:
+            raise ValueError(
+                f"denoising={self.denoising!r} is not one of {', '.join(DENOISING_KINDS)}"
+            )
+        for name in ("sqr", "mar", "drift_loss"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
+        _check_range("sqr_dilution", self.sqr_dilution, 0.0, 1.0)
+        _check_range("mar_max_offset", self.mar_max_offset, 0.0, 1.0, closed=False)
+        for name, cls in (
+            ("model", ModelConfig),
+            ("dn", DenoisingConfig),
+            ("loss", LossConfig),
+            ("qim", QIMConfig),
+            ("runtime", RuntimeConfig),
+        ):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
+
+    # -- serialisation (checkpoint header) -------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict of primitives (tuples become lists), the checkpoint header form."""
+        return _to_plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrackerConfig:
+        """Inverse of :meth:`to_dict`; raises ValueError naming unknown or bad keys."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a TrackerConfig dict is expected, got {type(data).__name__}")
+        sub = {
+            "model": ModelConfig,
+            "dn": DenoisingConfig,
+            "loss": LossConfig,
+            "qim": QIMConfig,
+            "runtime": RuntimeConfig,
+        }
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown TrackerConfig keys {unknown}; accepted: {sorted(known)}")
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in sub:
+                kwargs[key] = _sub_from_dict(sub[key], value, key)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> TrackerConfig:
+        """A copy with top-level fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _to_plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _to_plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_to_plain(v) for v in value]
+    return value
+
+
+def _sub_from_dict(cls: type, data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"{prefix} must be a dict of {cls.__name__} fields, got {data!r}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"unknown {prefix} keys {unknown}; accepted: {sorted(known)}")
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**kwargs)
+
+
+# -- presets -----------------------------------------------------------------------------------
+def motr_baseline(model: ModelConfig | None = None) -> TrackerConfig:
+    """The MOTR baseline: every paper component off (shared CPU-convergence aids stay on)."""
+    return TrackerConfig(model=model or ModelConfig())
+
+
+def jittrack(model: ModelConfig | None = None) -> TrackerConfig:
+    """Full JitTrack: SQR, MAR, motion-inspired denoising and the drift loss."""
+    return TrackerConfig(
+        model=model or ModelConfig(), sqr=True, mar=True, denoising="motion", drift_loss=True
+    )
+
+
+def ablation_rows(model: ModelConfig | None = None) -> dict[str, TrackerConfig]:
+    """The paper's component ablation (Table 2), cumulative, plus the drift loss as a last row.
+
+    The paper's table adds MIDT, then SQR, then MAR; it does not list the drift loss, so it is
+    its own final row, which equals :func:`jittrack`.
+    """
+    base = motr_baseline(model)
+    midt = base.replace(denoising="motion")
+    sqr = midt.replace(sqr=True)
+    mar = sqr.replace(mar=True)
+    return {
+        "baseline": base,
+        "+MIDT": midt,
+        "+MIDT+SQR": sqr,
+        "+MIDT+SQR+MAR": mar,
+        "JitTrack (+drift)": mar.replace(drift_loss=True),
+    }
+
+
+def denoising_rows(model: ModelConfig | None = None) -> dict[str, TrackerConfig]:
+    """The paper's denoising comparison (Table 3): baseline, Gaussian DTS, motion MIDT."""
+    base = motr_baseline(model)
+    return {
+        "baseline": base,
+        "+DTS": base.replace(denoising="gaussian"),
+        "+MIDT": base.replace(denoising="motion"),
+    }
+
+
+PRESETS = {"motr-baseline": motr_baseline, "jittrack": jittrack}
+"""Named presets, the names the runtime loader and CLI use."""
+
+
+def preset(name: str, model: ModelConfig | None = None) -> TrackerConfig:
+    """Config of a named preset (``"jittrack"`` or ``"motr-baseline"``)."""
+    try:
+        factory = PRESETS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown tracker preset {name!r}; choose one of {sorted(PRESETS)}"
+        ) from None
+    return factory(model)

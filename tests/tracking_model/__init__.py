@@ -1,0 +1,1 @@
+"""Tests of the JitTrack model package (``jitgym.tracking.model``)."""

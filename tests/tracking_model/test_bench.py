@@ -1,0 +1,21 @@
+"""The speed benchmark runs and reports what the CLI prints (numbers are not asserted)."""
+
+from __future__ import annotations
+
+import torch
+
+from jitgym.tracking.model.bench import bench_tracker
+from jitgym.tracking.model.config import jittrack
+
+from .synthetic import tiny_model_config
+
+
+def test_bench_tracker_reports_timings_and_restores_threads() -> None:
+    threads = torch.get_num_threads()
+    result = bench_tracker(
+        jittrack(tiny_model_config()), n_frames=3, threads=1, warmup=1, num_tracks=4
+    )
+    assert torch.get_num_threads() == threads
+    assert result["frames"] == 3 and result["image_wh"] == [128, 64]
+    assert 0 < result["min_ms"] <= result["median_ms"] <= result["p90_ms"]
+    assert result["live_tracks_end"] == 4  # injected tracks stay alive for the whole run

@@ -1,0 +1,84 @@
+"""The model learns: loss falls on one clip for every preset; one code path for all rows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from jitgym.tracking.model.clip_forward import forward_clip
+from jitgym.tracking.model.config import ablation_rows, jittrack, motr_baseline
+from jitgym.tracking.model.losses import LOSS_NAMES
+from jitgym.tracking.model.model import JitTrackModel
+
+from .synthetic import moving_clip, tiny_model_config
+
+
+def overfit(config, steps: int, lr: float = 2e-3) -> list[float]:
+    clip = moving_clip(start=(0, 0), velocity=(3, 1), length=3)
+    gen = torch.Generator().manual_seed(0)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = JitTrackModel(config)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    losses = []
+    for _ in range(steps):
+        loss = forward_clip(model, clip, generator=gen)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        losses.append(float(loss.detach()))
+    return losses
+
+
+@pytest.mark.parametrize("factory", [motr_baseline, jittrack], ids=["baseline", "jittrack"])
+def test_overfits_one_short_clip(factory) -> None:
+    losses = overfit(factory(tiny_model_config()), steps=60)
+    start, end = losses[0], float(np.mean(losses[-5:]))
+    assert np.isfinite(losses).all()
+    assert start / end >= 5.0, f"loss fell only {start:.2f} → {end:.2f}"
+
+
+def test_every_ablation_row_runs_and_backpropagates() -> None:
+    clip = moving_clip(start=(0, 0), velocity=(2, 0), length=3)
+    for name, config in ablation_rows(tiny_model_config()).items():
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(0)
+            model = JitTrackModel(config)
+        out = forward_clip(model, clip, generator=torch.Generator().manual_seed(0))
+        assert set(LOSS_NAMES) | {"loss"} <= set(out), name
+        assert all(v.dim() == 0 and torch.isfinite(v) for v in out.values()), name
+        out["loss"].backward()
+        grads = [p.grad for p in model.parameters() if p.requires_grad]
+        assert any(g is not None and g.abs().sum() > 0 for g in grads), name
+        assert (float(out["loss_dn"].detach()) > 0) == (config.denoising != "none"), name
+        # Only components that are switched on exist in the network.
+        assert (model.sqr is not None) == config.sqr and (model.mar is not None) == config.mar
+
+
+def test_baseline_has_no_paper_components_and_eval_loss_is_deterministic() -> None:
+    config = motr_baseline(tiny_model_config())
+    model = JitTrackModel(config).eval()
+    assert model.sqr is None and model.mar is None and model.dn_content is None
+    clip = moving_clip(start=(0, 0), velocity=(1, 1), length=2)
+    with torch.no_grad():
+        a = forward_clip(model, clip)
+        b = forward_clip(model, clip)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert float(a["loss_nuc"]) == 0.0 and float(a["loss_dn"]) == 0.0
+
+
+def test_clip_images_of_another_size_are_resized() -> None:
+    config = motr_baseline(tiny_model_config())
+    model = JitTrackModel(config).eval()
+    clip = moving_clip(start=(0, 0), velocity=(1, 0), length=2)
+    big = [
+        dict(f, image=torch.nn.functional.interpolate(f["image"][None], scale_factor=2)[0])
+        for f in clip
+    ]
+    with torch.no_grad():
+        out = forward_clip(model, big)
+    assert torch.isfinite(out["loss"])
+    with pytest.raises(ValueError, match="at least one frame"):
+        forward_clip(model, [])

@@ -1,0 +1,117 @@
+"""Runtime tracker: identities persist on a translated scene, ids belong to the instance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from jitgym.tracking.model.box_ops import pairwise_iou
+from jitgym.tracking.model.config import RuntimeConfig, motr_baseline
+from jitgym.tracking.model.model import JitTrackModel
+from jitgym.tracking.model.runtime import JitTrackTracker
+from jitgym.tracking.model.track import Track
+
+from .synthetic import HEIGHT, WIDTH, render, rgb_uint8, tiny_model_config
+
+RUNTIME = RuntimeConfig(birth_score=0.5, death_score=0.3, output_score=0.5, min_area_px=16.0)
+# The scene translates by (2, 1) px per frame, a motion never seen as this exact clip in training.
+OFFSETS = [(2 * t - 5, t - 2) for t in range(6)]
+
+
+def xyxy(xywh: np.ndarray) -> torch.Tensor:
+    b = torch.as_tensor(np.asarray(xywh, dtype=np.float32)).reshape(-1, 4)
+    return torch.cat((b[:, :2], b[:, :2] + b[:, 2:]), dim=1)
+
+
+def run(tracker: JitTrackTracker, scale: int = 1) -> list[tuple[list[Track], np.ndarray]]:
+    out = []
+    for offset in OFFSETS:
+        image, gt, _ = render(offset)
+        rgb = rgb_uint8(image)
+        if scale != 1:
+            rgb = np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
+        out.append((tracker.update(rgb), gt * scale))
+    return out
+
+
+def test_identities_persist_and_follow_a_translated_scene(trained_tiny) -> None:
+    tracker = JitTrackTracker(trained_tiny.model, RUNTIME)
+    owner: dict[int, int] = {}  # ground-truth object → track id
+    for t, (tracks, gt) in enumerate(run(tracker)):
+        assert len(tracks) == 3, f"frame {t}: {tracks}"
+        iou, _ = pairwise_iou(xyxy(np.stack([tr.box_xywh_px for tr in tracks])), xyxy(gt))
+        best_iou, best_gt = iou.max(dim=1)
+        assert bool((best_iou > 0.5).all()), f"frame {t}: IoU {best_iou.tolist()}"
+        for track, obj in zip(tracks, best_gt.tolist(), strict=True):
+            assert owner.setdefault(obj, track.id) == track.id, f"frame {t}: id switch"
+    assert sorted(owner.values()) == [1, 2, 3]
+
+
+def test_boxes_are_in_input_pixels_for_any_input_size(trained_tiny) -> None:
+    small = run(JitTrackTracker(trained_tiny.model, RUNTIME))
+    large = run(JitTrackTracker(trained_tiny.model, RUNTIME), scale=2)
+    for (a, _), (b, gt) in zip(small, large, strict=True):
+        # Same objects found; ids may be dealt in another order (births sorted by score).
+        boxes_a = np.stack(sorted((t.box_xywh_px for t in a), key=lambda box: box[0]))
+        boxes_b = np.stack(sorted((t.box_xywh_px for t in b), key=lambda box: box[0]))
+        np.testing.assert_allclose(boxes_b, boxes_a * 2, atol=3.0)
+        assert bool((pairwise_iou(xyxy(boxes_b), xyxy(gt))[0].max(1).values > 0.5).all())
+
+
+def test_ids_belong_to_the_instance_and_reset_restarts_them(trained_tiny) -> None:
+    first = JitTrackTracker(trained_tiny.model, RUNTIME)
+    second = JitTrackTracker(trained_tiny.model, RUNTIME)
+    image, _, _ = render(OFFSETS[0])
+    ids_a = sorted(t.id for t in first.update(rgb_uint8(image)))
+    ids_b = sorted(t.id for t in second.update(rgb_uint8(image)))
+    assert ids_a == ids_b == [1, 2, 3]  # no counter shared between instances
+    first.reset()
+    assert first.num_live_tracks == 0 and first.frame_index == 0
+    assert sorted(t.id for t in first.update(rgb_uint8(image))) == [1, 2, 3]
+
+
+def test_tracks_die_after_the_miss_tolerance(trained_tiny) -> None:
+    # Trained with objects leaving the scene, the tiny model scores a vanished track ≤ 0.5.
+    tracker = JitTrackTracker(
+        trained_tiny.model,
+        RuntimeConfig(birth_score=0.5, death_score=0.5, output_score=0.5, miss_tolerance=2),
+    )
+    image, _, _ = render(OFFSETS[0])
+    assert len(tracker.update(rgb_uint8(image))) == 3
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    assert tracker.update(empty) == []
+    assert tracker.num_live_tracks == 3  # one miss: still alive, not reported
+    tracker.update(empty)
+    assert tracker.num_live_tracks == 0  # second miss: dead
+    assert sorted(t.id for t in tracker.update(rgb_uint8(image))) == [4, 5, 6]  # ids never reused
+
+
+def test_untrained_model_reports_nothing_and_input_is_checked() -> None:
+    tracker = JitTrackTracker(JitTrackModel(motr_baseline(tiny_model_config())))
+    assert tracker.update(np.zeros((HEIGHT, WIDTH, 3), dtype=np.uint8)) == []  # prior 0.01
+    with pytest.raises(ValueError, match=r"uint8 \(H, W, 3\)"):
+        tracker.update(np.zeros((HEIGHT, WIDTH, 3), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"uint8 \(H, W, 3\)"):
+        tracker.update(np.zeros((HEIGHT, WIDTH), dtype=np.uint8))
+
+
+def test_track_is_a_frozen_record() -> None:
+    track = Track(3, [1, 2, 3, 4], 0.9)
+    assert track.box_xywh_px.dtype == np.float32 and track.box_xywh_px.shape == (4,)
+    assert track == Track(3, np.array([1, 2, 3, 4]), 0.9)
+    with pytest.raises(ValueError):
+        track.box_xywh_px[0] = 5.0  # read-only
+    with pytest.raises(AttributeError):
+        track.id = 4  # type: ignore[misc]
+    with pytest.raises(ValueError, match="4 values"):
+        Track(1, [1, 2, 3], 0.5)
+
+
+def test_max_tracks_caps_births_without_skipping_ids(trained_tiny) -> None:
+    runtime = RuntimeConfig(birth_score=0.5, death_score=0.3, output_score=0.5, max_tracks=2)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    image, _, _ = render(OFFSETS[0])
+    for _ in range(3):
+        tracks = tracker.update(rgb_uint8(image))
+        assert sorted(t.id for t in tracks) == [1, 2]
