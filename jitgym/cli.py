@@ -148,7 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     from jitgym.tracking.commands import add_commands as add_track_commands
 
-    add_track_commands(sub)
+    from jitgym.tracking.train_commands import TRAIN_SUBCOMMANDS
+
+    add_track_commands(sub, extra=TRAIN_SUBCOMMANDS)
     return parser
 
 

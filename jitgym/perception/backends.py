@@ -68,3 +68,15 @@ def _load_builtin() -> None:
         from jitgym.perception.oracle import OracleBackend
 
         register_backend("oracle", OracleBackend)
+    for name in ("jittrack", "motr-baseline"):
+        if name not in _REGISTRY:
+            register_backend(name, _tracker_factory(name))
+
+
+def _tracker_factory(name: str) -> Callable[..., PerceptionBackend]:
+    def factory(**kwargs) -> PerceptionBackend:
+        from jitgym.perception.tracker_backend import TrackerBackend
+
+        return TrackerBackend(name, **kwargs)
+
+    return factory

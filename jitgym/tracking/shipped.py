@@ -1,0 +1,107 @@
+"""Shipped tracker checkpoints and running a tracker over a sequence or a video.
+
+``load_tracker(name)`` returns a fresh :class:`~jitgym.tracking.model.runtime.JitTrackTracker`
+(``reset()``, ``update(rgb) -> list[Track]``) from ``jitgym/assets/trackers/<name>.pt``; each
+checkpoint has a model card ``<name>.md`` beside it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+SHIPPED_TRACKERS = ("jittrack", "motr-baseline")
+
+
+def shipped_checkpoint(name: str) -> Path:
+    """Path of the shipped checkpoint ``name``; raises if the name or the file is unknown."""
+    if name not in SHIPPED_TRACKERS:
+        raise ValueError(f"unknown tracker {name!r}; shipped: {list(SHIPPED_TRACKERS)}")
+    path = Path(str(resources.files("jitgym").joinpath("assets", "trackers", f"{name}.pt")))
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no shipped checkpoint for {name!r} at {path}; train one with "
+            f"`jitgym track train --preset {name}` and copy runs/track/{name}/last.pt there"
+        )
+    return path
+
+
+def load_tracker(name_or_path: str, threads: int | None = 2):
+    """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path."""
+    import torch
+
+    from jitgym.tracking.model.runtime import JitTrackTracker
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    path = (
+        Path(name_or_path)
+        if name_or_path not in SHIPPED_TRACKERS
+        else shipped_checkpoint(name_or_path)
+    )
+    return JitTrackTracker.from_checkpoint(path)
+
+
+def frames_from_sequence(seq_dir: Path) -> Iterator[np.ndarray]:
+    """RGB uint8 frames of a MOTChallenge sequence folder, in order."""
+    from jitgym.tracking.data.motchallenge import read_motchallenge_sequence
+
+    seq = read_motchallenge_sequence(seq_dir, classes=None)
+    for t in seq.frames:
+        bgr = cv2.imread(str(seq.image_path(t)), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FileNotFoundError(f"cannot read frame {t} of {seq_dir}: {seq.image_path(t)}")
+        yield bgr[:, :, ::-1].copy()
+
+
+def frames_from_video(path: Path) -> Iterator[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise FileNotFoundError(f"cannot open video {path}")
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                return
+            yield bgr[:, :, ::-1].copy()
+    finally:
+        cap.release()
+
+
+def run_tracker(
+    tracker, frames, out_txt: Path, video_path: Path | None = None, fps: float = 10.0
+) -> int:
+    """Track ``frames`` (iterable of RGB uint8), write MOT result rows to ``out_txt`` and, if
+    given, an annotated MP4. Returns the number of frames."""
+    from jitgym.viz import VideoWriter, draw_box, upscale
+
+    tracker.reset()
+    rows = []
+    video = VideoWriter(video_path, fps) if video_path is not None else None
+    n = 0
+    try:
+        for n, rgb in enumerate(frames, start=1):
+            tracks = tracker.update(rgb)
+            for tr in tracks:
+                x, y, w, h = (float(v) for v in tr.box_xywh_px)
+                rows.append(f"{n},{tr.id},{x:.2f},{y:.2f},{w:.2f},{h:.2f},{tr.score:.4f},-1,-1,-1")
+            if video is not None:
+                scale = 2 if rgb.shape[1] < 640 else 1
+                frame = upscale(rgb, scale)
+                for tr in tracks:
+                    hue = (tr.id * 47) % 180
+                    color = cv2.cvtColor(np.uint8([[[hue, 200, 255]]]), cv2.COLOR_HSV2RGB)[0, 0]
+                    draw_box(
+                        frame, tr.box_xywh_px, tuple(int(c) for c in color), str(tr.id), scale=scale
+                    )
+                video.write(frame)
+    finally:
+        if video is not None:
+            video.close()
+    out_txt.parent.mkdir(parents=True, exist_ok=True)
+    out_txt.write_text("".join(r + "\n" for r in rows))
+    return n

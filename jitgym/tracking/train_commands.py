@@ -1,0 +1,112 @@
+"""``jitgym track train`` and ``jitgym track run`` (registered into the ``track`` group)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def add_train_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train JitTrack or the MOTR baseline")
+    p.add_argument("--config", help="YAML file of TrainConfig fields (flags below override)")
+    p.add_argument("--preset", help="jittrack | motr-baseline | an ablation row name")
+    p.add_argument("--data-root", help="folder holding the split folders (default data/jit)")
+    p.add_argument("--out-dir", help="run folder (checkpoints, TensorBoard, config)")
+    p.add_argument("--total-steps", type=int)
+    p.add_argument("--max-minutes", type=float)
+    p.add_argument("--threads", type=int)
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--seed", type=int)
+    p.add_argument("--resume", action="store_true", help="continue from OUT_DIR/last.pt")
+    p.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from jitgym.tracking.train import TrainConfig, train
+
+    overrides = {
+        "preset": args.preset,
+        "data_root": args.data_root,
+        "out_dir": args.out_dir,
+        "total_steps": args.total_steps,
+        "max_minutes": args.max_minutes,
+        "threads": args.threads,
+        "device": args.device,
+        "seed": args.seed,
+    }
+    if args.config:
+        cfg = TrainConfig.from_file(args.config, **overrides)
+    else:
+        cfg = TrainConfig(**{k: v for k, v in overrides.items() if v is not None})
+    path = train(cfg, resume=args.resume)
+    print(json.dumps({"checkpoint": str(path)}))
+    return 0
+
+
+def add_run_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("run", help="run a tracker on sequences or a video")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--seq", help="a MOTChallenge sequence folder, or a split folder of them")
+    src.add_argument("--video", help="a video file")
+    p.add_argument("--tracker", default="jittrack", help="shipped name or checkpoint path")
+    p.add_argument("--out", required=True, help="output folder: <seq>.txt (+ <seq>.mp4)")
+    p.add_argument("--no-video", action="store_true", help="write only the MOT rows")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from jitgym.tracking.shipped import (
+        frames_from_sequence,
+        frames_from_video,
+        load_tracker,
+        run_tracker,
+    )
+
+    tracker = load_tracker(args.tracker)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    frames = 0
+    if args.video:
+        src = Path(args.video)
+        frames += run_tracker(
+            tracker,
+            frames_from_video(src),
+            out / f"{src.stem}.txt",
+            None if args.no_video else out / f"{src.stem}.mp4",
+        )
+        names = [src.stem]
+    else:
+        root = Path(args.seq)
+        if not root.is_dir():
+            raise FileNotFoundError(f"--seq {root} is not a folder")
+        seqs = (
+            [root]
+            if (root / "seqinfo.ini").exists()
+            else sorted(p for p in root.iterdir() if (p / "seqinfo.ini").exists())
+        )
+        if not seqs:
+            raise FileNotFoundError(f"no MOTChallenge sequence (seqinfo.ini) in {root}")
+        for s in seqs:
+            frames += run_tracker(
+                tracker,
+                frames_from_sequence(s),
+                out / f"{s.name}.txt",
+                None if args.no_video else out / f"{s.name}.mp4",
+            )
+        names = [s.name for s in seqs]
+    dt = time.perf_counter() - t0
+    result = {
+        "tracker": args.tracker,
+        "sequences": names,
+        "frames": frames,
+        "ms_per_frame": round(1e3 * dt / max(frames, 1), 2),
+        "out": str(out),
+    }
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
+TRAIN_SUBCOMMANDS = (add_train_command, add_run_command)
