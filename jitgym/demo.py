@@ -33,7 +33,7 @@ def run_episode_with_video(
     policy = load_policy(policy_name, env)
     obs, info = env.reset(seed=seed)
     policy.reset()
-    name = f"{policy_name}_{u.config.scenario}_seed{seed}"
+    name = f"{policy_name}_{u.scenario.name}_seed{seed}"
     log = {"t": [], "drone": [], "people": [], "dist": [], "bearing": [], "locked": [], "shake": []}
     total = 0.0
     prev_rot = None
@@ -73,11 +73,11 @@ def run_episode_with_video(
             "lock on target": np.array(log["locked"]),
             "body rotation per step (deg)": np.array(log["shake"]),
         },
-        title=f"{policy_name} in {u.config.scenario}, seed {seed}",
+        title=f"{policy_name} in {u.scenario.name}, seed {seed}",
     )
     result = {
         "policy": policy_name,
-        "scenario": u.config.scenario,
+        "scenario": u.scenario.name,
         "seed": seed,
         "success": bool(info["success"]),
         "steps": len(log["t"]),

@@ -92,8 +92,12 @@ class FollowConfig:
     render_mode: str | None = None
 
     def __post_init__(self) -> None:
-        if self.scenario not in scenario_names():
-            raise ValueError(f"scenario must be one of {scenario_names()}, got {self.scenario!r}")
+        for name in self.scenarios:
+            if name not in scenario_names():
+                raise ValueError(
+                    f"scenario must be one of {scenario_names()} or a comma-separated mix of "
+                    f"them, got {self.scenario!r}"
+                )
         from jitgym.perception.backends import backend_names
 
         if self.perception not in backend_names():
@@ -130,6 +134,11 @@ class FollowConfig:
         from jitgym.sim.simulator import control_decimation
 
         control_decimation(self.physics_hz, self.control_hz)
+
+    @property
+    def scenarios(self) -> list[str]:
+        """The scenario names: one, or a mix (``"straight,cluttered"``) drawn per episode."""
+        return [s.strip() for s in self.scenario.split(",") if s.strip()] or [""]
 
     @property
     def lidar(self) -> LidarConfig:

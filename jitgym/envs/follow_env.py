@@ -88,7 +88,8 @@ class FollowEnv(gym.Env):
     (followed for the full length, never lost > 5 s, never mislead > 2 s, no collision).
 
     ## Arguments
-    ``gymnasium.make("jitgym/Follow-v0", scenario="occlusion", perception="oracle", ...)``: the
+    ``gymnasium.make("jitgym/Follow-v0", scenario="occlusion", perception="oracle", ...)``
+    (``scenario`` may be a comma-separated mix, one drawn per episode): the
     fields of :class:`~jitgym.envs.config.FollowConfig` (scenario, perception and its kwargs,
     camera size / FOV / pitch, control_hz, follow distance and height, timeouts, LiDAR rays,
     reward_weights, action_limits, render_mode ``None`` | ``"rgb_array"``). Bad values raise
@@ -147,8 +148,10 @@ class FollowEnv(gym.Env):
         options = options or {}
         seeds = self.np_random.integers(0, 2**31 - 1, size=6)
         scenario_seed = int(options.get("scenario_seed", seeds[0]))
+        names = cfg.scenarios
+        name = names[int(self.np_random.integers(len(names)))] if len(names) > 1 else names[0]
         self.scenario = make_scenario(
-            cfg.scenario,
+            name,
             scenario_seed,
             follow_distance_m=cfg.follow_distance_m,
             follow_height_m=cfg.follow_height_m,
@@ -181,6 +184,7 @@ class FollowEnv(gym.Env):
         obs = self._sense_and_observe(first=True)
         info = self._info({"track": 0.0, "altitude": 0.0, "collision": 0.0, "smoothness": 0.0})
         info["scenario_seed"] = scenario_seed
+        info["scenario"] = name
         return obs, info
 
     def step(self, action):

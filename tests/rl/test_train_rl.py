@@ -1,0 +1,90 @@
+"""Smoke and determinism tests of train_rl.py with tiny budgets."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _train_rl():
+    spec = importlib.util.spec_from_file_location("train_rl", ROOT / "train_rl.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["train_rl"] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _args(mod, out, **kw):
+    base = dict(
+        algo="ppo",
+        scenario="straight",
+        total_timesteps=64,
+        n_envs=1,
+        vec_env="dummy",
+        n_steps=64,
+        batch_size=32,
+        eval_freq=10_000_000,
+        checkpoint_freq=10_000_000,
+        out=str(out),
+        progress_bar=False,
+    )
+    base.update(kw)
+    return mod.Args(**base)
+
+
+def test_smoke_train_save_load_evaluate(tmp_path):
+    mod = _train_rl()
+    folder, model = mod.main(_args(mod, tmp_path / "run", total_timesteps=128))
+    assert model.num_timesteps >= 128
+    assert (folder / "model.zip").exists() and (folder / "obs_norm.npz").exists()
+    import jitgym  # noqa: F401
+    from policies import load_policy
+
+    env = gym.make("jitgym/FollowStraight-v0", max_episode_steps=30)
+    policy = load_policy(str(folder), env)
+    obs, _ = env.reset(seed=3)
+    total = 0.0
+    for _ in range(30):
+        action = policy.predict(obs)
+        assert action.shape == (4,) and np.all(np.abs(action) <= 1.0)
+        obs, r, term, trunc, _ = env.step(action)
+        total += r
+        if term or trunc:
+            break
+    assert np.isfinite(total)
+    # The saved normaliser is the training one: the policy sees normalised observations.
+    z = policy.normalize(obs)
+    assert z.shape == obs.shape and np.all(np.abs(z) <= 10.0)
+    env.close()
+
+
+def test_same_seed_same_first_rollout(tmp_path):
+    mod = _train_rl()
+    torch.set_num_threads(1)
+    _, a = mod.main(_args(mod, tmp_path / "a", seed=5))
+    _, b = mod.main(_args(mod, tmp_path / "b", seed=5))
+    _, c = mod.main(_args(mod, tmp_path / "c", seed=6))
+    ra, rb, rc = a.rollout_buffer, b.rollout_buffer, c.rollout_buffer
+    assert np.array_equal(ra.observations, rb.observations)
+    assert np.array_equal(ra.actions, rb.actions) and np.array_equal(ra.rewards, rb.rewards)
+    assert not np.array_equal(ra.actions, rc.actions)
+
+
+def test_bad_algo_raises(tmp_path):
+    mod = _train_rl()
+    with pytest.raises(ValueError, match="--algo"):
+        mod.main(_args(mod, tmp_path, algo="dqn"))
+
+
+def test_help_text_comes_from_field_docstrings():
+    mod = _train_rl()
+    from jitgym.rl import dataclass_parser
+
+    text = dataclass_parser(mod.Args).format_help()
+    assert "comma-separated mix drawn per episode" in text and "--total-timesteps" in text

@@ -1,0 +1,189 @@
+"""Train a follow policy on jitgym/Follow-v0 with stable-baselines3.
+
+    python train_rl.py --algo ppo --scenario straight,turning,occlusion,cluttered \
+        --total-timesteps 300000 --out runs/rl/ppo-oracle
+
+Writes to ``--out``: ``final/`` (model.zip, obs_norm.npz, policy.json: load it with
+``policies.load_policy("<folder>", env)``), ``checkpoints/`` (model + VecNormalize every
+``checkpoint_freq`` steps, for ``--resume``), ``best_sb3/`` (SB3's best-evaluation model.zip;
+pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs), ``tb/`` (TensorBoard) and
+``eval/evaluations.npz`` (the evaluation curve).
+
+Perception during training is a choice: ``oracle`` (no rendering, ≈ 150–200 env steps/s here)
+or a frozen tracker (``jittrack``: renders and runs the network every step, far slower but what
+the policy will meet). A policy trained with the oracle should be evaluated with the tracker in
+the loop too (``jitgym benchmark follow --perception jittrack``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Args:
+    algo: str = "ppo"
+    """ppo or sac"""
+    env_id: str = "jitgym/Follow-v0"
+    """Gymnasium id of the env (the jitgym: prefix is added for subprocess workers)"""
+    scenario: str = "straight,turning,occlusion,cluttered"
+    """scenario, or a comma-separated mix drawn per episode (the curriculum's mix)"""
+    perception: str = "oracle"
+    """perception backend during training: oracle (fast) or jittrack / motr-baseline (slow)"""
+    total_timesteps: int = 300_000
+    """environment steps to train for (summed over all envs)"""
+    n_envs: int = 2
+    """parallel envs (SubprocVecEnv when > 1)"""
+    vec_env: str = "subproc"
+    """subproc or dummy (one process; what the tests use)"""
+    seed: int = 0
+    """seed of the envs, the networks and SB3"""
+    eval_freq: int = 20_000
+    """evaluate every this many steps (summed over envs)"""
+    eval_episodes: int = 6
+    """episodes per evaluation, on held-out seeds (10,000 and up)"""
+    checkpoint_freq: int = 50_000
+    """save model + VecNormalize every this many steps"""
+    n_steps: int = 1024
+    """PPO: steps per env per rollout"""
+    batch_size: int = 256
+    """minibatch size"""
+    learning_rate: float = 3e-4
+    """optimiser learning rate"""
+    gamma: float = 0.98
+    """discount factor"""
+    out: str = "runs/rl/ppo-oracle"
+    """output folder"""
+    resume: bool = False
+    """continue from the newest checkpoint in OUT/checkpoints"""
+    progress_bar: bool = True
+    """show SB3's progress bar"""
+    threads: int = 1
+    """torch threads in the learner process"""
+
+
+def main(args: Args):
+    """Train; returns (folder of the saved final policy, the SB3 model)."""
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from jitgym.rl import make_env_fn, save_policy
+
+    if args.algo not in ("ppo", "sac"):
+        raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
+    if args.vec_env not in ("subproc", "dummy"):
+        raise ValueError(f"--vec-env must be subproc or dummy, got {args.vec_env!r}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "args.json").write_text(json.dumps(asdict(args), indent=2))
+
+    # ---- seeding: one labelled block --------------------------------------------------------
+    set_random_seed(args.seed)
+    torch.set_num_threads(args.threads)
+
+    # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecNormalize ---------------------------
+    env_kwargs = {"scenario": args.scenario, "perception": args.perception}
+    fns = [
+        make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"))
+        for i in range(args.n_envs)
+    ]
+    vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and args.n_envs > 1) else DummyVecEnv
+    venv = vec_cls(fns)
+    eval_env = DummyVecEnv([make_env_fn(args.env_id, env_kwargs, 10_000 + args.seed, 0)])
+
+    ckpt_dir = out / "checkpoints"
+    model = None
+    if args.resume and ckpt_dir.exists():
+        zips = sorted(
+            ckpt_dir.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2])
+        )
+        if zips:
+            steps = zips[-1].stem.split("_")[2]
+            venv = VecNormalize.load(
+                str(ckpt_dir / f"rl_model_vecnormalize_{steps}_steps.pkl"), venv
+            )
+            model = (PPO if args.algo == "ppo" else SAC).load(zips[-1], env=venv, device="cpu")
+    if model is None:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
+        if args.algo == "ppo":
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=args.n_steps,
+                batch_size=args.batch_size,
+                learning_rate=args.learning_rate,
+                gamma=args.gamma,
+                seed=args.seed,
+                policy_kwargs={"net_arch": [128, 128]},
+                tensorboard_log=str(out / "tb"),
+                device="cpu",
+                verbose=0,
+            )
+        else:
+            model = SAC(
+                "MlpPolicy",
+                venv,
+                batch_size=args.batch_size,
+                learning_rate=args.learning_rate,
+                gamma=args.gamma,
+                seed=args.seed,
+                policy_kwargs={"net_arch": [128, 128]},
+                tensorboard_log=str(out / "tb"),
+                device="cpu",
+                verbose=0,
+            )
+    # Evaluation shares the training normaliser's statistics (not updated while evaluating).
+    eval_env = VecNormalize(eval_env, training=False, norm_reward=False, clip_obs=10.0)
+    eval_env.obs_rms = venv.obs_rms
+
+    callbacks = [
+        EvalCallback(
+            eval_env,
+            n_eval_episodes=args.eval_episodes,
+            eval_freq=max(1, args.eval_freq // args.n_envs),
+            best_model_save_path=str(out / "best_sb3"),
+            log_path=str(out / "eval"),
+            deterministic=True,
+        ),
+        CheckpointCallback(
+            save_freq=max(1, args.checkpoint_freq // args.n_envs),
+            save_path=str(ckpt_dir),
+            save_vecnormalize=True,
+        ),
+    ]
+    t0 = time.perf_counter()
+    model.learn(
+        total_timesteps=args.total_timesteps,
+        callback=callbacks,
+        progress_bar=args.progress_bar,
+        reset_num_timesteps=not args.resume,
+    )
+    wall = time.perf_counter() - t0
+    final = save_policy(
+        out / "final",
+        model,
+        venv,
+        args.algo,
+        {
+            "args": asdict(args),
+            "wall_time_s": round(wall, 1),
+            "timesteps": int(model.num_timesteps),
+        },
+    )
+    venv.close()
+    eval_env.close()
+    return final, model
+
+
+if __name__ == "__main__":
+    from jitgym.rl import dataclass_parser
+
+    ns = dataclass_parser(Args, __doc__).parse_args()
+    folder, _ = main(Args(**vars(ns)))
+    print(json.dumps({"final": str(folder)}))
