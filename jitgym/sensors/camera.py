@@ -321,8 +321,14 @@ class Camera:
         ``rayTestBatch`` per frame.
         """
         cfg = self.config
-        samples, owners = [], []
+        samples, owners = [np.zeros((0, 3))], [np.zeros(0, dtype=int)]
+        box3d = [self.box3d(p, pose) for p in people]
         for k, person in enumerate(people):
+            b = box3d[k]
+            if b is None or b[0] >= cfg.width or b[1] >= cfg.height or b[0] + b[2] <= 0 or (
+                b[1] + b[3] <= 0
+            ):
+                continue  # outside the view: no sample can be visible
             pts = person.sample_points()
             samples.append(pts)
             owners.append(np.full(len(pts), k))
@@ -350,16 +356,14 @@ class Camera:
         out = []
         for k, person in enumerate(people):
             m = owner == k
-            vis = float(seen[m].mean())
+            vis = float(seen[m].mean()) if m.any() else 0.0
             full = self.parts_box(person, pose) if vis > 0 else None
             vis_box = None
             if vis > 0 and full is not None:
                 vis_box = clip_box(full, cfg.width, cfg.height)
             depth = float(self.project(person.position[None] + [[0, 0, 1.0]], pose)[1][0])
             out.append(
-                PersonGroundTruth(
-                    person.body_id, person.role, vis_box, full, self.box3d(person, pose), vis, depth
-                )
+                PersonGroundTruth(person.body_id, person.role, vis_box, full, box3d[k], vis, depth)
             )
         return out
 

@@ -200,6 +200,7 @@ class Person:
         step_hz = speed / (0.8 * self.appearance.leg_length) / 2.0
         self.gait_phase_now = self.gait_phase + 2 * math.pi * step_hz * t
         self.swing = math.radians(min(30.0, 20.0 * speed)) * math.sin(self.gait_phase_now)
+        self._parts: list[PartPose] | None = None  # computed on demand, once per update
 
     @property
     def yaw_matrix(self) -> np.ndarray:
@@ -213,6 +214,11 @@ class Person:
 
     def parts(self) -> list[PartPose]:
         """World poses of the torso, legs, arms (boxes); the head is :meth:`head`."""
+        if self._parts is None:
+            self._parts = self._compute_parts()
+        return self._parts
+
+    def _compute_parts(self) -> list[PartPose]:
         ap = self.appearance
         r = self.yaw_matrix
         base = self.position + np.array([0.0, 0.0, ap.hip_height])
