@@ -111,33 +111,20 @@ def main(args: Args):
             model = (PPO if args.algo == "ppo" else SAC).load(zips[-1], env=venv, device="cpu")
     if model is None:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
+        common = {
+            "batch_size": args.batch_size,
+            "learning_rate": args.learning_rate,
+            "gamma": args.gamma,
+            "seed": args.seed,
+            "policy_kwargs": {"net_arch": [128, 128]},
+            "tensorboard_log": str(out / "tb"),
+            "device": "cpu",
+            "verbose": 0,
+        }
         if args.algo == "ppo":
-            model = PPO(
-                "MlpPolicy",
-                venv,
-                n_steps=args.n_steps,
-                batch_size=args.batch_size,
-                learning_rate=args.learning_rate,
-                gamma=args.gamma,
-                seed=args.seed,
-                policy_kwargs={"net_arch": [128, 128]},
-                tensorboard_log=str(out / "tb"),
-                device="cpu",
-                verbose=0,
-            )
+            model = PPO("MlpPolicy", venv, n_steps=args.n_steps, **common)
         else:
-            model = SAC(
-                "MlpPolicy",
-                venv,
-                batch_size=args.batch_size,
-                learning_rate=args.learning_rate,
-                gamma=args.gamma,
-                seed=args.seed,
-                policy_kwargs={"net_arch": [128, 128]},
-                tensorboard_log=str(out / "tb"),
-                device="cpu",
-                verbose=0,
-            )
+            model = SAC("MlpPolicy", venv, **common)
     # Evaluation shares the training normaliser's statistics (not updated while evaluating).
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False, clip_obs=10.0)
     eval_env.obs_rms = venv.obs_rms

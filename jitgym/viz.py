@@ -97,29 +97,10 @@ class VideoWriter:
         self.close()
 
 
-def plot_flight(
-    path: str | Path,
-    times: np.ndarray,
-    drone_xyz: np.ndarray,
-    people_xy: dict[str, np.ndarray],
-    obstacles: Sequence = (),
-    series: dict[str, np.ndarray] | None = None,
-    title: str = "",
-) -> None:
-    """Top-down trajectories (left) and time series (right) to a PNG.
-
-    ``drone_xyz``: (T, 3) world ENU; ``people_xy``: label → (T, 2); ``series``: label → (T,).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def draw_obstacles(ax, obstacles: Sequence) -> None:
+    """Obstacle footprints on a top-view matplotlib axis (world ENU, metres)."""
     from matplotlib.patches import Circle, Rectangle
 
-    series = series or {}
-    n = max(1, len(series))
-    fig = plt.figure(figsize=(12, 6))
-    ax = fig.add_subplot(1, 2, 1)
     for o in obstacles:
         if o.kind == "box":
             ax.add_patch(
@@ -140,6 +121,31 @@ def plot_flight(
                     color="0.6" if o.kind == "pillar" else "tab:olive",
                 )
             )
+
+
+def plot_flight(
+    path: str | Path,
+    times: np.ndarray,
+    drone_xyz: np.ndarray,
+    people_xy: dict[str, np.ndarray],
+    obstacles: Sequence = (),
+    series: dict[str, np.ndarray] | None = None,
+    title: str = "",
+) -> None:
+    """Top-down trajectories (left) and time series (right) to a PNG.
+
+    ``drone_xyz``: (T, 3) world ENU; ``people_xy``: label → (T, 2); ``series``: label → (T,).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = series or {}
+    n = max(1, len(series))
+    fig = plt.figure(figsize=(12, 6))
+    ax = fig.add_subplot(1, 2, 1)
+    draw_obstacles(ax, obstacles)
     colors = {"target": "tab:green", "distractor": "tab:red"}
     for label, xy in people_xy.items():
         ax.plot(

@@ -10,12 +10,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.patches import Circle, Rectangle
 
 from jitgym.sensors.camera import Camera
 from jitgym.sim.scenarios import make_scenario, scenario_names
 from jitgym.sim.simulator import Simulator
-from jitgym.viz import ROLE_COLORS, draw_box, upscale
+from jitgym.viz import ROLE_COLORS, draw_box, draw_obstacles, upscale
 
 sim = Simulator()
 cam = Camera()
@@ -46,26 +45,7 @@ for name in scenario_names():
     a.imshow(img)
     a.set_axis_off()
     a.set_title(f"{name}: onboard camera at t = 12 s (green target, red distractor, yellow others)")
-    for o in sc.obstacles:
-        if o.kind == "box":
-            b.add_patch(
-                Rectangle(
-                    (o.x - o.size[0] / 2, o.y - o.size[1] / 2),
-                    o.size[0],
-                    o.size[1],
-                    angle=math.degrees(o.yaw),
-                    rotation_point="center",
-                    color="0.6",
-                )
-            )
-        else:
-            b.add_patch(
-                Circle(
-                    (o.x, o.y),
-                    o.footprint_radius,
-                    color="0.6" if o.kind == "pillar" else "tab:olive",
-                )
-            )
+    draw_obstacles(b, sc.obstacles)
     ts = np.arange(0, cfg.duration_s, 0.5)
     for p in sim.people:
         xy = np.array([p.path.position(t)[:2] for t in ts])
