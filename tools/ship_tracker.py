@@ -29,7 +29,7 @@ card = f"""# Model card: `{name}`
 - **Config**: `jitgym.tracking.model.config.preset("{tc['preset']}")` (stored in the checkpoint).
 - **Data**: `jitgym dataset make --out data/jit --split train` (60 sequences × 200 frames, seed 0, jitter mixed); {meta['data']['sequences']} sequences read.
 - **Training**: `jitgym track train --preset {tc['preset']} --out-dir runs/track/{name} --total-steps {tc['total_steps']} --max-minutes {tc['max_minutes']} --threads {tc['threads']} --seed {tc['seed']}`; stopped at step {meta['step']} after {meta['elapsed_s'] / 60:.1f} min on {meta['hardware']} ({meta['device']}), sharing the 2-core machine with another training run and other jobs.
-- **Test** (held-out high-jitter split, `jitgym dataset make --out data/jit_high --split test --jitter high`, 20 × 200 frames; `jitgym track run --seq data/jit_high/test --tracker {name} --out runs/eval/{name} --no-video` then `jitgym track eval --gt data/jit_high/test --pred runs/eval/{name} --json`):
+- **Test** (the first 5 sequences, 1,000 frames, of the held-out high-jitter split `jitgym dataset make --out data/jit_high --split test --jitter high`; `jitgym track run --seq data/jit_high/test --tracker {name} --out runs/eval/{name} --no-video` then `jitgym track eval --gt data/jit_high/test --pred runs/eval/{name} --json`):
 
 | metric | value |
 | --- | --- |
