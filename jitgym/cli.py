@@ -147,11 +147,93 @@ def build_parser() -> argparse.ArgumentParser:
     dm.set_defaults(func=_cmd_dataset_make)
 
     from jitgym.tracking.commands import add_commands as add_track_commands
-
     from jitgym.tracking.train_commands import TRAIN_SUBCOMMANDS
 
     add_track_commands(sub, extra=TRAIN_SUBCOMMANDS)
+    _add_follow_commands(sub, bsub)
     return parser
+
+
+def _split(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def _cmd_bench_planner(args: argparse.Namespace) -> int:
+    from jitgym.bench.follow import bench_planner
+
+    result = bench_planner(
+        episodes=args.episodes,
+        scenario=args.scenario,
+        perception=args.perception,
+        seed_start=args.seed_start,
+        max_episode_steps=args.max_episode_steps,
+        synthetic_scenes=args.synthetic_scenes,
+        progress=not args.no_progress,
+    )
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    for section in ("env", "synthetic"):
+        print(f"[{section}]")
+        _print_result(result[section], False)
+    print(f"meets_targets  {result['meets_targets']}  {result['targets']}")
+    return 0
+
+
+def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
+    from jitgym.bench.follow import format_table, run_benchmark, summary_json, write_outputs
+
+    result = run_benchmark(
+        policies=_split(args.policies),
+        scenarios=_split(args.scenarios),
+        perceptions=_split(args.perception),
+        episodes=args.episodes,
+        seed_start=args.seed_start,
+        workers=args.workers,
+        max_episode_steps=args.max_episode_steps,
+        progress=not args.no_progress,
+    )
+    paths = write_outputs(result, args.out)
+    print(format_table(result.summary))
+    print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
+    if args.json:
+        print(json.dumps(summary_json(result, outputs=paths, seed_start=args.seed_start)))
+    return 0
+
+
+def _add_follow_commands(sub, bsub) -> None:
+    """``jitgym bench planner`` and ``jitgym benchmark follow``."""
+    bp = bsub.add_parser("planner", help="replanning time in the env loop and synthetic scenes")
+    bp.add_argument("--episodes", type=int, default=5, help="env episodes (planner policy)")
+    bp.add_argument("--scenario", default="cluttered")
+    bp.add_argument("--perception", default="oracle")
+    bp.add_argument("--seed-start", type=int, default=0, help="first env seed")
+    bp.add_argument(
+        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
+    )
+    bp.add_argument("--synthetic-scenes", type=int, default=50, help="scenes of the core bench")
+    bp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bp.add_argument("--json", action="store_true")
+    bp.set_defaults(func=_cmd_bench_planner)
+
+    bm = sub.add_parser("benchmark", help="closed-loop benchmarks (tables, CSV, charts)")
+    bmsub = bm.add_subparsers(dest="benchmark", required=True)
+    bf = bmsub.add_parser(
+        "follow", help="follow policies over seeds: success (Wilson 95 %), mislead, lost, ..."
+    )
+    bf.add_argument("--policies", default="pursuit,planner", help="comma-separated names")
+    bf.add_argument("--scenarios", default="straight,turning,cluttered", help="comma-separated")
+    bf.add_argument("--perception", default="oracle", help="comma-separated backend names")
+    bf.add_argument("--episodes", type=int, default=50, help="episodes (seeds) per combination")
+    bf.add_argument("--seed-start", type=int, default=0, help="episode k uses reset(seed=k)")
+    bf.add_argument("--workers", type=int, default=2, help="worker processes")
+    bf.add_argument(
+        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
+    )
+    bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
+    bf.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bf.add_argument("--json", action="store_true", help="one JSON object on the last line")
+    bf.set_defaults(func=_cmd_benchmark_follow)
 
 
 def main(argv: list[str] | None = None) -> int:

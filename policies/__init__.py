@@ -12,7 +12,8 @@ def policy_names() -> list[str]:
     from pathlib import Path
 
     here = Path(__file__).parent
-    return ["planner", "pursuit", *sorted(p.name for p in here.iterdir() if (p / "policy.json").exists())]
+    shipped = sorted(p.name for p in here.iterdir() if (p / "policy.json").exists())
+    return ["planner", "pursuit", *shipped]
 
 
 def load_policy(name: str, env=None, **kwargs):

@@ -1,0 +1,661 @@
+"""`jitgym benchmark follow`: follow policies over seeds, scenarios and perception backends.
+
+Every (policy, scenario, perception) combination flies the same episodes: episode ``k`` is
+``env.reset(seed=k)`` for ``k = seed_start … seed_start + episodes - 1``, in a fresh env made by
+``gymnasium.make("jitgym:jitgym/Follow-v0", scenario=…, perception=…)`` inside a worker process
+(``concurrent.futures.ProcessPoolExecutor``, spawned, so each worker imports the package). An
+episode therefore depends on its seed only, not on the worker or the order, and the same seeds
+give the same table with any number of workers.
+
+Per episode (:class:`EpisodeResult`): success (the env's ``info["success"]`` at the last step),
+termination reason, collision, mislead, lost, identity switches on the target, mean
+``|d − d*|``, fraction of steps with the target in view and with the lock on it, accumulated
+reward and length. Per
+combination (:class:`SummaryRow`): the success rate with a 95 % Wilson interval and the means
+of the rest. :func:`write_outputs` writes ``episodes.csv``, ``summary.csv`` and
+``success_rates.png``.
+
+TODO(issue 7): one MP4 per policy of a representative episode (``jitgym.demo`` has the video
+writer); not written yet.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ENV_ID = "jitgym:jitgym/Follow-v0"
+WILSON_Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode to run (picklable: it is sent to a worker)."""
+
+    policy: str
+    scenario: str
+    perception: str
+    seed: int
+    """``env.reset(seed=seed)``."""
+    max_episode_steps: int | None = None
+    """Time limit passed to ``gymnasium.make`` (None: the registration's 500 steps)."""
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """Outcome of one episode (ground truth from ``info``; the policy never sees it)."""
+
+    policy: str
+    scenario: str
+    perception: str
+    seed: int
+    success: bool
+    """``info["success"]`` at the last step: followed to the time limit with no collision,
+    never lost > 5 s, never locked on another person > 2 s."""
+    termination_reason: str
+    """``collision``, ``lost``, ``mislead``, or ``time_limit`` (truncated)."""
+    collision: bool
+    collision_kind: str
+    """What was hit (``obstacle``, ``target``, ``ground``, …; empty when nothing)."""
+    mislead: bool
+    """Terminated as ``mislead``, or locked on another person at the last step."""
+    lost: bool
+    """Terminated as ``lost`` (target out of view for more than 5 s)."""
+    id_switches: int
+    """``info["target_id_switches"]`` at the end."""
+    mean_distance_error_m: float
+    """Mean over steps of ``|d − d*|`` (horizontal distance to the target minus the follow
+    distance), m."""
+    fraction_in_view: float
+    """Fraction of steps with ``info["target_in_view"]``."""
+    fraction_locked_on_target: float
+    """Fraction of steps with the lock on the target (``info["locked_is_target"]``). Success
+    needs the target in view, not locked: a policy that keeps looking where a lost target
+    walks can succeed without ever locking it again; this column shows it."""
+    total_reward: float
+    length: int
+    """Steps flown."""
+    policy_ms_median: float
+    """Median wall-clock time of ``policy.predict`` per step, ms."""
+    wall_s: float
+    """Wall-clock time of the episode, s."""
+
+
+@dataclass(frozen=True)
+class SummaryRow:
+    """Aggregate of one (policy, scenario, perception) combination."""
+
+    policy: str
+    scenario: str
+    perception: str
+    episodes: int
+    successes: int
+    success_rate: float
+    success_ci_low: float
+    """95 % Wilson interval, lower bound."""
+    success_ci_high: float
+    mislead_rate: float
+    lost_rate: float
+    collisions: int
+    mean_id_switches: float
+    mean_distance_error_m: float
+    percent_in_view: float
+    percent_locked_on_target: float
+    mean_reward: float
+    mean_length: float
+
+
+@dataclass(frozen=True)
+class BenchmarkResult:
+    episodes: list[EpisodeResult]
+    """Sorted by policy, scenario, perception, seed."""
+    summary: list[SummaryRow]
+    wall_s: float
+
+
+def wilson_interval(successes: int, n: int, z: float = WILSON_Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``successes / n``.
+
+    ``(p̂ + z²/2n ± z √(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n)``; (0, 1) when ``n`` is 0.
+    """
+    if not (isinstance(successes, (int, np.integer)) and isinstance(n, (int, np.integer))):
+        raise ValueError(f"successes and n must be ints, got {successes!r}, {n!r}")
+    if n < 0 or not 0 <= successes <= max(n, 0):
+        raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denominator = 1.0 + z * z / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, (centre - half) / denominator), min(1.0, (centre + half) / denominator)
+
+
+def make_env(scenario: str, perception: str, max_episode_steps: int | None = None):
+    """The follow env as the benchmark's workers make it (the ``jitgym:`` prefix imports the
+    package in a fresh process)."""
+    import gymnasium as gym
+
+    kwargs: dict[str, Any] = {"scenario": scenario, "perception": perception}
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = int(max_episode_steps)
+    return gym.make(ENV_ID, **kwargs)
+
+
+def run_episode(spec: EpisodeSpec) -> EpisodeResult:
+    """Fly one episode of ``spec.policy`` in a fresh env (runs in a worker process)."""
+    from policies import load_policy
+
+    t_begin = time.perf_counter()
+    env = make_env(spec.scenario, spec.perception, spec.max_episode_steps)
+    try:
+        policy = load_policy(spec.policy, env)
+        obs, info = env.reset(seed=int(spec.seed))
+        policy.reset()
+        d_star = env.unwrapped.config.follow_distance_m
+        total_reward = 0.0
+        distance_error = 0.0
+        in_view = 0
+        locked_on_target = 0
+        steps = 0
+        predict_ms: list[float] = []
+        terminated = truncated = False
+        while not (terminated or truncated):
+            t0 = time.perf_counter()
+            action = policy.predict(obs)
+            predict_ms.append((time.perf_counter() - t0) * 1e3)
+            obs, reward, terminated, truncated, info = env.step(action)
+            total_reward += float(reward)
+            distance_error += abs(float(info["distance_m"]) - d_star)
+            in_view += int(bool(info["target_in_view"]))
+            locked_on_target += int(bool(info["locked_is_target"]))
+            steps += 1
+    finally:
+        env.close()
+    reason = info.get("termination_reason") or ("time_limit" if truncated else "")
+    collision_kind = info.get("collision") or ""
+    return EpisodeResult(
+        policy=spec.policy,
+        scenario=spec.scenario,
+        perception=spec.perception,
+        seed=int(spec.seed),
+        success=bool(info["success"]),
+        termination_reason=reason,
+        collision=bool(collision_kind),
+        collision_kind=str(collision_kind),
+        mislead=reason == "mislead" or info.get("locked_on") in ("distractor", "bystander"),
+        lost=reason == "lost",
+        id_switches=int(info["target_id_switches"]),
+        mean_distance_error_m=distance_error / max(steps, 1),
+        fraction_in_view=in_view / max(steps, 1),
+        fraction_locked_on_target=locked_on_target / max(steps, 1),
+        total_reward=total_reward,
+        length=steps,
+        policy_ms_median=float(np.median(predict_ms)) if predict_ms else float("nan"),
+        wall_s=time.perf_counter() - t_begin,
+    )
+
+
+def summarize(episodes: Sequence[EpisodeResult]) -> list[SummaryRow]:
+    """One row per (policy, scenario, perception), in order of first appearance."""
+    groups: dict[tuple[str, str, str], list[EpisodeResult]] = {}
+    for episode in episodes:
+        groups.setdefault((episode.policy, episode.scenario, episode.perception), []).append(
+            episode
+        )
+    rows = []
+    for (policy, scenario, perception), group in groups.items():
+        n = len(group)
+        successes = sum(e.success for e in group)
+        low, high = wilson_interval(successes, n)
+        rows.append(
+            SummaryRow(
+                policy=policy,
+                scenario=scenario,
+                perception=perception,
+                episodes=n,
+                successes=successes,
+                success_rate=successes / n,
+                success_ci_low=low,
+                success_ci_high=high,
+                mislead_rate=sum(e.mislead for e in group) / n,
+                lost_rate=sum(e.lost for e in group) / n,
+                collisions=sum(e.collision for e in group),
+                mean_id_switches=float(np.mean([e.id_switches for e in group])),
+                mean_distance_error_m=float(np.mean([e.mean_distance_error_m for e in group])),
+                percent_in_view=100.0 * float(np.mean([e.fraction_in_view for e in group])),
+                percent_locked_on_target=100.0
+                * float(np.mean([e.fraction_locked_on_target for e in group])),
+                mean_reward=float(np.mean([e.total_reward for e in group])),
+                mean_length=float(np.mean([e.length for e in group])),
+            )
+        )
+    return rows
+
+
+@contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Spawned workers inherit one BLAS / OpenMP thread each (the planner's many tiny matrix
+    calls are ≈20× slower with a thread pool fighting over 2 shared cores)."""
+    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    saved = {name: os.environ.get(name) for name in names}
+    os.environ.update(dict.fromkeys(names, "1"))
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def run_benchmark(
+    policies: Sequence[str],
+    scenarios: Sequence[str],
+    perceptions: Sequence[str] = ("oracle",),
+    episodes: int = 50,
+    seed_start: int = 0,
+    workers: int = 2,
+    max_episode_steps: int | None = None,
+    progress: bool = True,
+) -> BenchmarkResult:
+    """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
+
+    Args:
+        policies: policy names for :func:`policies.load_policy`.
+        scenarios: scenario names.
+        perceptions: perception backend names.
+        episodes: episodes per combination (>= 1).
+        seed_start: first seed (>= 0).
+        workers: worker processes (>= 1; 1 runs in this process).
+        max_episode_steps: time limit per episode (None: the registration's).
+        progress: show a tqdm bar (on stderr).
+    """
+    from jitgym.perception.backends import backend_names
+    from jitgym.sim.scenarios import scenario_names
+    from policies import policy_names
+
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    if not (isinstance(seed_start, int) and seed_start >= 0):
+        raise ValueError(f"seed_start must be an int >= 0, got {seed_start!r}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if max_episode_steps is not None and not (
+        isinstance(max_episode_steps, int) and max_episode_steps >= 1
+    ):
+        raise ValueError(
+            f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps!r}"
+        )
+    for kind, names, valid in (
+        ("policy", policies, policy_names()),
+        ("scenario", scenarios, scenario_names()),
+        ("perception", perceptions, backend_names()),
+    ):
+        if not names:
+            raise ValueError(f"give at least one {kind}; valid: {valid}")
+        for name in names:
+            if kind == "policy" and Path(name, "policy.json").exists():
+                continue  # a trained policy folder given by path
+            if name not in valid:
+                raise ValueError(f"unknown {kind} {name!r}; valid: {valid}")
+    from tqdm import tqdm
+
+    specs = [
+        EpisodeSpec(policy, scenario, perception, seed, max_episode_steps)
+        for policy in policies
+        for scenario in scenarios
+        for perception in perceptions
+        for seed in range(seed_start, seed_start + episodes)
+    ]
+    t_begin = time.perf_counter()
+    results: list[EpisodeResult] = []
+    bar = tqdm(total=len(specs), desc="benchmark follow", unit="ep", disable=not progress)
+    try:
+        if workers == 1:
+            for spec in specs:
+                results.append(run_episode(spec))
+                bar.update(1)
+        else:
+            context = multiprocessing.get_context("spawn")
+            with (
+                _single_threaded_children(),
+                ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool,
+            ):
+                futures = [pool.submit(run_episode, spec) for spec in specs]
+                for future in as_completed(futures):
+                    results.append(future.result())
+                    bar.update(1)
+    finally:
+        bar.close()
+    order = {spec: k for k, spec in enumerate(specs)}
+    results.sort(
+        key=lambda r: order[
+            EpisodeSpec(r.policy, r.scenario, r.perception, r.seed, max_episode_steps)
+        ]
+    )
+    return BenchmarkResult(results, summarize(results), time.perf_counter() - t_begin)
+
+
+def format_table(summary: Sequence[SummaryRow]) -> str:
+    """The summary as a Markdown table."""
+    header = (
+        "| policy | scenario | perception | n | success (95 % CI) | mislead | lost | collisions "
+        "| IDs | |d-d*| m | in view | locked | reward | length |"
+    )
+    lines = [header, "|" + " --- |" * 14]
+    for r in summary:
+        lines.append(
+            f"| {r.policy} | {r.scenario} | {r.perception} | {r.episodes} "
+            f"| {100 * r.success_rate:.0f} % ({100 * r.success_ci_low:.0f}–"
+            f"{100 * r.success_ci_high:.0f}) | {100 * r.mislead_rate:.0f} % "
+            f"| {100 * r.lost_rate:.0f} % | {r.collisions} | {r.mean_id_switches:.2f} "
+            f"| {r.mean_distance_error_m:.2f} | {r.percent_in_view:.1f} % "
+            f"| {r.percent_locked_on_target:.1f} % | {r.mean_reward:.1f} | {r.mean_length:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def _write_csv(path: Path, rows: Sequence[Any]) -> None:
+    with path.open("w", newline="", encoding="utf-8") as handle:
+        if not rows:
+            return
+        writer = csv.DictWriter(handle, fieldnames=[f.name for f in fields(rows[0])])
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(asdict(row))
+
+
+def plot_success_rates(summary: Sequence[SummaryRow], path: str | Path) -> Path:
+    """Bar chart of success rates with their Wilson intervals, grouped by scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    groups = list(dict.fromkeys((r.scenario, r.perception) for r in summary))
+    series = list(dict.fromkeys(r.policy for r in summary))
+    width = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(groups) + 2), 4.0))
+    for k, policy in enumerate(series):
+        xs, ys, err = [], [], [[], []]
+        for g, group in enumerate(groups):
+            row = next(
+                (r for r in summary if (r.scenario, r.perception) == group and r.policy == policy),
+                None,
+            )
+            if row is None:
+                continue
+            xs.append(g + (k - (len(series) - 1) / 2) * width)
+            ys.append(100 * row.success_rate)
+            # max(0, ·): the Wilson bound of 0 % or 100 % equals the rate up to rounding.
+            err[0].append(max(0.0, 100 * (row.success_rate - row.success_ci_low)))
+            err[1].append(max(0.0, 100 * (row.success_ci_high - row.success_rate)))
+        ax.bar(xs, ys, width, yerr=err, capsize=3, label=policy)
+    ax.set_xticks(range(len(groups)))
+    ax.set_xticklabels([f"{s}\n({p})" for s, p in groups])
+    ax.set_ylabel("success rate (%), 95 % Wilson interval")
+    ax.set_ylim(0, 105)
+    n = sorted({r.episodes for r in summary})
+    ax.set_title(f"Follow success, {'/'.join(str(v) for v in n)} episodes per bar")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(result: BenchmarkResult, out_dir: str | Path) -> dict[str, str]:
+    """Write ``episodes.csv``, ``summary.csv`` and ``success_rates.png`` to ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "episodes_csv": out / "episodes.csv",
+        "summary_csv": out / "summary.csv",
+        "chart_png": out / "success_rates.png",
+    }
+    _write_csv(paths["episodes_csv"], result.episodes)
+    _write_csv(paths["summary_csv"], result.summary)
+    plot_success_rates(result.summary, paths["chart_png"])
+    return {k: str(v) for k, v in paths.items()}
+
+
+def summary_json(result: BenchmarkResult, **extra: Any) -> dict[str, Any]:
+    """A JSON-ready dict: the summary rows, the failed episodes and ``extra``."""
+    failed = [
+        {
+            "policy": e.policy,
+            "scenario": e.scenario,
+            "perception": e.perception,
+            "seed": e.seed,
+            "termination_reason": e.termination_reason,
+            "collision_kind": e.collision_kind,
+            "length": e.length,
+        }
+        for e in result.episodes
+        if not e.success
+    ]
+    return {
+        "benchmark": "follow",
+        "summary": [
+            {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(r).items()}
+            for r in result.summary
+        ],
+        "failed_episodes": failed,
+        "wall_s": round(result.wall_s, 1),
+        **extra,
+    }
+
+
+# ---- `jitgym bench planner` ---------------------------------------------------------------------
+
+
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    array = np.asarray(values, dtype=float)
+    array = array[np.isfinite(array)]
+    if len(array) == 0:
+        return {"median": None, "p95": None, "max": None, "n": 0}
+    return {
+        "median": round(float(np.median(array)), 2),
+        "p95": round(float(np.percentile(array, 95)), 2),
+        "max": round(float(np.max(array)), 2),
+        "n": int(len(array)),
+    }
+
+
+def bench_planner(
+    episodes: int = 5,
+    scenario: str = "cluttered",
+    perception: str = "oracle",
+    seed_start: int = 0,
+    max_episode_steps: int | None = None,
+    synthetic_scenes: int = 50,
+    synthetic_seed: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Replanning time of the planner policy inside the env loop, plus the core's synthetic bench.
+
+    In-env numbers come from :attr:`~jitgym.planning.follow_planner.FollowPlanner.records` of
+    ``episodes`` episodes (seeds ``seed_start…``) in one process: ``replan_ms`` is one replan
+    (the direct connection, and the kinodynamic search pipeline when that is not clear),
+    ``replan_with_map_ms`` adds building the ESDF snapshot that precedes it, ``step_ms`` is the
+    whole planner step (map update, triggers, replan when due, tracking), ``search_replan_ms``
+    the replans that ran the core's search. Velocity and acceleration ratios are the planned
+    trajectories' maxima over the limits they were planned under (1.0 = at the limit).
+    The synthetic part is :func:`jitgym.planning.bench.bench_replanning` (``synthetic_scenes``
+    random scenes; its own 50 ms search budget).
+    """
+    from tqdm import tqdm
+
+    from jitgym.planning.bench import bench_replanning
+    from policies.planner import PlannerPolicy
+
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    records = []
+    outcomes = []
+    t_begin = time.perf_counter()
+    for seed in tqdm(
+        range(seed_start, seed_start + episodes), desc="bench planner", disable=not progress
+    ):
+        env = make_env(scenario, perception, max_episode_steps)
+        try:
+            policy = PlannerPolicy.for_env(env)
+            obs, info = env.reset(seed=seed)
+            policy.reset()
+            terminated = truncated = False
+            while not (terminated or truncated):
+                obs, _, terminated, truncated, info = env.step(policy.predict(obs))
+            records.extend(policy.planner.records)
+            outcomes.append(info.get("termination_reason") or "time_limit")
+        finally:
+            env.close()
+    env_s = time.perf_counter() - t_begin
+    replans = [r for r in records if r.replan_status is not None]
+    searched = [r for r in replans if r.replan_status != "direct"]
+    statuses: dict[str, int] = {}
+    for r in replans:
+        statuses[r.replan_status] = statuses.get(r.replan_status, 0) + 1
+    velocity_ratio = [r.max_velocity_mps / r.velocity_limit_mps for r in replans]
+    acceleration_ratio = [r.max_acceleration_mps2 / r.acceleration_limit_mps2 for r in replans]
+    synthetic = bench_replanning(synthetic_scenes, synthetic_seed)
+    from jitgym.bench.common import machine
+
+    replan = _stats([r.replan_ms for r in replans])
+    return {
+        "benchmark": "planner",
+        "env": {
+            "scenario": scenario,
+            "perception": perception,
+            "episodes": episodes,
+            "steps": len(records),
+            "outcomes": outcomes,
+            "replans": len(replans),
+            "replans_per_s": round(len(replans) / max(len(records), 1) * 10.0, 2),
+            "replan_statuses": statuses,
+            "replan_ms": replan,
+            "replan_with_map_ms": _stats([r.replan_ms + r.map_ms for r in replans]),
+            "map_ms": _stats([r.map_ms for r in replans]),
+            "search_replan_ms": _stats([r.replan_ms for r in searched]),
+            "step_ms": _stats([r.step_ms for r in records]),
+            "velocity_over_limit": _stats(velocity_ratio),
+            "acceleration_over_limit": _stats(acceleration_ratio),
+            "seconds": round(env_s, 1),
+        },
+        "synthetic": synthetic,
+        "targets": {"replan_ms_median": 50, "replan_ms_p95": 100, "limits_ratio_max": 1.1},
+        "meets_targets": bool(
+            replan["median"] is not None
+            and replan["median"] <= 50
+            and replan["p95"] <= 100
+            and max(velocity_ratio + acceleration_ratio, default=0.0) <= 1.1
+        ),
+        "machine": machine(),
+    }
+
+
+# ---- looking at one episode ---------------------------------------------------------------------
+
+
+def plot_episode(
+    policy_name: str,
+    scenario: str,
+    seed: int,
+    path: str | Path,
+    perception: str = "oracle",
+    max_episode_steps: int | None = None,
+) -> EpisodeResult:
+    """Fly one episode and write its top view and time series to ``path`` (a debugging aid).
+
+    Left: the drone's and the people's ground tracks over the obstacles (ground truth, for the
+    reader; the policy did not see it). Right: distance to the target and the follow distance,
+    bearing, whether the target is in view and the lock is on it, the drone's height and, for
+    the planner, its mode (0 follow, 1 search, 2 hold) with replans marked.
+    """
+    from jitgym.viz import plot_flight
+    from policies import load_policy
+
+    env = make_env(scenario, perception, max_episode_steps)
+    u = env.unwrapped
+    try:
+        policy = load_policy(policy_name, env)
+        obs, info = env.reset(seed=int(seed))
+        policy.reset()
+        log: dict[str, list] = {k: [] for k in ("t", "drone", "people", "d", "b", "view", "lock")}
+        log["mode"] = []
+        total_reward = 0.0
+        terminated = truncated = False
+        modes = {"follow": 0.0, "search": 1.0, "hold": 2.0, "goto": 3.0}
+        while not (terminated or truncated):
+            obs, reward, terminated, truncated, info = env.step(policy.predict(obs))
+            total_reward += float(reward)
+            log["t"].append(info["time_s"])
+            log["drone"].append(u.sim.drone.position.copy())
+            log["people"].append([p.position[:2].copy() for p in u.sim.people])
+            log["d"].append(info["distance_m"])
+            log["b"].append(math.degrees(info["bearing_rad"]))
+            log["view"].append(float(info["target_in_view"]))
+            log["lock"].append(float(info["locked_is_target"]))
+            command = getattr(policy, "last_command", None)
+            log["mode"].append(np.nan if command is None else modes[command.mode.value])
+        people = np.array(log["people"])
+        labels: dict[str, np.ndarray] = {}
+        for k, person in enumerate(u.sim.people):
+            labels["target" if person.role == "target" else f"{person.role} {k}"] = people[:, k]
+        drone = np.array(log["drone"])
+        reason = info.get("termination_reason") or "time_limit"
+        plot_flight(
+            path,
+            np.array(log["t"]),
+            drone,
+            labels,
+            u.scenario.obstacles,
+            {
+                "distance (m)": np.array(log["d"]),
+                "bearing (deg)": np.array(log["b"]),
+                "target in view / lock on target": np.array(log["view"])
+                + 0.05 * np.array(log["lock"]),
+                "drone height (m)": drone[:, 2],
+                "planner mode (0 follow, 1 search)": np.array(log["mode"]),
+            },
+            title=f"{policy_name} in {scenario} ({perception}), seed {seed}: {reason}",
+        )
+    finally:
+        env.close()
+    d_star = u.config.follow_distance_m
+    collision_kind = info.get("collision") or ""
+    return EpisodeResult(
+        policy=policy_name,
+        scenario=scenario,
+        perception=perception,
+        seed=int(seed),
+        success=bool(info["success"]),
+        termination_reason=reason,
+        collision=bool(collision_kind),
+        collision_kind=str(collision_kind),
+        mislead=reason == "mislead" or info.get("locked_on") in ("distractor", "bystander"),
+        lost=reason == "lost",
+        id_switches=int(info["target_id_switches"]),
+        mean_distance_error_m=float(np.mean(np.abs(np.array(log["d"]) - d_star))),
+        fraction_in_view=float(np.mean(log["view"])),
+        fraction_locked_on_target=float(np.mean(log["lock"])),
+        total_reward=total_reward,
+        length=len(log["t"]),
+        policy_ms_median=float("nan"),
+        wall_s=float("nan"),
+    )

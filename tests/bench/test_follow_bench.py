@@ -1,0 +1,115 @@
+"""The follow benchmark: deterministic over workers, Wilson intervals, the CLI's outputs."""
+
+import csv
+import json
+from dataclasses import asdict, replace
+
+import pytest
+
+from jitgym.bench.follow import (
+    EpisodeResult,
+    run_benchmark,
+    summarize,
+    wilson_interval,
+)
+from jitgym.cli import main
+
+TIMING_FIELDS = ("policy_ms_median", "wall_s")
+
+
+def without_timings(episodes):
+    return [{k: v for k, v in asdict(e).items() if k not in TIMING_FIELDS} for e in episodes]
+
+
+def test_same_seeds_give_the_same_table_with_one_and_two_workers():
+    kwargs = dict(
+        policies=["planner", "pursuit"],
+        scenarios=["cluttered"],
+        episodes=2,
+        seed_start=3,
+        max_episode_steps=15,
+        progress=False,
+    )
+    one = run_benchmark(workers=1, **kwargs)
+    two = run_benchmark(workers=2, **kwargs)
+    assert [e.seed for e in one.episodes] == [3, 4, 3, 4]
+    assert all(e.length == 15 and e.termination_reason == "time_limit" for e in one.episodes)
+    assert without_timings(one.episodes) == without_timings(two.episodes)
+    assert one.summary == two.summary
+    # Different seeds fly different episodes (the comparison above is not vacuous).
+    rewards = {(e.policy, e.seed): e.total_reward for e in one.episodes}
+    assert rewards[("planner", 3)] != rewards[("planner", 4)]
+
+
+def test_wilson_interval_golden_values():
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(50, 50) == pytest.approx((0.9287, 1.0), abs=1e-4)
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(11, 10)
+
+
+def test_summary_counts_outcomes():
+    base = EpisodeResult(
+        "planner", "cluttered", "oracle", 0, True, "time_limit", False, "", False, False,
+        1, 0.2, 1.0, 0.9, 100.0, 500, 5.0, 10.0,
+    )  # fmt: skip
+    crash = replace(
+        base,
+        seed=1,
+        success=False,
+        termination_reason="collision",
+        collision=True,
+        collision_kind="obstacle",
+        length=100,
+        id_switches=3,
+    )
+    lost = replace(base, seed=2, success=False, termination_reason="lost", lost=True)
+    (row,) = summarize([base, crash, lost])
+    assert (row.episodes, row.successes, row.collisions) == (3, 1, 1)
+    assert row.lost_rate == pytest.approx(1 / 3) and row.mislead_rate == 0.0
+    assert row.mean_id_switches == pytest.approx(5 / 3)
+    assert row.mean_length == pytest.approx(1100 / 3)
+    assert (row.success_ci_low, row.success_ci_high) == pytest.approx(wilson_interval(1, 3))
+
+
+def test_cli_writes_the_table_csv_chart_and_json(tmp_path, capsys):
+    out = tmp_path / "bench"
+    code = main(
+        [
+            "benchmark", "follow", "--policies", "pursuit", "--scenarios", "straight",
+            "--episodes", "2", "--max-episode-steps", "5", "--workers", "1",
+            "--out", str(out), "--no-progress", "--json",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    assert result["summary"][0]["episodes"] == 2 and result["summary"][0]["policy"] == "pursuit"
+    assert any(line.startswith("| pursuit | straight | oracle | 2 |") for line in lines)
+    with open(out / "episodes.csv", newline="") as handle:
+        assert [row["seed"] for row in csv.DictReader(handle)] == ["0", "1"]
+    assert (out / "summary.csv").exists() and (out / "success_rates.png").stat().st_size > 1000
+
+
+def test_bad_names_are_rejected_with_the_choices():
+    with pytest.raises(ValueError, match="unknown scenario 'nowhere'"):
+        run_benchmark(["pursuit"], ["nowhere"], episodes=1, progress=False)
+    with pytest.raises(ValueError, match="unknown policy"):
+        run_benchmark(["nobody"], ["straight"], episodes=1, progress=False)
+
+
+def test_bench_planner_smoke(capsys):
+    code = main(
+        [
+            "bench", "planner", "--episodes", "1", "--max-episode-steps", "12",
+            "--synthetic-scenes", "2", "--no-progress", "--json",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    env = result["env"]
+    assert env["steps"] == 12 and env["replans"] >= 1
+    assert env["replan_ms"]["median"] > 0 and env["step_ms"]["n"] == 12
+    assert result["synthetic"]["n"] == 2
+    assert 0 < env["velocity_over_limit"]["max"] <= 1.1
