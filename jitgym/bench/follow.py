@@ -495,8 +495,9 @@ def bench_planner(
     (the direct connection, and the kinodynamic search pipeline when that is not clear),
     ``replan_with_map_ms`` adds building the ESDF snapshot that precedes it, ``step_ms`` is the
     whole planner step (map update, triggers, replan when due, tracking), ``search_replan_ms``
-    the replans that ran the core's search. Velocity and acceleration ratios are the planned
-    trajectories' maxima over the limits they were planned under (1.0 = at the limit).
+    the replans that ran the core's search. Velocity and acceleration ratios are the maxima of
+    the trajectories that were flown (accepted replans) over the limits they were planned under
+    (1.0 = at the limit).
     The synthetic part is :func:`jitgym.planning.bench.bench_replanning` (``synthetic_scenes``
     random scenes; its own 50 ms search budget).
     """
@@ -531,8 +532,9 @@ def bench_planner(
     statuses: dict[str, int] = {}
     for r in replans:
         statuses[r.replan_status] = statuses.get(r.replan_status, 0) + 1
-    velocity_ratio = [r.max_velocity_mps / r.velocity_limit_mps for r in replans]
-    acceleration_ratio = [r.max_acceleration_mps2 / r.acceleration_limit_mps2 for r in replans]
+    flown = [r for r in replans if r.plan_accepted]
+    velocity_ratio = [r.max_velocity_mps / r.velocity_limit_mps for r in flown]
+    acceleration_ratio = [r.max_acceleration_mps2 / r.acceleration_limit_mps2 for r in flown]
     synthetic = bench_replanning(synthetic_scenes, synthetic_seed)
     from jitgym.bench.common import machine
 
@@ -546,6 +548,7 @@ def bench_planner(
             "steps": len(records),
             "outcomes": outcomes,
             "replans": len(replans),
+            "replans_accepted": len(flown),
             "replans_per_s": round(len(replans) / max(len(records), 1) * 10.0, 2),
             "replan_statuses": statuses,
             "replan_ms": replan,

@@ -368,6 +368,8 @@ class StepRecord:
     """The velocity limit that replan planned under (the follow or the lost-mode one), m/s."""
     acceleration_limit_mps2: float
     """The acceleration limit that replan planned under, m/s²."""
+    plan_accepted: bool | None = None
+    """Whether the replan's trajectory was taken (None: no replan this step)."""
 
 
 # ---- geometry -----------------------------------------------------------------------------------
@@ -662,6 +664,7 @@ class FollowPlanner:
         status = None
         map_ms = replan_ms = 0.0
         max_v = max_a = float("nan")
+        accepted = None
         limits = self._replan_config(goal.mode).limits
         previous_mode = self._plan_mode
         if reason is not None and goal.position_m is not None:
@@ -673,6 +676,7 @@ class FollowPlanner:
             status = outcome.status
             max_v, max_a = outcome.max_velocity_mps, outcome.max_acceleration_mps2
             self._plan_goal = goal.position_m
+            accepted = outcome.usable
             if outcome.usable:
                 self.trajectory = outcome.trajectory
                 self._plan_time = t
@@ -702,6 +706,7 @@ class FollowPlanner:
                 max_a,
                 limits.max_velocity_mps,
                 limits.max_acceleration_mps2,
+                accepted,
             )
         )
         return FollowCommand(
@@ -1014,16 +1019,16 @@ class FollowPlanner:
 
     @staticmethod
     def _usable(result: ReplanResult, config: ReplanConfig) -> bool:
-        """Success, or safe but over the limits by at most 20 % (e.g. the start already faster
-        than the lost-mode limit; the tracker clips to the action limits anyway)."""
+        """Success, or safe but over the limits by at most 10 % (the issue's tolerance; e.g. a
+        start already faster than the lost-mode limit, which reallocation cannot stretch)."""
         if result.success:
             return True
         if result.status is not ReplanStatus.INFEASIBLE or result.trajectory is None:
             return False
         limits = config.limits
         return (
-            result.max_velocity_mps <= 1.2 * limits.max_velocity_mps
-            and result.max_acceleration_mps2 <= 1.2 * limits.max_acceleration_mps2
+            result.max_velocity_mps <= 1.1 * limits.max_velocity_mps
+            and result.max_acceleration_mps2 <= 1.1 * limits.max_acceleration_mps2
         )
 
     # ---- execution ----------------------------------------------------------------------------
