@@ -85,6 +85,46 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_tracker(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from jitgym.tracking.model.bench import bench_tracker
+    from jitgym.tracking.shipped import SHIPPED_TRACKERS, shipped_checkpoint
+
+    try:
+        if args.tracker in SHIPPED_TRACKERS:
+            checkpoint = shipped_checkpoint(args.tracker)
+        else:
+            checkpoint = Path(args.tracker)
+            if not checkpoint.is_file():
+                raise FileNotFoundError(
+                    f"{args.tracker!r} is neither a shipped tracker {list(SHIPPED_TRACKERS)} nor "
+                    "a checkpoint file"
+                )
+        timing = bench_tracker(
+            n_frames=args.frames, threads=args.threads, warmup=args.warmup, checkpoint=checkpoint
+        )
+    except (FileNotFoundError, ValueError) as error:  # CheckpointError is a ValueError
+        print(f"jitgym bench tracker: error: {error}", file=sys.stderr)
+        return 2
+    result = {
+        "benchmark": "tracker",
+        "tracker": args.tracker,
+        "checkpoint": str(checkpoint),
+        **timing,
+    }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    w, h = result["image_wh"]
+    print(
+        f"{args.tracker}: median {result['median_ms']:.2f} ms/frame at {w}x{h} "
+        f"(min {result['min_ms']:.2f}, p90 {result['p90_ms']:.2f}; {result['frames']} frames, "
+        f"{result['threads']} threads, {result['parameters'] / 1e6:.2f} M parameters)"
+    )
+    return 0
+
+
 def _cmd_bench_soak(args: argparse.Namespace) -> int:
     from jitgym.bench.env_bench import soak
 
@@ -120,6 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--steps", type=int, default=300)
     be.add_argument("--json", action="store_true")
     be.set_defaults(func=_cmd_bench_env)
+    bt = bsub.add_parser("tracker", help="tracker inference: median ms per frame (update)")
+    bt.add_argument("--tracker", default="jittrack", help="shipped name or checkpoint path")
+    bt.add_argument("--threads", type=int, default=2, help="torch threads")
+    bt.add_argument("--frames", type=int, default=30, help="timed frames")
+    bt.add_argument("--warmup", type=int, default=5, help="untimed frames first")
+    bt.add_argument("--json", action="store_true")
+    bt.set_defaults(func=_cmd_bench_tracker)
     bk = bsub.add_parser("soak", help="many resets and steps: RSS growth and exceptions")
     bk.add_argument("--resets", type=int, default=1000)
     bk.add_argument("--steps", type=int, default=20_000)
@@ -146,10 +193,11 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--json", action="store_true")
     dm.set_defaults(func=_cmd_dataset_make)
 
+    from jitgym.tracking.ablation import add_ablation_command
     from jitgym.tracking.commands import add_commands as add_track_commands
     from jitgym.tracking.train_commands import TRAIN_SUBCOMMANDS
 
-    add_track_commands(sub, extra=TRAIN_SUBCOMMANDS)
+    add_track_commands(sub, extra=(*TRAIN_SUBCOMMANDS, add_ablation_command))
     _add_follow_commands(sub, bsub)
     return parser
 

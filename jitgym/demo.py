@@ -33,7 +33,8 @@ def run_episode_with_video(
     policy = load_policy(policy_name, env)
     obs, info = env.reset(seed=seed)
     policy.reset()
-    name = f"{policy_name}_{u.scenario.name}_seed{seed}"
+    label = Path(policy_name).name  # a trained policy may be given as a folder path
+    name = f"{label}_{u.scenario.name}_seed{seed}"
     log = {"t": [], "drone": [], "people": [], "dist": [], "bearing": [], "locked": [], "shake": []}
     total = 0.0
     prev_rot = None

@@ -435,6 +435,46 @@ def write_outputs(result: BenchmarkResult, out_dir: str | Path) -> dict[str, str
     return {k: str(v) for k, v in paths.items()}
 
 
+def representative_episodes(episodes: Sequence[EpisodeResult]) -> list[EpisodeResult]:
+    """One episode per policy that looks like its typical flight: among the policy's episodes
+    in its first (scenario, perception) combination, those with the more common outcome
+    (success or failure; success on a tie), and of those the one whose mean distance error is
+    the median (the lower seed on a tie)."""
+    chosen: list[EpisodeResult] = []
+    for policy in dict.fromkeys(e.policy for e in episodes):
+        mine = [e for e in episodes if e.policy == policy]
+        first = (mine[0].scenario, mine[0].perception)
+        combo = [e for e in mine if (e.scenario, e.perception) == first]
+        wins = [e for e in combo if e.success]
+        pool = wins if 2 * len(wins) >= len(combo) else [e for e in combo if not e.success]
+        pool = sorted(pool, key=lambda e: (e.mean_distance_error_m, e.seed))
+        chosen.append(pool[(len(pool) - 1) // 2])
+    return chosen
+
+
+def write_videos(
+    result: BenchmarkResult,
+    out_dir: str | Path,
+    max_episode_steps: int | None = None,
+    progress: bool = True,
+) -> dict[str, str]:
+    """Re-fly each policy's :func:`representative_episodes` episode with the onboard render and
+    write ``<policy>_<scenario>_seed<k>.mp4`` (and its flight plot) to ``out_dir``; returns
+    policy → video path. Episodes depend only on their seed, so the replay is the same flight."""
+    from jitgym.demo import run_episode_with_video
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    videos: dict[str, str] = {}
+    for ep in representative_episodes(result.episodes):
+        kwargs: dict[str, Any] = {"scenario": ep.scenario, "perception": ep.perception}
+        if max_episode_steps is not None:
+            kwargs["max_episode_steps"] = int(max_episode_steps)
+        info = run_episode_with_video(ENV_ID, ep.policy, ep.seed, out, kwargs, progress)
+        videos[ep.policy] = info["video"]
+    return videos
+
+
 def summary_json(result: BenchmarkResult, **extra: Any) -> dict[str, Any]:
     """A JSON-ready dict: the summary rows, the failed episodes and ``extra``."""
     failed = [

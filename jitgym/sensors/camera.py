@@ -325,8 +325,12 @@ class Camera:
         box3d = [self.box3d(p, pose) for p in people]
         for k, person in enumerate(people):
             b = box3d[k]
-            if b is None or b[0] >= cfg.width or b[1] >= cfg.height or b[0] + b[2] <= 0 or (
-                b[1] + b[3] <= 0
+            if (
+                b is None
+                or b[0] >= cfg.width
+                or b[1] >= cfg.height
+                or b[0] + b[2] <= 0
+                or (b[1] + b[3] <= 0)
             ):
                 continue  # outside the view: no sample can be visible
             pts = person.sample_points()

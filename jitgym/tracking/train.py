@@ -1,12 +1,14 @@
 """Training JitTrack (and the MOTR baseline: the same loop with the components off).
 
-Recipe (the paper's, sized for a CPU): batch 1 clip, clip length 2 → 3 → 4 at 50 % and 75 % of
-the steps, AdamW lr 2e-4 (weight decay 1e-4) dropped ×0.1 at 60 % of the steps, gradient
-clipping at 0.1, MOT augmentations (random resize and crop, flips) from
-:class:`~jitgym.tracking.data.clips.MotClipDataset`. Checkpoints every ``checkpoint_every``
-steps (and at the end, and when ``max_minutes`` runs out) hold the optimiser state, so
-``--resume`` continues exactly where a run stopped. Scalars go to TensorBoard under
-``out_dir/tb`` when the ``tensorboard`` package is installed.
+Recipe (the paper's, sized for a CPU): stage 1 pretrains the detector part on single frames
+(:mod:`jitgym.tracking.pretrain`, loaded with ``init_detector``); stage 2 here: batch 1 clip,
+clip length 2 → 3 → 4 → 5 at 40 %, 65 % and 85 % of the steps (the paper stops at 4; a fifth
+frame gives track queries one more propagation to learn from), AdamW lr 2e-4 (weight decay
+1e-4) dropped ×0.1 at 60 % of the steps, gradient clipping at 0.1, MOT augmentations (random
+resize and crop, flips) from :class:`~jitgym.tracking.data.clips.MotClipDataset`. Checkpoints
+every ``checkpoint_every`` steps (and at the end, and when ``max_minutes`` runs out) hold the
+optimiser state, so ``--resume`` continues exactly where a run stopped. Scalars go to
+TensorBoard under ``out_dir/tb`` when the ``tensorboard`` package is installed.
 
 Seeding: the entry point seeds torch (model init) and a ``torch.Generator`` for the training
 randomness (denoising noise, QIM); the clip sampler is seeded by ``seed`` and the epoch.
@@ -44,7 +46,7 @@ class TrainConfig:
     train_split: str = "train"
     out_dir: str = "runs/track/jittrack"
     total_steps: int = 12_000
-    clip_schedule: tuple[tuple[float, int], ...] = ((0.0, 2), (0.5, 3), (0.75, 4))
+    clip_schedule: tuple[tuple[float, int], ...] = ((0.0, 2), (0.4, 3), (0.65, 4), (0.85, 5))
     lr: float = 2e-4
     weight_decay: float = 1e-4
     lr_drop_at: float = 0.6
@@ -56,6 +58,9 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     device: str = "auto"
+    init_detector: str | None = None
+    """Stage-1 weights (``jitgym track pretrain``'s ``detector.pt``) for the backbone, encoder
+    and heatmap head; None trains everything from scratch."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.total_steps, int) and self.total_steps >= 1):
@@ -133,7 +138,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         state = TrainState(step=int(extra["step"]), elapsed_s=float(extra["elapsed_s"]))
     else:
         torch.manual_seed(cfg.seed)
-        model = JitTrackModel(tracker_cfg).to(device)
+        model = JitTrackModel(tracker_cfg)
+        if cfg.init_detector is not None:
+            from jitgym.tracking.pretrain import load_detector
+
+            load_detector(model, cfg.init_detector)
+        model = model.to(device)
         extra = None
     model.train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

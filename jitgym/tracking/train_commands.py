@@ -19,8 +19,39 @@ def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--seed", type=int)
+    p.add_argument("--init-detector", help="stage-1 detector.pt (jitgym track pretrain)")
     p.add_argument("--resume", action="store_true", help="continue from OUT_DIR/last.pt")
     p.set_defaults(func=_train)
+
+
+def add_pretrain_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "pretrain", help="stage 1: pretrain the backbone, encoder and heatmap on single frames"
+    )
+    p.add_argument("--data-root", default="data/jit", help="folder holding the split folders")
+    p.add_argument("--out", default="runs/track/detector", help="run folder (detector.pt)")
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--max-minutes", type=float)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_pretrain)
+
+
+def _pretrain(args: argparse.Namespace) -> int:
+    from jitgym.tracking.pretrain import PretrainConfig, pretrain_detector
+
+    cfg = PretrainConfig(
+        data_root=args.data_root,
+        out_dir=args.out,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        max_minutes=args.max_minutes,
+        threads=args.threads,
+        seed=args.seed,
+    )
+    print(json.dumps({"detector": str(pretrain_detector(cfg))}))
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -35,6 +66,7 @@ def _train(args: argparse.Namespace) -> int:
         "threads": args.threads,
         "device": args.device,
         "seed": args.seed,
+        "init_detector": args.init_detector,
     }
     if args.config:
         cfg = TrainConfig.from_file(args.config, **overrides)
@@ -42,6 +74,38 @@ def _train(args: argparse.Namespace) -> int:
         cfg = TrainConfig(**{k: v for k, v in overrides.items() if v is not None})
     path = train(cfg, resume=args.resume)
     print(json.dumps({"checkpoint": str(path)}))
+    return 0
+
+
+def add_tune_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "tune", help="choose a checkpoint's birth / death / output scores on a validation split"
+    )
+    p.add_argument("--checkpoint", required=True, help="a trained checkpoint (last.pt)")
+    p.add_argument("--val", default="data/jit_high/val", help="validation split folder")
+    p.add_argument("--out", help="tuned copy (default <checkpoint>.tuned.pt)")
+    p.add_argument("--sequences", type=int, default=3, help="validation sequences to use")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_tune)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from jitgym.tracking.runtime_tuning import tune_checkpoint
+
+    path, best, rows = tune_checkpoint(
+        args.checkpoint, args.val, args.out, args.sequences, args.threads
+    )
+    for row in rows:
+        print(
+            "  ".join(
+                f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()
+            )
+        )
+    result = {"checkpoint": str(path), "runtime": dataclasses.asdict(best)}
+    print(json.dumps(result) if args.json else f"best: {result['runtime']} -> {path}")
     return 0
 
 
@@ -109,4 +173,4 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_SUBCOMMANDS = (add_train_command, add_run_command)
+TRAIN_SUBCOMMANDS = (add_pretrain_command, add_train_command, add_tune_command, add_run_command)

@@ -113,3 +113,25 @@ def test_bench_planner_smoke(capsys):
     assert env["replan_ms"]["median"] > 0 and env["step_ms"]["n"] == 12
     assert result["synthetic"]["n"] == 2
     assert 0 < env["velocity_over_limit"]["max"] <= 1.1
+
+
+def test_representative_episode_is_the_median_of_the_common_outcome(tmp_path):
+    from jitgym.bench.follow import BenchmarkResult, representative_episodes, write_videos
+
+    base = EpisodeResult(
+        "pursuit", "straight", "oracle", 0, True, "time_limit", False, "", False, False,
+        0, 0.2, 1.0, 0.9, 100.0, 5, 5.0, 10.0,
+    )  # fmt: skip
+    eps = [
+        replace(base, seed=0, mean_distance_error_m=0.9),
+        replace(base, seed=1, mean_distance_error_m=0.1),
+        replace(base, seed=2, mean_distance_error_m=0.5),
+        replace(base, seed=3, success=False, mean_distance_error_m=0.3),
+        replace(base, policy="planner", seed=4, success=False, mean_distance_error_m=0.4),
+    ]
+    chosen = representative_episodes(eps)
+    assert [(e.policy, e.seed) for e in chosen] == [("pursuit", 2), ("planner", 4)]
+    result = BenchmarkResult(eps[:1], [], 0.0)
+    videos = write_videos(result, tmp_path, max_episode_steps=5, progress=False)
+    assert set(videos) == {"pursuit"}
+    assert (tmp_path / "pursuit_straight_seed0.mp4").stat().st_size > 1000

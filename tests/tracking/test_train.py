@@ -94,3 +94,88 @@ def test_bad_train_config():
 
         shipped_checkpoint("yolo")
     assert np.isfinite(TrainConfig().lr)
+
+
+def test_detector_pretraining_feeds_stage_two(tiny_data, tmp_path):
+    from jitgym.tracking.model.config import ModelConfig, jittrack, motr_baseline
+    from jitgym.tracking.model.model import JitTrackModel
+    from jitgym.tracking.pretrain import (
+        PretrainConfig,
+        detector_state,
+        load_detector,
+        pretrain_detector,
+    )
+
+    torch.set_num_threads(1)
+    cfg = PretrainConfig(
+        data_root=str(tiny_data), out_dir=str(tmp_path / "det"), steps=3, batch_size=2, threads=1
+    )
+    path = pretrain_detector(cfg, progress=False)
+    blob = torch.load(path, weights_only=True)
+    assert blob["meta"]["steps"] == 3
+    trained = blob["state_dict"]
+    assert trained and all(
+        k.startswith(("backbone.", "encoder.", "center_head.", "level_")) for k in trained
+    )
+    # Both presets take the same detector weights; the rest stays as initialised.
+    for factory in (jittrack, motr_baseline):
+        torch.manual_seed(1)
+        model = JitTrackModel(factory())
+        decoder_before = {
+            k: v.clone() for k, v in model.state_dict().items() if k.startswith("decoder.")
+        }
+        load_detector(model, path)
+        for k, v in detector_state(model).items():
+            assert torch.equal(v, trained[k]), k
+        for k, v in decoder_before.items():
+            assert torch.equal(model.state_dict()[k], v), k
+    other = JitTrackModel(motr_baseline(ModelConfig(d_model=64)))
+    with pytest.raises(ValueError, match="trained for model config"):
+        load_detector(other, path)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(2)}, foreign)
+    with pytest.raises(ValueError, match="not a jitgym detector checkpoint"):
+        load_detector(JitTrackModel(motr_baseline()), foreign)
+    run = TrainConfig(
+        preset="motr-baseline",
+        data_root=str(tiny_data),
+        out_dir=str(tmp_path / "stage2"),
+        total_steps=1,
+        threads=1,
+        init_detector=str(path),
+    )
+    assert load_checkpoint(train(run, progress=False)).meta["step"] == 1
+
+
+def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
+    from jitgym.tracking.model.config import RuntimeConfig
+    from jitgym.tracking.runtime_tuning import runtime_grid, tune_checkpoint
+
+    grid = runtime_grid(RuntimeConfig(), {"birth_score": (0.4, 0.6), "death_score": (0.3, 0.5)})
+    # (0.4, 0.5) is skipped: a track would die above the birth score.
+    assert [(r.birth_score, r.death_score) for r in grid] == [(0.4, 0.3), (0.6, 0.3), (0.6, 0.5)]
+    with pytest.raises(ValueError, match="unknown RuntimeConfig fields"):
+        runtime_grid(RuntimeConfig(), {"birth": (0.5,)})
+
+    torch.set_num_threads(1)
+    cfg = TrainConfig(
+        preset="motr-baseline",
+        data_root=str(tiny_data),
+        out_dir=str(tmp_path / "r"),
+        total_steps=2,
+        threads=1,
+    )
+    ckpt = train(cfg, progress=False)
+    make_dataset(
+        DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
+        workers=1,
+        progress=False,
+    )
+    small = {"birth_score": (0.4, 0.7), "death_score": (0.3,), "output_score": (0.4,)}
+    path, best, rows = tune_checkpoint(
+        ckpt, tiny_data / "val", tmp_path / "t.pt", threads=1, grid=small
+    )
+    assert len(rows) == 2 and all(np.isfinite(r["mota"]) for r in rows)
+    chosen = max(rows, key=lambda r: r["mota"] + r["idf1"])
+    assert best.birth_score == chosen["birth_score"]
+    assert load_checkpoint(path).config.runtime == best

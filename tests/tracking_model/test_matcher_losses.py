@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -66,3 +67,59 @@ def test_drift_weight_grows_with_displacement_relative_to_size() -> None:
     assert torch.equal(
         drift_weights(None, None, now, torch.tensor([7, 8]), wh, 1, 2), torch.ones(2)
     )
+
+
+def test_soft_targets_give_the_quality_focal_loss() -> None:
+    logits = torch.tensor([0.3, -0.4])
+    targets = torch.tensor([0.6, 0.0])
+    alpha, gamma = 0.25, 2.0
+    expected = 0.0
+    for x, t in zip(logits.tolist(), targets.tolist(), strict=True):
+        p = 1 / (1 + math.exp(-x))
+        ce = -(t * math.log(p) + (1 - t) * math.log(1 - p))
+        expected += (alpha if t > 0 else 1 - alpha) * abs(t - p) ** gamma * ce
+    assert abs(float(sigmoid_focal_loss(logits, targets, alpha, gamma)) - expected) < 1e-6
+    # The loss is smallest where the score equals the target quality.
+    grid = torch.linspace(-3, 3, 601)
+    losses = torch.stack([sigmoid_focal_loss(g[None], torch.tensor([0.6])) for g in grid])
+    assert abs(float(grid[losses.argmin()].sigmoid()) - 0.6) < 0.01
+
+
+def test_track_query_target_is_its_quality(monkeypatch) -> None:
+    import jitgym.tracking.model.losses as losses_mod
+    from jitgym.tracking.model.config import motr_baseline
+    from jitgym.tracking.model.model import FrameOutput
+
+    gt = torch.tensor([[0.5, 0.5, 0.2, 0.2]])
+    # Detection query 0 is empty; track query 1 (object 4) sits half a box to the right:
+    # IoU = 0.1 · 0.2 / (2 · 0.04 − 0.02) = 1/3 → target min(IoU / 0.5, 1) = 2/3.
+    boxes = torch.tensor([[[0.1, 0.1, 0.05, 0.05], [0.6, 0.5, 0.2, 0.2]]])
+    out = FrameOutput(
+        torch.zeros(1, 2),
+        boxes,
+        torch.zeros(2, 8),
+        torch.zeros(2, 8),
+        1,
+        boxes[0, :1],
+        None,
+        None,
+        None,
+        None,
+    )
+    seen = []
+    original = losses_mod.sigmoid_focal_loss
+
+    def spy(logits, targets, *args):
+        seen.append(targets.clone())
+        return original(logits, targets, *args)
+
+    monkeypatch.setattr(losses_mod, "sigmoid_focal_loss", spy)
+    monkeypatch.setattr(losses_mod, "heatmap_loss", lambda heat, b: torch.zeros(()))
+    targets = losses_mod.FrameTargets(gt, torch.tensor([4]), torch.ones(1))
+    losses_mod.ClipCriterion(motr_baseline()).frame_loss(out, targets, torch.tensor([4]))
+    torch.testing.assert_close(seen[0], torch.tensor([0.0, 2.0 / 3.0]))
+    hard = motr_baseline().replace(
+        loss=dataclasses.replace(motr_baseline().loss, track_quality_iou=0.0)
+    )
+    losses_mod.ClipCriterion(hard).frame_loss(out, targets, torch.tensor([4]))
+    torch.testing.assert_close(seen[1], torch.tensor([0.0, 1.0]))

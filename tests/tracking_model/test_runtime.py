@@ -52,10 +52,14 @@ def test_boxes_are_in_input_pixels_for_any_input_size(trained_tiny) -> None:
     small = run(JitTrackTracker(trained_tiny.model, RUNTIME))
     large = run(JitTrackTracker(trained_tiny.model, RUNTIME), scale=2)
     for (a, _), (b, gt) in zip(small, large, strict=True):
-        # Same objects found; ids may be dealt in another order (births sorted by score).
-        boxes_a = np.stack(sorted((t.box_xywh_px for t in a), key=lambda box: box[0]))
-        boxes_b = np.stack(sorted((t.box_xywh_px for t in b), key=lambda box: box[0]))
-        np.testing.assert_allclose(boxes_b, boxes_a * 2, atol=3.0)
+        # The same objects (ids may be dealt in another order; a score near the threshold may
+        # report an object in one run only): every box found in both is twice as large.
+        boxes_a = np.stack([t.box_xywh_px for t in a]) * 2
+        boxes_b = np.stack([t.box_xywh_px for t in b])
+        dist = np.abs(boxes_b[:, None, :2] - boxes_a[None, :, :2]).sum(-1)
+        common = dist.min(1) < 6.0
+        assert common.sum() >= 2
+        np.testing.assert_allclose(boxes_b[common], boxes_a[dist.argmin(1)[common]], atol=3.0)
         assert bool((pairwise_iou(xyxy(boxes_b), xyxy(gt))[0].max(1).values > 0.5).all())
 
 
@@ -115,3 +119,29 @@ def test_max_tracks_caps_births_without_skipping_ids(trained_tiny) -> None:
     for _ in range(3):
         tracks = tracker.update(rgb_uint8(image))
         assert sorted(t.id for t in tracks) == [1, 2]
+
+
+def test_reference_noise_shares_one_camera_shift() -> None:
+    from jitgym.tracking.model.config import QIMConfig
+    from jitgym.tracking.model.qim import perturb_track_boxes
+
+    boxes = torch.tensor([[0.3, 0.4, 0.1, 0.2], [0.6, 0.5, 0.1, 0.2], [0.5, 0.7, 0.1, 0.2]])
+    shared_only = QIMConfig(ref_noise_prob=1.0, ref_shift=1.0, ref_jitter=0.0)
+    moved = perturb_track_boxes(boxes, shared_only, torch.Generator().manual_seed(3))
+    shift = moved[:, :2] - boxes[:, :2]
+    torch.testing.assert_close(shift, shift[:1].expand(3, 2))  # one shift for every track
+    assert bool((shift.abs() <= torch.tensor([0.1, 0.2])).all())  # within ±1 box size
+    assert float(shift.abs().sum()) > 0
+    torch.testing.assert_close(moved[:, 2:], boxes[:, 2:])
+    off = QIMConfig(ref_noise_prob=0.0)
+    assert perturb_track_boxes(boxes, off, torch.Generator()) is boxes
+
+
+def test_runtime_box_overlaps_match_hand_values() -> None:
+    from jitgym.tracking.model.runtime import _pairwise_iou
+
+    boxes = np.array([[0.5, 0.5, 0.2, 0.2], [0.51, 0.5, 0.2, 0.2], [0.2, 0.2, 0.1, 0.1]])
+    iou = _pairwise_iou(boxes)
+    np.testing.assert_allclose(np.diag(iou), 1.0)
+    assert iou[0, 1] == pytest.approx(0.19 / 0.21, rel=1e-6)
+    assert iou[0, 2] == 0.0

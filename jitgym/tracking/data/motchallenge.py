@@ -376,12 +376,13 @@ def _image_paths(seq_dir: Path, info: SeqInfo, require_images: bool) -> tuple[Pa
     return paths
 
 
-def find_motchallenge_sequences(root: Path) -> list[Path]:
+def find_motchallenge_sequences(root: str | Path) -> list[Path]:
     """Sequence folders directly under ``root`` (those holding ``gt/gt.txt``), sorted by name.
 
     Raises:
         FileNotFoundError: ``root`` is not a folder, or holds no sequence folder.
     """
+    root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"MOTChallenge split folder not found: {root}")
     found = sorted(p for p in root.iterdir() if (p / "gt" / "gt.txt").is_file())
@@ -391,7 +392,7 @@ def find_motchallenge_sequences(root: Path) -> list[Path]:
 
 
 def read_motchallenge_split(
-    root: Path,
+    root: str | Path,
     *,
     require_images: bool = True,
     classes: Collection[int] | None = (MOT_PEDESTRIAN_CLASS,),

@@ -44,8 +44,9 @@ class ResidualBlock(nn.Module):
 
 
 class Backbone(nn.Module):
-    """Four stride-2 stages. Input (B, 3, H, W) RGB in [0, 1]; output the stride-8 map
-    (B, c3, H/8, W/8) and the stride-16 map (B, d_model, H/16, W/16)."""
+    """Four stride-2 stages. Input (B, 3, H, W) RGB in [0, 1]; output the stride-4 map
+    (B, c2, H/4, W/4), the stride-8 map (B, c3, H/8, W/8) and the stride-16 map
+    (B, d_model, H/16, W/16)."""
 
     def __init__(self, channels: tuple[int, int, int], d_model: int) -> None:
         super().__init__()
@@ -59,12 +60,12 @@ class Backbone(nn.Module):
         self.register_buffer("pixel_mean", mean, persistent=False)
         self.register_buffer("pixel_std", std, persistent=False)
 
-    def forward(self, images: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, images: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         x = (images - self.pixel_mean) / self.pixel_std
-        x = self.stage4(self.stage2(x))
-        f8 = self.stage8(x)
+        f4 = self.stage4(self.stage2(x))
+        f8 = self.stage8(f4)
         f16 = self.stage16(f8)
-        return f8, f16
+        return f4, f8, f16
 
 
 class EncoderLayer(nn.Module):

@@ -25,7 +25,7 @@ from .config import TrackerConfig
 from .denoising import make_denoising_queries
 from .losses import ClipCriterion, FrameLoss, FrameTargets, drift_weights
 from .model import JitTrackModel, TrackQueries
-from .qim import select_training_tracks
+from .qim import perturb_track_boxes, select_training_tracks
 
 Frame = Mapping[str, Any]
 
@@ -88,8 +88,9 @@ def forward_clip(
 ) -> dict[str, Tensor]:
     """Run ``clip`` through ``model`` and return its loss dict (``"loss"`` is the total).
 
-    In ``model.training`` mode denoising queries are added (if configured) and QIM drops /
-    inserts tracks at random; in eval mode neither happens (a deterministic validation loss).
+    In ``model.training`` mode denoising queries are added (if configured), QIM drops /
+    inserts tracks at random and perturbs their reference boxes; in eval mode none of this
+    happens (a deterministic validation loss).
     """
     if len(clip) == 0:
         raise ValueError("clip must hold at least one frame")
@@ -105,7 +106,9 @@ def forward_clip(
     qim_cfg = (
         config.qim
         if model.training
-        else dataclasses.replace(config.qim, drop_prob=0.0, false_track_prob=0.0)
+        else dataclasses.replace(
+            config.qim, drop_prob=0.0, false_track_prob=0.0, ref_noise_prob=0.0
+        )
     )
     for t, tgt in enumerate(targets):
         dn = None
@@ -129,5 +132,6 @@ def forward_clip(
             generator,
         )
         tracks = model.propagate(out, keep)
+        tracks.boxes = perturb_track_boxes(tracks.boxes, qim_cfg, generator)
         track_ids = ids
     return criterion.combine(frame_losses)

@@ -73,6 +73,8 @@ class ModelConfig:
     """DETR decoder layers; each one refines the boxes and is supervised (auxiliary losses)."""
     num_det_queries: int = 60
     """Fresh detection queries per frame (300 in the paper; few objects per frame here)."""
+    heatmap_stride: int = 4
+    """Stride of the centre heatmap (4 or 8); the decoder's fine memory stays at stride 8."""
     heatmap_query_init: bool = True
     """Seed detection-query reference boxes from the top-K centre-heatmap peaks (mixed query
     selection: positions from the heatmap, content learned). False: learned reference boxes."""
@@ -115,6 +117,8 @@ class ModelConfig:
         cells = (self.image_width // 8) * (self.image_height // 8)
         _check_int("num_det_queries", self.num_det_queries, 1, cells)
         _check_range("dropout", self.dropout, 0.0, 0.9)
+        if self.heatmap_stride not in (4, 8):
+            raise ValueError(f"heatmap_stride={self.heatmap_stride!r} must be 4 or 8")
 
     @property
     def image_wh(self) -> tuple[int, int]:
@@ -187,6 +191,12 @@ class LossConfig:
     size in pixels (objects new in the clip get 1). Only with ``drift_loss``."""
     drift_cap: float = 2.0
     """Cap on the normalised displacement, so ``W_drift ∈ [1, 1 + α·cap]``."""
+    track_quality_iou: float = 0.5
+    """Quality-aware scores of track queries: a track query's classification target is
+    ``min(IoU / track_quality_iou, 1)`` with the IoU of its (detached) box to its object, so a
+    track that drifted off its object scores low and dies at run time instead of living on with
+    a confident score (MOTR's hard target 1). 0 gives the hard target. Detection queries keep
+    the hard target."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -195,23 +205,41 @@ class LossConfig:
         _check_range("focal_alpha", self.focal_alpha, 0.0, 1.0)
         _check_range("focal_gamma", self.focal_gamma, 0.0, 10.0)
         _check_range("drift_cap", self.drift_cap, 0.0, 100.0)
+        _check_range("track_quality_iou", self.track_quality_iou, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
 class QIMConfig:
     """Query interaction between frames in training (MOTR ``QueryInteractionModule``)."""
 
-    keep_iou: float = 0.5
+    keep_iou: float = 0.2
     """A track (or newly matched detection) propagates only if its box has IoU > this with its
-    ground truth."""
-    drop_prob: float = 0.1
-    """Probability of dropping each true track before propagation."""
+    ground truth (MOTR: 0.5; lower keeps poorly placed tracks, so the model learns to recover
+    them and, with quality-aware scores, to score them low)."""
+    drop_prob: float = 0.2
+    """Probability of dropping each true track before propagation (MOTR: 0.1). A dropped
+    object is new again next frame, so detection queries keep learning to fire on objects
+    that no track holds, also late in a clip when most objects are tracked."""
     false_track_prob: float = 0.3
     """Per kept track, probability of inserting one false track: the unmatched detection query
     whose box overlaps that track most (a hard negative, trained as background next frame)."""
+    ref_noise_prob: float = 0.0
+    """Probability, per propagation, of perturbing the track queries' reference boxes as a
+    camera jerk would: one shift shared by all tracks, uniform in ``±ref_shift`` times the
+    tracks' median box size (x and y), plus per-track Gaussian noise of ``ref_jitter`` box sizes
+    and a log-normal size change of σ ``ref_jitter``. Off by default: MOTR has no such noise,
+    and in the baseline it would stand in for what the paper credits to motion-inspired
+    denoising; an option for experiments."""
+    ref_shift: float = 1.0
+    """Half-range of the shared shift, in median box sizes."""
+    ref_jitter: float = 0.15
+    """σ of the per-track centre noise (box sizes) and of the log size change."""
 
     def __post_init__(self) -> None:
         _check_range("keep_iou", self.keep_iou, 0.0, 1.0)
+        _check_range("ref_noise_prob", self.ref_noise_prob, 0.0, 1.0)
+        _check_range("ref_shift", self.ref_shift, 0.0, 10.0)
+        _check_range("ref_jitter", self.ref_jitter, 0.0, 10.0)
         _check_range("drop_prob", self.drop_prob, 0.0, 1.0)
         _check_range("false_track_prob", self.false_track_prob, 0.0, 1.0)
 
@@ -222,8 +250,9 @@ class RuntimeConfig:
 
     birth_score: float = 0.7
     """A detection query with score ≥ this starts a new track."""
-    death_score: float = 0.6
-    """A track whose score stays below this for ``miss_tolerance`` frames dies."""
+    death_score: float = 0.5
+    """A track whose score stays below this for ``miss_tolerance`` frames dies (with
+    quality-aware track scores: a track whose box overlaps its object by IoU < 0.25)."""
     miss_tolerance: int = 5
     """Consecutive low-score frames before a track dies."""
     output_score: float = 0.7
@@ -233,6 +262,12 @@ class RuntimeConfig:
     100 px² at 1080p; objects here are 10-40 px tall at 256×144)."""
     max_tracks: int = 64
     """Upper bound on live tracks: births beyond it are skipped (best-scoring born first)."""
+    duplicate_iou: float = 0.7
+    """Two live tracks whose boxes overlap by IoU > this are one object held twice: the one
+    with the lower score dies (the older one on a tie). 1 turns it off."""
+    birth_iou: float = 0.5
+    """A detection overlapping a live track's box by IoU > this is that track, not a birth
+    (MOTR's detection queries learn this; the rule covers what they miss). 1 turns it off."""
 
     def __post_init__(self) -> None:
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
@@ -245,6 +280,8 @@ class RuntimeConfig:
         _check_int("miss_tolerance", self.miss_tolerance, 1, 10_000)
         _check_range("min_area_px", self.min_area_px, 0.0, 1e8)
         _check_int("max_tracks", self.max_tracks, 1, 10_000)
+        _check_range("duplicate_iou", self.duplicate_iou, 0.0, 1.0)
+        _check_range("birth_iou", self.birth_iou, 0.0, 1.0)
 
 
 @dataclass(frozen=True)

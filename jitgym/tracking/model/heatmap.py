@@ -1,4 +1,8 @@
-"""CenterNet-style dense centre heatmap at stride 8.
+"""CenterNet-style dense centre heatmap at stride 4 (or 8, ``ModelConfig.heatmap_stride``).
+
+People in the synthetic frames are 3–17 px wide and 7–32 px tall (10th–90th percentile at
+256×144): at stride 8 two neighbours often share a cell, at stride 4 they rarely do (CenterNet's
+own stride).
 
 It serves twice: its top-K peaks seed the detection-query reference boxes (mixed query
 selection), and its probabilities weight the encoder features into the spatial prior ``H_t`` of
@@ -22,12 +26,12 @@ _HEAT_PRIOR = 0.1  # CenterNet initialises the heatmap logits to a 0.1 probabili
 
 @dataclass
 class HeatmapOutput:
-    """Dense predictions on the stride-8 grid (h8 = H/8 rows, w8 = W/8 columns).
+    """Dense predictions on the heatmap grid (h = H/s rows, w = W/s columns, s the stride).
 
-    logits: (B, 1, h8, w8) centre-heatmap logits.
-    log_size: (B, 2, h8, w8) log of box (w, h) in normalised image units.
-    offset: (B, 2, h8, w8) sub-cell centre offset in cells, in [0, 1].
-    features: (B, C, h8, w8) the fused stride-8 features the heads read.
+    logits: (B, 1, h, w) centre-heatmap logits.
+    log_size: (B, 2, h, w) log of box (w, h) in normalised image units.
+    offset: (B, 2, h, w) sub-cell centre offset in cells, in [0, 1].
+    features: (B, C, H/8, W/8) the fused stride-8 features (the decoder's fine memory).
     """
 
     logits: Tensor
@@ -46,26 +50,40 @@ class HeatmapOutput:
 
 
 class CenterHead(nn.Module):
-    """FPN-lite fusion of the stride-8 CNN map with the upsampled stride-16 encoder map, then
-    1×1 heads. Inputs f8 (B, c8, h8, w8), f16 (B, d, h16, w16) → :class:`HeatmapOutput`."""
+    """FPN-lite fusion of the CNN maps with the upsampled stride-16 encoder map, then 1×1
+    heads. Inputs f4 (B, c4, h4, w4), f8 (B, c8, h8, w8), f16 (B, d, h16, w16) →
+    :class:`HeatmapOutput` at ``stride`` 4 (one more lateral + fusion step on f4) or 8."""
 
-    def __init__(self, c8: int, d_model: int, hidden: int) -> None:
+    def __init__(self, c4: int, c8: int, d_model: int, hidden: int, stride: int = 4) -> None:
         super().__init__()
+        if stride not in (4, 8):
+            raise ValueError(f"heatmap stride must be 4 or 8, got {stride!r}")
+        self.stride = stride
         self.lateral = nn.Conv2d(c8, d_model, 1)
         self.fuse = ConvNormAct(d_model, hidden)
-        self.heat = nn.Conv2d(hidden, 1, 1)
-        self.size = nn.Conv2d(hidden, 2, 1)
-        self.offset = nn.Conv2d(hidden, 2, 1)
+        head_dim = hidden
+        if stride == 4:
+            head_dim = max(hidden * 2 // 3, 16)
+            self.lateral4 = nn.Conv2d(c4, head_dim, 1)
+            self.reduce8 = nn.Conv2d(hidden, head_dim, 1)
+            self.fuse4 = ConvNormAct(head_dim, head_dim)
+        self.heat = nn.Conv2d(head_dim, 1, 1)
+        self.size = nn.Conv2d(head_dim, 2, 1)
+        self.offset = nn.Conv2d(head_dim, 2, 1)
         nn.init.constant_(self.heat.bias, -math.log((1 - _HEAT_PRIOR) / _HEAT_PRIOR))
         nn.init.zeros_(self.size.weight)
         nn.init.constant_(self.size.bias, math.log(0.1))
         nn.init.zeros_(self.offset.weight)
         nn.init.zeros_(self.offset.bias)
 
-    def forward(self, f8: Tensor, f16: Tensor) -> HeatmapOutput:
+    def forward(self, f4: Tensor, f8: Tensor, f16: Tensor) -> HeatmapOutput:
         up = F.interpolate(f16, size=f8.shape[-2:], mode="nearest")
-        x = self.fuse(self.lateral(f8) + up)
-        return HeatmapOutput(self.heat(x), self.size(x), self.offset(x).sigmoid(), x)
+        x8 = self.fuse(self.lateral(f8) + up)
+        x = x8
+        if self.stride == 4:
+            up8 = F.interpolate(self.reduce8(x8), size=f4.shape[-2:], mode="nearest")
+            x = self.fuse4(self.lateral4(f4) + up8)
+        return HeatmapOutput(self.heat(x), self.size(x), self.offset(x).sigmoid(), x8)
 
 
 def topk_boxes(out: HeatmapOutput, k: int) -> tuple[Tensor, Tensor]:

@@ -3,6 +3,9 @@
 Label assignment per frame and decoder layer: a track query keeps its identity (target = its
 object's box; background if the object left or the track is a false one); new objects (not
 held by any track query) are matched by the Hungarian algorithm to the detection queries.
+A track query's classification target is quality-aware, ``min(IoU / q, 1)`` with
+``q = LossConfig.track_quality_iou`` (its box's IoU with its object, detached), so its score
+says whether it still sits on its object.
 
 Objective (collective average over the clip: per-frame sums divided by the number of supervised
 objects in the clip, ``N_obj = Σ_t N_t``), summed over decoder layers:
@@ -42,13 +45,17 @@ LOSS_NAMES = ("loss_cls", "loss_bbox", "loss_giou", "loss_heatmap", "loss_dn", "
 def sigmoid_focal_loss(
     logits: Tensor, targets: Tensor, alpha: float = 0.25, gamma: float = 2.0
 ) -> Tensor:
-    """Summed sigmoid focal loss; logits, targets (same shape, targets in {0, 1}) → scalar."""
+    """Summed sigmoid focal loss; logits, targets (same shape, targets in [0, 1]) → scalar.
+
+    Hard targets give the focal loss of RetinaNet, ``α_t (1 - p_t)^γ CE``. Soft targets (the
+    quality-aware track scores) give the quality focal loss of GFL, ``|t - p|^γ CE(p, t)``, with
+    ``α`` on the positives (t > 0) and ``1 - α`` on the negatives; both agree on t ∈ {0, 1}.
+    """
     p = logits.sigmoid()
     ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
-    p_t = p * targets + (1 - p) * (1 - targets)
-    loss = ce * (1 - p_t) ** gamma
+    loss = ce * (targets - p).abs() ** gamma
     if alpha >= 0:
-        loss = (alpha * targets + (1 - alpha) * (1 - targets)) * loss
+        loss = torch.where(targets > 0, alpha, 1 - alpha) * loss
     return loss.sum()
 
 
@@ -177,6 +184,12 @@ class ClipCriterion:
             g = torch.cat((new_gt[det_g], track_g_t))
             cls_target = torch.zeros_like(logits)
             cls_target[q] = 1.0
+            if lc.track_quality_iou > 0 and track_q_t.numel():
+                with torch.no_grad():
+                    t_iou = elementwise_iou(
+                        cxcywh_to_xyxy(boxes[track_q_t]), cxcywh_to_xyxy(gt_boxes[track_g_t])
+                    )
+                cls_target[track_q_t] = (t_iou / lc.track_quality_iou).clamp(0.0, 1.0)
             sums["loss_cls"] = sums["loss_cls"] + sigmoid_focal_loss(
                 logits, cls_target, lc.focal_alpha, lc.focal_gamma
             )

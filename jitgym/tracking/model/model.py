@@ -2,11 +2,11 @@
 
 Per frame (batch 1; a clip is a sequence of frames):
 
-1. :meth:`JitTrackModel.encode` — CNN backbone (stride 8 and 16), transformer encoder over the
-   stride-16 tokens with sine position embeddings, centre heatmap at stride 8 on the fused
-   stride-8 / upsampled encoder features. The decoder memory is the encoder tokens followed by
-   the projected stride-8 features. Frames do not interact here, so a whole clip is encoded in
-   one batch.
+1. :meth:`JitTrackModel.encode` — CNN backbone (stride 4, 8 and 16), transformer encoder over
+   the stride-16 tokens with sine position embeddings, centre heatmap at stride 4 on the fused
+   stride-4 / stride-8 / upsampled encoder features. The decoder memory is the encoder tokens
+   followed by the projected stride-8 features. Frames do not interact here, so a whole clip is
+   encoded in one batch.
 2. :meth:`JitTrackModel.decode_frame` — detection queries (learned content, reference boxes from
    the heatmap's top-K peaks), optionally refined by SQR; track queries from the previous frame,
    optionally rectified by MAR; optional denoising queries in front. One decoder pass over
@@ -42,7 +42,7 @@ class EncodedFrames:
     memory (T, S, d) decoder memory: the encoder's stride-16 tokens (H/16 · W/16, row-major),
     followed with ``fine_memory`` by the projected stride-8 heatmap features (H/8 · W/8);
     memory_pos (1, S, d) their sine embedding plus a per-level embedding; token_xy (S, 2)
-    normalised token centres; heatmap the stride-8 dense predictions (batch T).
+    normalised token centres; heatmap the dense predictions (batch T).
     """
 
     memory: Tensor
@@ -122,7 +122,9 @@ class JitTrackModel(nn.Module):
         self.backbone = Backbone(m.backbone_channels, d)
         self.encoder = Encoder(m.enc_layers, d, m.num_heads, m.ffn_dim, m.dropout)
         heat_dim = max(d // 2, 16)
-        self.center_head = CenterHead(m.backbone_channels[2], d, heat_dim)
+        self.center_head = CenterHead(
+            m.backbone_channels[1], m.backbone_channels[2], d, heat_dim, m.heatmap_stride
+        )
         self.fine_proj = nn.Linear(heat_dim, d) if m.fine_memory else None
         self.level_embed = nn.Parameter(torch.randn(2 if m.fine_memory else 1, d) * 0.02)
         finest_hw = self.heat_hw if m.fine_memory else self.token_hw
@@ -175,13 +177,13 @@ class JitTrackModel(nn.Module):
                 f"images must be (T, 3, {m.image_height}, {m.image_width}), got "
                 f"{tuple(images.shape)}"
             )
-        f8, f16 = self.backbone(images)
+        f4, f8, f16 = self.backbone(images)
         tokens = f16.flatten(2).transpose(1, 2)  # (T, S16, d), row-major
         n16 = self.num_coarse_tokens
         pos16 = self.token_pos[:, :n16] + self.level_embed[0]
         memory = self.encoder(tokens, pos16)
         enc_map = memory.transpose(1, 2).reshape(f16.shape)
-        heat = self.center_head(f8, enc_map)
+        heat = self.center_head(f4, f8, enc_map)
         memory_pos = pos16
         if self.fine_proj is not None:
             fine = self.fine_proj(heat.features.flatten(2).transpose(1, 2))  # (T, S8, d)
@@ -191,11 +193,11 @@ class JitTrackModel(nn.Module):
 
     def heat_tokens(self, heat: HeatmapOutput) -> Tensor:
         """Centre probability of every memory token (B, S): max-pooled onto the stride-16
-        tokens, as is on the stride-8 tokens."""
+        tokens and onto the stride-8 tokens."""
         coarse = pool_heat_to_tokens(heat.logits, self.token_hw)
         if self.fine_proj is None:
             return coarse
-        return torch.cat((coarse, heat.logits.sigmoid().flatten(1)), dim=1)
+        return torch.cat((coarse, pool_heat_to_tokens(heat.logits, self.heat_hw)), dim=1)
 
     # -- 2. decoder ------------------------------------------------------------------------
     def decode_frame(

@@ -10,6 +10,11 @@ Which queries become next frame's track queries:
   background next frame).
 * inference: decided by the runtime's birth / death rules (``runtime.py``).
 
+In training the kept tracks' reference boxes are then perturbed with probability
+``ref_noise_prob`` (:func:`perturb_track_boxes`): a shift shared by all tracks (a camera jerk)
+plus per-track noise, so track queries learn to re-localise their object from where the previous
+frame left them.
+
 How kept queries are updated (:class:`QueryInteraction`): self-attention + FFN over the kept
 queries' last decoder states ``h``, then a residual update of their content
 
@@ -88,3 +93,29 @@ def select_training_tracks(
         fp = unmatched_det[torch.unique(iou.argmax(0))]
     fp_ids = torch.full((fp.numel(),), -1, dtype=ids.dtype, device=device)
     return torch.cat((queries, fp)), torch.cat((ids, fp_ids))
+
+
+def perturb_track_boxes(
+    boxes: Tensor, cfg: QIMConfig, generator: torch.Generator | None = None
+) -> Tensor:
+    """Training noise on track reference boxes (M, 4) normalised cxcywh → (M, 4).
+
+    With probability ``cfg.ref_noise_prob``: every centre moves by one shared shift, uniform in
+    ``±cfg.ref_shift`` times the tracks' median width (x) and height (y), plus its own Gaussian
+    noise of ``cfg.ref_jitter`` times its size; sizes scale by ``exp(N(0, cfg.ref_jitter))``.
+    Centres are clamped into the image, sizes into (1e-3, 1]. Otherwise ``boxes`` unchanged.
+    """
+    m = boxes.shape[0]
+    if m == 0 or cfg.ref_noise_prob <= 0:
+        return boxes
+    if float(torch.rand((), generator=generator)) >= cfg.ref_noise_prob:
+        return boxes
+    device = boxes.device
+    wh = boxes[:, 2:]
+    shared = (torch.rand(2, generator=generator) * 2 - 1).to(device) * cfg.ref_shift
+    shared = shared * wh.median(dim=0).values
+    own = torch.randn(m, 2, generator=generator).to(device) * cfg.ref_jitter * wh
+    scale = torch.exp(torch.randn(m, 2, generator=generator).to(device) * cfg.ref_jitter)
+    centre = (boxes[:, :2] + shared + own).clamp(1e-3, 1 - 1e-3)
+    size = (wh * scale).clamp(1e-3, 1.0)
+    return torch.cat((centre, size), dim=-1)

@@ -5,6 +5,9 @@ Track management follows MOTR's ``RuntimeTrackerBase``:
 * a detection query with score ≥ ``birth_score`` starts a track with a fresh id;
 * a track's miss counter resets when its score ≥ ``birth_score`` and grows when its score
   < ``death_score``; at ``miss_tolerance`` misses the track dies (its query is dropped);
+* of two live tracks whose boxes overlap by IoU > ``duplicate_iou`` (one object held twice),
+  the lower-scoring one dies; a detection overlapping a live track by IoU > ``birth_iou`` is
+  not born;
 * every live track's query is carried to the next frame through QIM (reference box = its
   predicted box), so a briefly occluded object can come back with its id;
 * ``update`` reports the live tracks whose score ≥ ``output_score`` and whose box area ≥
@@ -35,6 +38,17 @@ class _LiveTracks:
     queries: TrackQueries
     ids: list[int] = field(default_factory=list)
     misses: list[int] = field(default_factory=list)
+
+
+def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
+    """IoU (Q, Q) of normalised cxcywh boxes (Q, 4)."""
+    x0, y0 = boxes[:, 0] - 0.5 * boxes[:, 2], boxes[:, 1] - 0.5 * boxes[:, 3]
+    x1, y1 = boxes[:, 0] + 0.5 * boxes[:, 2], boxes[:, 1] + 0.5 * boxes[:, 3]
+    iw = np.clip(np.minimum(x1[:, None], x1) - np.maximum(x0[:, None], x0), 0.0, None)
+    ih = np.clip(np.minimum(y1[:, None], y1) - np.maximum(y0[:, None], y0), 0.0, None)
+    inter = iw * ih
+    area = boxes[:, 2] * boxes[:, 3]
+    return inter / np.maximum(area[:, None] + area - inter, 1e-12)
 
 
 class JitTrackTracker:
@@ -118,23 +132,34 @@ class JitTrackTracker:
         boxes = out.boxes[-1].float().cpu().numpy()
         n_det = out.num_det
 
-        keep: list[int] = []
-        ids: list[int] = []
-        misses: list[int] = []
+        survivors: list[tuple[int, int, int]] = []  # (query, id, misses)
         for m, (tid, miss) in enumerate(zip(self._live.ids, self._live.misses, strict=True)):
             s = scores[n_det + m]
             if s >= rc.birth_score:
                 miss = 0
             elif s < rc.death_score:
                 miss += 1
-            if miss >= rc.miss_tolerance:
+            if miss < rc.miss_tolerance:
+                survivors.append((n_det + m, tid, miss))
+        iou = _pairwise_iou(boxes)
+        # One object held by two tracks: the better-scoring one (the older on a tie) stays.
+        survivors.sort(key=lambda r: (-scores[r[0]], r[1]))
+        keep: list[int] = []
+        ids: list[int] = []
+        misses: list[int] = []
+        for q, tid, miss in survivors:
+            if keep and iou[q, keep].max() > rc.duplicate_iou:
                 continue
-            keep.append(n_det + m)
+            keep.append(q)
             ids.append(tid)
             misses.append(miss)
         births = np.flatnonzero(scores[:n_det] >= rc.birth_score)
         births = births[np.argsort(-scores[births], kind="stable")]  # best first
-        for q in births[: max(rc.max_tracks - len(keep), 0)]:
+        for q in births:
+            if len(keep) >= rc.max_tracks:
+                break
+            if keep and iou[q, keep].max() > rc.birth_iou:
+                continue  # an object already tracked (or born this frame)
             keep.append(int(q))
             ids.append(self._next_id)
             misses.append(0)

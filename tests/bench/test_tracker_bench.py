@@ -1,0 +1,55 @@
+"""`jitgym bench tracker` and `jitgym bench env --perception jittrack` through the CLI.
+
+The shipped name resolves through ``shipped_checkpoint``, patched here to a checkpoint of
+freshly initialised weights, so the tests time the current model code whatever the state of
+the shipped files.
+"""
+
+import json
+
+import pytest
+import torch
+
+from jitgym.cli import build_parser, main
+from jitgym.tracking.model.checkpoint import save_checkpoint
+from jitgym.tracking.model.config import jittrack
+from jitgym.tracking.model.model import JitTrackModel
+
+
+@pytest.fixture
+def shipped(tmp_path, monkeypatch):
+    torch.manual_seed(0)
+    path = save_checkpoint(tmp_path / "jittrack.pt", JitTrackModel(jittrack()))
+    monkeypatch.setattr("jitgym.tracking.shipped.shipped_checkpoint", lambda name: path)
+    return path
+
+
+def test_bench_tracker_json_reports_the_median_at_model_resolution(shipped, capsys):
+    assert build_parser().parse_args(["bench", "tracker"]).tracker == "jittrack"
+    code = main(["bench", "tracker", "--frames", "3", "--warmup", "1", "--threads", "1", "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["benchmark"] == "tracker" and result["tracker"] == "jittrack"
+    assert result["checkpoint"] == str(shipped)
+    for key in ("median_ms", "min_ms", "p90_ms", "mean_ms", "frames", "threads", "image_wh"):
+        assert key in result, key
+    assert result["median_ms"] > 0 and result["min_ms"] <= result["median_ms"]
+    assert result["frames"] == 3 and result["threads"] == 1
+    assert result["image_wh"] == [256, 144]
+
+
+def test_bench_tracker_summary_checkpoint_path_and_bad_name(shipped, capsys):
+    args = ["--frames", "2", "--warmup", "0", "--threads", "1"]
+    assert main(["bench", "tracker", "--tracker", str(shipped), *args]) == 0
+    assert "ms/frame at 256x144" in capsys.readouterr().out
+    assert main(["bench", "tracker", "--tracker", "no-such-tracker", *args]) == 2
+    assert "neither a shipped tracker" in capsys.readouterr().err
+
+
+def test_bench_env_takes_the_jittrack_perception(shipped, capsys):
+    code = main(
+        ["bench", "env", "--perception", "jittrack", "--runs", "1", "--steps", "3", "--json"]
+    )
+    assert code == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["perception"] == "jittrack" and result["steps_per_s"] > 0

@@ -1,0 +1,117 @@
+"""`jitgym track ablation` on a tiny synthetic set: results, docs section, checkpoint reuse."""
+
+import json
+import math
+
+import pytest
+import torch
+
+from jitgym.cli import main
+from jitgym.tracking.ablation import (
+    MARK_END,
+    MARK_START,
+    all_rows,
+    resolve_rows,
+    row_slug,
+    run_ablation,
+    select_sequences,
+)
+from jitgym.tracking.data.synthetic import DatasetSpec, make_dataset
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    for split in ("train", "test"):
+        make_dataset(
+            DatasetSpec(out=root, split=split, sequences=1, frames=10, seed=9),
+            workers=1,
+            progress=False,
+        )
+    return root
+
+
+def test_rows_are_shared_between_the_tables():
+    assert all_rows() == ["baseline", "+MIDT", "+MIDT+SQR", "+MIDT+SQR+MAR", "+DTS"]
+    assert resolve_rows(["+SQR", "+MAR", "baseline", "+MIDT+SQR"]) == [
+        "+MIDT+SQR",
+        "+MIDT+SQR+MAR",
+        "baseline",
+    ]
+    assert row_slug("+MIDT+SQR+MAR") == "midt-sqr-mar"
+    with pytest.raises(ValueError, match="unknown ablation row"):
+        resolve_rows(["+XYZ"])
+
+
+def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp_path, capsys):
+    torch.set_num_threads(1)
+    docs = tmp_path / "tracker.md"
+    docs.write_text(f"# Tracker\n\nbefore\n\n{MARK_START}\nold table\n{MARK_END}\n\nafter\n")
+    out = tmp_path / "ablation"
+    kwargs = dict(
+        data_root=tiny_data,
+        test=tiny_data / "test",
+        steps=2,
+        workers=1,
+        threads=1,
+        out=out,
+        docs=docs,
+        rows=["baseline", "+DTS"],
+        progress=False,
+    )
+    summary = run_ablation(**kwargs)
+    saved = json.loads((out / "results.json").read_text())
+    assert saved == summary
+    assert list(saved["rows"]) == ["baseline", "+DTS"]
+    assert saved["sequences"] == ["jit-test-000"] and saved["frames"] == 10
+    for row in saved["rows"].values():
+        assert row["trained"] and math.isfinite(row["mota"])
+        assert row["ids"] >= 0 and row["gt_boxes"] > 0
+    assert saved["tables"]["table1"] == [["baseline", "baseline"]]
+    assert saved["tables"]["table2"] == [["baseline", "baseline"], ["+DTS", "+DTS"]]
+
+    text = docs.read_text()
+    assert text.startswith("# Tracker\n\nbefore\n\n" + MARK_START)
+    assert text.endswith(MARK_END + "\n\nafter\n")
+    assert "old table" not in text and text.count(MARK_START) == 1
+    assert "| row | HOTA | MOTA | IDF1 | IDs | IDs/1k boxes high shake |" in text
+    assert "| +DTS |" in text and "2 stage-2 steps" in text and "(1 sequence, 10 frames)" in text
+
+    ckpts = {name: out / row_slug(name) / "last.pt" for name in saved["rows"]}
+    mtimes = {name: p.stat().st_mtime_ns for name, p in ckpts.items()}
+    # Second run through the CLI: same budget, so the checkpoints are reused, not retrained.
+    code = main(
+        [
+            "track", "ablation", "--data-root", str(tiny_data), "--test", str(tiny_data / "test"),
+            "--steps", "2", "--workers", "1", "--threads", "1", "--out", str(out),
+            "--docs", str(docs), "--rows", "baseline,+DTS", "--sequences", "1",
+            "--no-progress", "--json",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert not any(row["trained"] for row in again["rows"].values())
+    assert {name: p.stat().st_mtime_ns for name, p in ckpts.items()} == mtimes
+    for name, row in again["rows"].items():
+        assert row["mota"] == pytest.approx(saved["rows"][name]["mota"])
+    assert docs.read_text().count(MARK_START) == 1
+
+
+def test_docs_without_markers_get_the_section_appended(tmp_path):
+    from jitgym.tracking.ablation import write_docs
+
+    docs = tmp_path / "t.md"
+    docs.write_text("# Title\n\ntext\n")
+    write_docs(docs, f"{MARK_START}\nX\n{MARK_END}")
+    assert docs.read_text() == f"# Title\n\ntext\n\n{MARK_START}\nX\n{MARK_END}\n"
+
+
+def test_sequence_selection(tiny_data):
+    test = tiny_data / "test"
+    assert select_sequences(test, None) == ["jit-test-000"]
+    assert select_sequences(test, "1") == ["jit-test-000"]
+    assert select_sequences(test, "jit-test-000") == ["jit-test-000"]
+    with pytest.raises(ValueError, match="holds 1 sequences"):
+        select_sequences(test, 3)
+    with pytest.raises(ValueError, match="not in"):
+        select_sequences(test, "nope")
