@@ -228,9 +228,40 @@ def _cmd_bench_planner(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
-    from jitgym.bench.follow import format_table, run_benchmark, summary_json, write_outputs
+FOLLOW_PRESETS = {
+    "paper": {
+        "policies": "planner",
+        "scenarios": "occlusion",
+        "perception": "jittrack,motr-baseline",
+        "episodes": 50,
+    },
+}
+"""Named settings of ``jitgym benchmark follow --preset``. ``paper``: the JitTrack paper's
+closed-loop experiment (the planner following a person through occlusions with JitTrack vs
+the MOTR baseline; the paper flew 10 flights each, 90 % vs 0 % success)."""
 
+
+def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
+    from jitgym.bench.follow import (
+        format_table,
+        run_benchmark,
+        summary_json,
+        write_outputs,
+        write_videos,
+    )
+
+    if args.preset is not None:
+        for key, value in FOLLOW_PRESETS[args.preset].items():
+            if getattr(args, key) is None:
+                setattr(args, key, value)
+    for key, default in (
+        ("policies", "pursuit,planner"),
+        ("scenarios", "straight,turning,cluttered"),
+        ("perception", "oracle"),
+        ("episodes", 50),
+    ):
+        if getattr(args, key) is None:
+            setattr(args, key, default)
     result = run_benchmark(
         policies=_split(args.policies),
         scenarios=_split(args.scenarios),
@@ -242,6 +273,11 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     paths = write_outputs(result, args.out)
+    if not args.no_videos:
+        videos = write_videos(
+            result, args.out, args.max_episode_steps, progress=not args.no_progress
+        )
+        paths.update({f"video_{name}": path for name, path in videos.items()})
     print(format_table(result.summary))
     print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
     if args.json:
@@ -269,10 +305,16 @@ def _add_follow_commands(sub, bsub) -> None:
     bf = bmsub.add_parser(
         "follow", help="follow policies over seeds: success (Wilson 95 %), mislead, lost, ..."
     )
-    bf.add_argument("--policies", default="pursuit,planner", help="comma-separated names")
-    bf.add_argument("--scenarios", default="straight,turning,cluttered", help="comma-separated")
-    bf.add_argument("--perception", default="oracle", help="comma-separated backend names")
-    bf.add_argument("--episodes", type=int, default=50, help="episodes (seeds) per combination")
+    bf.add_argument(
+        "--preset",
+        choices=sorted(FOLLOW_PRESETS),
+        help="named settings (paper: occlusion, planner, jittrack vs motr-baseline, 50 "
+        "episodes); flags given explicitly win",
+    )
+    bf.add_argument("--policies", help="comma-separated names (default pursuit,planner)")
+    bf.add_argument("--scenarios", help="comma-separated (default straight,turning,cluttered)")
+    bf.add_argument("--perception", help="comma-separated backend names (default oracle)")
+    bf.add_argument("--episodes", type=int, help="episodes (seeds) per combination (default 50)")
     bf.add_argument("--seed-start", type=int, default=0, help="episode k uses reset(seed=k)")
     bf.add_argument("--workers", type=int, default=2, help="worker processes")
     bf.add_argument(
@@ -280,6 +322,9 @@ def _add_follow_commands(sub, bsub) -> None:
     )
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bf.add_argument(
+        "--no-videos", action="store_true", help="skip the representative-episode videos"
+    )
     bf.add_argument("--json", action="store_true", help="one JSON object on the last line")
     bf.set_defaults(func=_cmd_benchmark_follow)
 

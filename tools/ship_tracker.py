@@ -1,41 +1,105 @@
 """Ship a trained tracker: weights only (no optimiser state) to jitgym/assets/trackers/<name>.pt
-and a model card <name>.md with its config, data seeds, training time, hardware and the test
-metrics of `jitgym track eval` (passed as a JSON file).
+and a model card <name>.md with its config, data, both training stages (time, hardware), the
+runtime thresholds chosen on the validation split, single-frame detection quality and the test
+metrics of `jitgym track eval --json` (a file holding that JSON on its last line).
 
-    .venv/bin/python tools/ship_tracker.py runs/track/jittrack/last.pt jittrack runs/eval/jittrack.json
+    .venv/bin/python tools/ship_tracker.py runs/track/jittrack-v1/last.tuned.pt jittrack \
+        --eval runs/eval/jittrack-v1.json --detection runs/eval/jittrack-v1_det.json \
+        --status "..."
 """
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 
-src, name, metrics_path = Path(sys.argv[1]), sys.argv[2], Path(sys.argv[3])
-ck = load_checkpoint(src)
+parser = argparse.ArgumentParser(description=__doc__)
+parser.add_argument("checkpoint", type=Path)
+parser.add_argument("name", choices=["jittrack", "motr-baseline"])
+parser.add_argument("--eval", type=Path, required=True, help="jitgym track eval --json output")
+parser.add_argument("--detection", type=Path, help="detection_quality JSON")
+parser.add_argument("--status", default="", help="one paragraph: how good it is")
+parser.add_argument("--test-desc", required=True, help="what the test set was, with commands")
+args = parser.parse_args()
+
+ck = load_checkpoint(args.checkpoint)
 out = Path("jitgym/assets/trackers")
 out.mkdir(parents=True, exist_ok=True)
 meta = dict(ck.meta)
-save_checkpoint(out / f"{name}.pt", ck.model, meta=meta)
-metrics = json.loads(metrics_path.read_text().strip().splitlines()[-1])
-tc = meta["train_config"]
+save_checkpoint(out / f"{args.name}.pt", ck.model, meta=meta)
+metrics = json.loads(args.eval.read_text().strip().splitlines()[-1])
 comb = metrics.get("combined", metrics)
-rows = "\n".join(f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |"
-                 for k, v in comb.items() if not isinstance(v, (dict, list)))
+keys = ("hota", "mota", "motp", "idf1", "id_switches", "recall", "precision",
+        "false_positives", "false_negatives", "mostly_tracked", "mostly_lost", "gt_boxes")
+rows = "\n".join(
+    f"| {k} | {comb[k]:.2f} |" if isinstance(comb[k], float) else f"| {k} | {comb[k]} |"
+    for k in keys if k in comb
+)
+jitter = metrics.get("jitter") or {}
+jitter_rows = ""
+for b in jitter.get("bins", []):
+    lower = "" if b["lower"] is None else f"{b['lower']:.2f}"
+    upper = "" if b["upper"] is None else f"{b['upper']:.2f}"
+    per = b["id_switches_per_1000_gt"]
+    jitter_rows += (
+        f"| {b['name']} | {lower}–{upper} | {b['gt_boxes']} | {b['id_switches']} |"
+        f" {'' if per is None else f'{per:.2f}'} |\n"
+    )
+tc = meta["train_config"]
 params = sum(p.numel() for p in ck.model.parameters())
-card = f"""# Model card: `{name}`
+rt = ck.config.runtime
+det_text = ""
+if args.detection is not None:
+    dq = json.loads(args.detection.read_text())
+    det_text = "\n".join(
+        f"| {kind} | {thr} | {v['precision']:.3f} | {v['recall']:.3f} |"
+        for kind, per in dq.items()
+        for thr, v in per.items()
+    )
+    det_text = (
+        "\n- **Single-frame detection** (`jitgym.tracking.detection_eval.detection_quality`, "
+        "every 20th frame of the validation split, no track queries, IoU 0.5):\n\n"
+        "| output | score ≥ | precision | recall |\n| --- | --- | --- | --- |\n" + det_text + "\n"
+    )
+what = (
+    "JitTrack (SQR, MAR, motion-inspired denoising, drift loss)"
+    if args.name == "jittrack"
+    else "MOTR baseline (JitTrack with every paper component off)"
+)
+stage1 = tc.get("init_detector")
+tuning = meta.get("runtime_tuning")
+card = f"""# Model card: `{args.name}`
 
-- **What**: {'JitTrack (SQR, MAR, motion-inspired denoising, drift loss)' if name == 'jittrack' else 'MOTR baseline (JitTrack with every paper component off)'}, {params / 1e6:.2f} M parameters, input 256×144.
-- **Config**: `jitgym.tracking.model.config.preset("{tc['preset']}")` (stored in the checkpoint).
-- **Data**: `jitgym dataset make --out data/jit --split train` (60 sequences × 200 frames, seed 0, jitter mixed); {meta['data']['sequences']} sequences read.
-- **Training**: `jitgym track train --preset {tc['preset']} --out-dir runs/track/{name} --total-steps {tc['total_steps']} --max-minutes {tc['max_minutes']} --threads {tc['threads']} --seed {tc['seed']}`; stopped at step {meta['step']} after {meta['elapsed_s'] / 60:.1f} min on {meta['hardware']} ({meta['device']}), sharing the 2-core machine with another training run and other jobs.
-- **Test** (the first 5 sequences, 1,000 frames, of the held-out high-jitter split `jitgym dataset make --out data/jit_high --split test --jitter high`; `jitgym track run --seq data/jit_high/test --tracker {name} --out runs/eval/{name} --no-video` then `jitgym track eval --gt data/jit_high/test --pred runs/eval/{name} --json`):
+- **What**: {what}, {params / 1e6:.2f} M parameters, input 256×144.
+- **Config**: `jitgym.tracking.model.config.preset("{tc['preset']}")` (stored in the checkpoint,
+  with the runtime below).
+- **Data**: `jitgym dataset make --out data/jit --split train` (60 sequences × 200 frames, seed 0,
+  jitter mixed); {meta['data']['sequences']} sequences read.
+- **Stage 1** (shared by both shipped trackers): `jitgym track pretrain --out runs/track/detector
+  --steps 3000 --batch-size 12 --threads 1` → `{stage1}` (backbone, encoder, heatmap head; 20 min).
+- **Stage 2**: `jitgym track train --preset {tc['preset']} --out-dir {tc['out_dir']}
+  --total-steps {tc['total_steps']} --threads {tc['threads']} --init-detector {stage1}
+  --max-minutes {tc['max_minutes']}`; step {meta['step']} after {meta['elapsed_s'] / 60:.1f} min
+  on {meta['hardware']} ({meta['device']}), side by side with the other preset's training.
+- **Runtime**: birth ≥ {rt.birth_score}, death below {rt.death_score} for {rt.miss_tolerance}
+  frames, output ≥ {rt.output_score}, duplicate IoU {rt.duplicate_iou}, birth IoU
+  {rt.birth_iou}{'' if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.
+{det_text}
+- **Test**: {args.test_desc}
 
 | metric | value |
 | --- | --- |
 {rows}
 
-- **Limits**: trained on synthetic PyBullet people only; see docs/tracker.md and the notes of issue 5 for what it does badly.
+ID switches by camera shake (terciles of the per-frame rotation):
+
+| bin | rotation (°) | GT boxes | IDs | IDs / 1,000 boxes |
+| --- | --- | --- | --- | --- |
+{jitter_rows}
+- **Status**: {args.status}
+- **Limits**: trained on synthetic PyBullet people only; see docs/tracker.md.
 """
-(out / f"{name}.md").write_text(card)
-print(f"shipped {out / (name + '.pt')} ({(out / (name + '.pt')).stat().st_size / 1e6:.1f} MB) and its card")
+(out / f"{args.name}.md").write_text(card)
+size = (out / f"{args.name}.pt").stat().st_size / 1e6
+print(f"shipped {out / (args.name + '.pt')} ({size:.1f} MB) and its card")

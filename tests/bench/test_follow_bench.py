@@ -90,6 +90,26 @@ def test_cli_writes_the_table_csv_chart_and_json(tmp_path, capsys):
     with open(out / "episodes.csv", newline="") as handle:
         assert [row["seed"] for row in csv.DictReader(handle)] == ["0", "1"]
     assert (out / "summary.csv").exists() and (out / "success_rates.png").stat().st_size > 1000
+    assert result["outputs"]["video_pursuit"].endswith(".mp4")
+    assert (out / "pursuit_straight_seed0.mp4").stat().st_size > 1000
+
+
+def test_paper_preset_fills_only_what_is_not_given(monkeypatch, tmp_path):
+    import jitgym.bench.follow as follow
+
+    seen = {}
+
+    def fake_run_benchmark(**kwargs):
+        seen.update(kwargs)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(follow, "run_benchmark", fake_run_benchmark)
+    with pytest.raises(SystemExit):
+        main(
+            ["benchmark", "follow", "--preset", "paper", "--episodes", "3", "--out", str(tmp_path)]
+        )
+    assert seen["policies"] == ["planner"] and seen["scenarios"] == ["occlusion"]
+    assert seen["perceptions"] == ["jittrack", "motr-baseline"] and seen["episodes"] == 3
 
 
 def test_bad_names_are_rejected_with_the_choices():
