@@ -184,9 +184,32 @@ def add_peers_command(track_subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--detector",
-        choices=("noisy-gt",),
+        choices=("noisy-gt", "model"),
         default="noisy-gt",
-        help="detection source (noisy ground truth until JitTrack's detector)",
+        help=(
+            "detection source: noisy-gt (ground truth with seeded noise, the default) or model "
+            "(a JitTrack / MOTR checkpoint decoding every frame alone, score threshold + NMS)"
+        ),
+    )
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="NAME_OR_PT",
+        help="model: shipped tracker (jittrack, motr-baseline) or a .pt checkpoint path "
+        "(required with --detector model)",
+    )
+    parser.add_argument(
+        "--min-score",
+        type=float,
+        default=0.1,
+        help="model: lowest kept detection score, in [0, 1] (default 0.1, low so that "
+        "ByteTrack gets its low-score second stage)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=2,
+        help="model: torch CPU threads (default 2)",
     )
     parser.add_argument("--seed", type=int, default=0, help="detector seed (default 0)")
     parser.add_argument(
@@ -224,6 +247,8 @@ def _run_peers(args: argparse.Namespace) -> int:
     from jitgym.tracking.data.motchallenge import read_motchallenge_split
     from jitgym.tracking.peers import (
         PEER_TRACKERS,
+        Detector,
+        ModelDetector,
         NoisyDetectorConfig,
         NoisyGroundTruthDetector,
         run_peers,
@@ -234,15 +259,34 @@ def _run_peers(args: argparse.Namespace) -> int:
         unknown = [n for n in names if n not in PEER_TRACKERS]
         if unknown:
             raise ValueError(f"unknown trackers {unknown}; choose from {', '.join(PEER_TRACKERS)}")
-        detector = NoisyGroundTruthDetector(
-            NoisyDetectorConfig(
-                miss_rate=args.miss_rate,
-                false_positives_per_frame=args.false_positives,
-                box_noise_std=args.box_noise,
-            ),
-            seed=args.seed,
+        detector: Detector
+        if args.detector == "model":
+            if args.checkpoint is None:
+                raise ValueError(
+                    "--detector model needs --checkpoint (a shipped tracker such as jittrack "
+                    "or motr-baseline, or a .pt checkpoint path)"
+                )
+            detector = ModelDetector(
+                args.checkpoint, min_score=args.min_score, threads=args.threads
+            )
+        else:
+            if args.checkpoint is not None:
+                raise ValueError(
+                    f"--checkpoint {args.checkpoint} is only used with --detector model "
+                    f"(got --detector {args.detector})"
+                )
+            detector = NoisyGroundTruthDetector(
+                NoisyDetectorConfig(
+                    miss_rate=args.miss_rate,
+                    false_positives_per_frame=args.false_positives,
+                    box_noise_std=args.box_noise,
+                ),
+                seed=args.seed,
+            )
+        # The model detector reads every frame; BoT-SORT reads them for its motion compensation.
+        sequences = read_motchallenge_split(
+            args.seq_root, require_images=args.detector == "model" or "botsort" in names
         )
-        sequences = read_motchallenge_split(args.seq_root, require_images="botsort" in names)
         result_dirs = run_peers(sequences, args.out, names, detector)
     except (FileNotFoundError, ValueError) as error:
         print(f"jitgym track peers: error: {error}", file=sys.stderr)

@@ -6,8 +6,11 @@ The trackers use the ``trackers`` package's default parameters, with the sequenc
 rate; BoT-SORT runs with its camera-motion compensation (sparse optical flow on the frames),
 so it needs the images, the other three ignore them.
 
-Until JitTrack's detector exists the detections come from :class:`NoisyGroundTruthDetector`,
-which perturbs the ground truth with documented, seeded noise.
+The detections come from a detector with ``detect_sequence(sequence) -> {frame: detections}``
+(:class:`Detector`): :class:`NoisyGroundTruthDetector` perturbs the ground truth with
+documented, seeded noise; :class:`ModelDetector` runs a JitTrack / MOTR checkpoint as a pure
+detector (every frame decoded alone, without track queries, then score threshold and NMS), so
+the peers can be compared with end-to-end JitTrack on the same network's boxes.
 
 Output layout of :func:`run_peers` (``out_dir``)::
 
@@ -20,8 +23,9 @@ from __future__ import annotations
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from numbers import Real
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -33,11 +37,15 @@ from jitgym.tracking.data.sequence import MotSequence, xywh_to_xyxy
 
 __all__ = [
     "PEER_TRACKERS",
+    "Detector",
     "FrameDetections",
+    "ModelDetector",
     "NoisyDetectorConfig",
     "NoisyGroundTruthDetector",
     "TrackResult",
     "make_tracker",
+    "model_output_to_detections",
+    "nms_xywh",
     "run_peers",
     "run_tracker",
 ]
@@ -67,6 +75,14 @@ class FrameDetections:
     box_xywh: np.ndarray
     confidence: np.ndarray
     is_false_positive: np.ndarray
+
+
+class Detector(Protocol):
+    """A detection source for :func:`run_peers`."""
+
+    def detect_sequence(self, sequence: MotSequence) -> dict[int, FrameDetections]:
+        """Detections of every frame ``1 .. length`` of ``sequence``."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -172,6 +188,169 @@ def _clip_xywh(box_xywh: np.ndarray, width: int, height: int) -> np.ndarray:
     xyxy[:, [0, 2]] = np.clip(xyxy[:, [0, 2]], 0.0, width)
     xyxy[:, [1, 3]] = np.clip(xyxy[:, [1, 3]], 0.0, height)
     return np.concatenate([xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]], axis=1)
+
+
+def nms_xywh(box_xywh: np.ndarray, confidence: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Greedy class-agnostic non-maximum suppression.
+
+    Boxes are visited by descending confidence (ties: lower index first); a box is kept unless
+    it overlaps an already kept box by IoU > ``iou_threshold``.
+
+    Args:
+        box_xywh: (N, 4) ``xywh`` boxes (any common unit).
+        confidence: (N,) scores.
+        iou_threshold: Suppression IoU (1 or more keeps everything).
+
+    Returns:
+        (K,) int64 indices of the kept boxes, best score first.
+    """
+    boxes = np.asarray(box_xywh, dtype=np.float64).reshape(-1, 4)
+    order = np.argsort(-np.asarray(confidence, dtype=np.float64), kind="stable")
+    x0, y0 = boxes[:, 0], boxes[:, 1]
+    x1, y1 = x0 + boxes[:, 2], y0 + boxes[:, 3]
+    area = boxes[:, 2] * boxes[:, 3]
+    keep: list[int] = []
+    while order.size:
+        best, rest = order[0], order[1:]
+        keep.append(int(best))
+        iw = np.clip(np.minimum(x1[best], x1[rest]) - np.maximum(x0[best], x0[rest]), 0.0, None)
+        ih = np.clip(np.minimum(y1[best], y1[rest]) - np.maximum(y0[best], y0[rest]), 0.0, None)
+        inter = iw * ih
+        iou = inter / np.maximum(area[best] + area[rest] - inter, 1e-12)
+        order = rest[iou <= iou_threshold]
+    return np.array(keep, dtype=np.int64)
+
+
+def model_output_to_detections(
+    scores: np.ndarray,
+    boxes_cxcywh: np.ndarray,
+    width: int,
+    height: int,
+    min_score: float,
+    nms_iou: float,
+) -> FrameDetections:
+    """One frame's detections from the decoder's query scores and boxes.
+
+    Queries with ``score ≥ min_score`` are kept; their boxes (normalised cx, cy, w, h of the
+    model input) become ``xywh`` pixels of a ``width`` x ``height`` image, clipped to it; boxes
+    under 1 px wide or high after clipping are dropped; then :func:`nms_xywh` at ``nms_iou``.
+    The result is sorted by descending confidence.
+
+    Args:
+        scores: (Q,) query scores in [0, 1] (sigmoid of the class logits).
+        boxes_cxcywh: (Q, 4) normalised boxes.
+        width: Image width in pixels.
+        height: Image height in pixels.
+        min_score: Lowest kept score.
+        nms_iou: NMS suppression IoU.
+    """
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    boxes = np.asarray(boxes_cxcywh, dtype=np.float64).reshape(-1, 4)
+    selected = scores >= min_score
+    scores, boxes = scores[selected], boxes[selected]
+    scale = np.array([width, height, width, height], dtype=np.float64)
+    xywh = np.concatenate([boxes[:, :2] - 0.5 * boxes[:, 2:], boxes[:, 2:]], axis=1) * scale
+    xywh = _clip_xywh(xywh, width, height)
+    big = (xywh[:, 2] >= 1.0) & (xywh[:, 3] >= 1.0)
+    xywh = xywh[big].astype(np.float32)
+    confidence = scores[big].astype(np.float32)
+    keep = nms_xywh(xywh, confidence, nms_iou)
+    return FrameDetections(
+        box_xywh=xywh[keep].reshape(-1, 4),
+        confidence=confidence[keep],
+        is_false_positive=np.zeros(len(keep), dtype=bool),
+    )
+
+
+def _check_unit_interval(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real) or not 0.0 <= float(value) <= 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    return float(value)
+
+
+class ModelDetector:
+    """Detections of a JitTrack / MOTR checkpoint used as a pure detector.
+
+    Every frame ``t`` of a sequence is decoded alone: its image is read (BGR → RGB), resized to
+    the model input (``config.model.image_wh``, ``cv2.INTER_AREA``, as the training clips are)
+    and scaled to [0, 1]; the model encodes it and decodes the detection queries only (no track
+    queries, so nothing is carried from frame to frame). :func:`model_output_to_detections`
+    then keeps the queries scoring ``≥ min_score``, converts their boxes to ``xywh`` pixels of
+    the sequence's image size (``sequence.width`` x ``sequence.height``), clips them, drops
+    boxes under 1 px and applies class-agnostic NMS at ``nms_iou``. ``is_false_positive`` is
+    all False (unknown).
+
+    The default ``min_score`` of 0.1 is low on purpose: ByteTrack associates the detections
+    below its high threshold in a second stage, and the other peers apply their own thresholds.
+
+    Args:
+        checkpoint: A shipped tracker name (``jittrack``, ``motr-baseline``; see
+            :func:`jitgym.tracking.shipped.shipped_checkpoint`) or a checkpoint path.
+        min_score: Lowest kept query score, in [0, 1].
+        nms_iou: A box overlapping a better-scoring kept box by IoU > ``nms_iou`` is removed;
+            in [0, 1] (1 disables NMS).
+        threads: torch CPU threads, set process-wide with ``torch.set_num_threads``; an int
+            ≥ 1, or None to leave torch's setting.
+
+    Raises:
+        ValueError: an argument out of range, an unknown shipped name, or a checkpoint that
+            cannot be used (:class:`~jitgym.tracking.model.checkpoint.CheckpointError`).
+        FileNotFoundError: a shipped name whose checkpoint file is missing.
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        min_score: float = 0.1,
+        nms_iou: float = 0.7,
+        threads: int | None = 2,
+    ) -> None:
+        import torch
+
+        from jitgym.tracking.model.checkpoint import load_checkpoint
+        from jitgym.tracking.shipped import SHIPPED_TRACKERS, shipped_checkpoint
+
+        self.min_score = _check_unit_interval("min_score", min_score)
+        self.nms_iou = _check_unit_interval("nms_iou", nms_iou)
+        if threads is not None and (
+            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+        ):
+            raise ValueError(f"threads must be an int ≥ 1 or None, got {threads!r}")
+        if threads is not None:
+            torch.set_num_threads(threads)
+        if isinstance(checkpoint, str) and checkpoint in SHIPPED_TRACKERS:
+            self.checkpoint = shipped_checkpoint(checkpoint)
+        else:
+            self.checkpoint = Path(checkpoint)
+        self.model = load_checkpoint(self.checkpoint, map_location="cpu").model.eval()
+
+    def detect_sequence(self, sequence: MotSequence) -> dict[int, FrameDetections]:
+        """Detections of every frame ``1 .. length`` of ``sequence`` (which needs its images).
+
+        Raises:
+            ValueError: the sequence was read without images.
+            FileNotFoundError: an image that cannot be read.
+        """
+        import torch
+
+        wh = self.model.config.model.image_wh
+        out: dict[int, FrameDetections] = {}
+        for t in sequence.frames:
+            path = sequence.image_path(t)
+            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise FileNotFoundError(f"cannot read image {path} (frame {t} of {sequence.name})")
+            rgb = cv2.cvtColor(cv2.resize(bgr, wh, interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB)
+            image = torch.from_numpy(rgb).permute(2, 0, 1)[None].float().div_(255.0)
+            with torch.inference_mode():
+                enc = self.model.encode(image)
+                decoded = self.model.decode_frame(enc, 0, None)
+                scores = decoded.logits[-1].sigmoid().float().cpu().numpy()
+                boxes = decoded.boxes[-1].float().cpu().numpy()
+            out[t] = model_output_to_detections(
+                scores, boxes, sequence.width, sequence.height, self.min_score, self.nms_iou
+            )
+        return out
 
 
 def make_tracker(name: str, frame_rate: float, **overrides: Any) -> Any:
@@ -282,7 +461,7 @@ def run_peers(
     sequences: Sequence[MotSequence],
     out_dir: Path,
     tracker_names: Sequence[str],
-    detector: NoisyGroundTruthDetector,
+    detector: Detector,
 ) -> dict[str, Path]:
     """Detect every sequence once, run every named peer on the detections, write MOT files.
 
@@ -290,7 +469,8 @@ def run_peers(
         sequences: Sequences to track (with images when ``botsort`` is among the peers).
         out_dir: Output folder (layout in the module docstring).
         tracker_names: Peer names, each in :data:`PEER_TRACKERS`.
-        detector: The detection source.
+        detector: The detection source (:class:`NoisyGroundTruthDetector`,
+            :class:`ModelDetector`, or anything with ``detect_sequence``).
 
     Returns:
         Tracker name -> its result folder (``out_dir / name``), ready for ``evaluate``.
