@@ -182,6 +182,10 @@ def run_row(job: dict[str, Any]) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     tracker = load_tracker(str(last), threads=threads)
+    if job.get("runtime") is not None:
+        from jitgym.tracking.model.config import RuntimeConfig
+
+        tracker.runtime = RuntimeConfig(**job["runtime"])
     test = Path(job["test"])
     pred = row_dir / "pred"
     for stale in pred.glob("*.txt") if pred.is_dir() else ():
@@ -249,7 +253,15 @@ def format_tables(summary: dict[str, Any]) -> str:
         f"Every row: {summary['steps']} stage-2 steps {detector}, trained on "
         f"`{summary['data_root']}/train`; scored on `{summary['test']}` "
         f"({n} sequence{'s' if n != 1 else ''}, {summary['frames']} frames) with TrackEval; "
-        f"{high}. Command: `{summary['command']}`",
+        f"{high}. Run-time thresholds: "
+        + (
+            "birth {birth_score}, death {death_score}, output {output_score} for every row".format(
+                **summary["runtime"]
+            )
+            if summary.get("runtime")
+            else "each row's defaults"
+        )
+        + f". Command: `{summary['command']}`",
         "",
     ]
     for title, table in TABLES:
@@ -297,6 +309,8 @@ def _command(**kw: Any) -> str:
     parts += ["--out", kw["out"]]
     if kw["rows"] is not None:
         parts += ["--rows", ",".join(kw["rows"])]
+    if kw.get("runtime_from") is not None:
+        parts += ["--runtime-from", str(kw["runtime_from"])]
     return shlex.join(str(p) for p in parts)
 
 
@@ -312,9 +326,14 @@ def run_ablation(
     out: str | Path = "runs/ablation",
     docs: str | Path | None = "docs/tracker.md",
     rows: list[str] | None = None,
+    runtime_from: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Train, track and score every requested row; write ``out/results.json`` and the tables.
+
+    ``runtime_from``: a checkpoint whose run-time thresholds (birth / death / output scores,
+    e.g. those ``jitgym track tune`` chose for a shipped tracker) every row is scored with, so
+    rows differ only in training; None: each row's own defaults.
 
     ``workers > 1`` runs rows in that many spawned processes (each with ``threads`` torch
     threads); ``workers == 1`` runs them here, showing each training's progress bar.
@@ -330,6 +349,13 @@ def run_ablation(
     seq_names = select_sequences(test, sequences)
     if init_detector is not None and not Path(init_detector).is_file():
         raise FileNotFoundError(f"--init-detector {init_detector}: no such file")
+    runtime = None
+    if runtime_from is not None:
+        import dataclasses
+
+        from jitgym.tracking.model.checkpoint import load_checkpoint
+
+        runtime = dataclasses.asdict(load_checkpoint(runtime_from).config.runtime)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     command = _command(
@@ -342,6 +368,7 @@ def run_ablation(
         workers=workers,
         out=str(out),
         rows=rows,
+        runtime_from=runtime_from,
     )
     workers = min(workers, len(names))
     jobs = [
@@ -354,6 +381,7 @@ def run_ablation(
             "test": str(test),
             "sequences": seq_names,
             "out": str(out),
+            "runtime": runtime,
             "progress": progress and workers == 1,
         }
         for name in names
@@ -385,6 +413,7 @@ def run_ablation(
         "threads": threads,
         "workers": workers,
         "command": command,
+        "runtime": runtime,
         "wall_s": round(time.perf_counter() - t0, 1),
         "tables": {
             "table1": [[n, label] for n, label in TABLE1 if n in done],
@@ -425,6 +454,11 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--rows", default=None, help="comma-separated subset of rows (names or table labels)"
     )
+    p.add_argument(
+        "--runtime-from",
+        default=None,
+        help="score every row with this checkpoint's run-time thresholds (e.g. a tuned one)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
     p.set_defaults(func=_run_ablation_command)
@@ -444,6 +478,7 @@ def _run_ablation_command(args: argparse.Namespace) -> int:
             out=args.out,
             docs=args.docs,
             rows=rows,
+            runtime_from=args.runtime_from,
             progress=not args.no_progress,
         )
     except (FileNotFoundError, ValueError) as error:

@@ -96,6 +96,21 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
         assert row["mota"] == pytest.approx(saved["rows"][name]["mota"])
     assert docs.read_text().count(MARK_START) == 1
 
+    # A shared runtime: every row is scored with the thresholds stored in one checkpoint.
+    from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+    from jitgym.tracking.model.config import RuntimeConfig
+
+    tuned = load_checkpoint(ckpts["baseline"])
+    tuned.model.config = tuned.model.config.replace(
+        runtime=RuntimeConfig(birth_score=0.001, death_score=0.0005, output_score=0.001)
+    )
+    save_checkpoint(tmp_path / "tuned.pt", tuned.model)
+    shared = run_ablation(**{**kwargs, "runtime_from": tmp_path / "tuned.pt", "docs": None})
+    assert shared["runtime"]["birth_score"] == 0.001
+    assert "--runtime-from" in shared["command"]
+    # An untrained model scores near its 0.01 prior: only the shared low thresholds report boxes.
+    assert any(shared["rows"][n]["mota"] != pytest.approx(saved["rows"][n]["mota"]) for n in ckpts)
+
 
 def test_docs_without_markers_get_the_section_appended(tmp_path):
     from jitgym.tracking.ablation import write_docs
