@@ -82,9 +82,9 @@ card = f"""# Model card: `{args.name}`
   --total-steps {tc['total_steps']} --threads {tc['threads']} --init-detector {stage1}
   --max-minutes {tc['max_minutes']}`; step {meta['step']} after {meta['elapsed_s'] / 60:.1f} min
   on {meta['hardware']} ({meta['device']}), side by side with the other preset's training.
-- **Runtime**: birth ≥ {rt.birth_score}, death below {rt.death_score} for {rt.miss_tolerance}
-  frames, output ≥ {rt.output_score}, duplicate IoU {rt.duplicate_iou}, birth IoU
-  {rt.birth_iou}{'' if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.
+- **Runtime**: birth ≥ {rt.birth_score}, death after {rt.miss_tolerance} frames below
+  {rt.death_score}{' or without a confirming detection (detection check on: confirm score ' + str(rt.confirm_score) + ', IoU ' + str(rt.confirm_iou) + ', snap IoU ' + str(rt.snap_iou) + ')' if rt.detection_check else ''}, output ≥ {rt.output_score}, duplicate IoU
+  {rt.duplicate_iou}, birth IoU {rt.birth_iou}{'' if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.
 {det_text}
 - **Test**: {args.test_desc}
 

@@ -13,7 +13,10 @@ from jitgym.tracking.model.track import Track
 class TrackerBackend:
     needs_image = True
 
-    def __init__(self, name: str, threads: int = 2) -> None:
+    def __init__(self, name: str, threads: int | None = None) -> None:
+        """threads: torch threads for the tracker; None keeps the process's setting (torch's
+        default, or ``OMP_NUM_THREADS``: the benchmark's workers run with 1 each, since two
+        processes with 2 threads each on 2 cores are several times slower than 1 each)."""
         from jitgym.tracking.shipped import load_tracker
 
         self.name = name

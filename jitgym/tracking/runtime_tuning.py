@@ -24,15 +24,17 @@ from jitgym.tracking.model.runtime import JitTrackTracker
 from jitgym.tracking.shipped import frames_from_sequence, run_tracker
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
-    "birth_score": (0.4, 0.5, 0.6, 0.7),
-    "death_score": (0.3, 0.45),
-    "output_score": (0.4, 0.5),
+    "detection_check": (True,),
+    "birth_score": (0.5, 0.6, 0.7),
+    "miss_tolerance": (2, 4),
+    "output_score": (0.3, 0.45),
 }
-"""Values tried per field; combinations with death > birth are skipped."""
+"""Values tried per field (the rest stay as in the checkpoint); combinations with death >
+birth are skipped."""
 
 
 def runtime_grid(
-    base: RuntimeConfig, grid: dict[str, Sequence[float]] | None = None
+    base: RuntimeConfig, grid: dict[str, Sequence[float | int | bool]] | None = None
 ) -> list[RuntimeConfig]:
     """Every valid combination of ``grid`` (default :data:`DEFAULT_GRID`) over ``base``."""
     grid = DEFAULT_GRID if grid is None else grid

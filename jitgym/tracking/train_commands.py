@@ -117,6 +117,9 @@ def add_run_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tracker", default="jittrack", help="shipped name or checkpoint path")
     p.add_argument("--out", required=True, help="output folder: <seq>.txt (+ <seq>.mp4)")
     p.add_argument("--no-video", action="store_true", help="write only the MOT rows")
+    p.add_argument(
+        "--threads", type=int, default=2, help="torch threads (1 when other jobs share the CPU)"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
 
@@ -129,7 +132,7 @@ def _run(args: argparse.Namespace) -> int:
         run_tracker,
     )
 
-    tracker = load_tracker(args.tracker)
+    tracker = load_tracker(args.tracker, threads=args.threads)
     out = Path(args.out)
     t0 = time.perf_counter()
     frames = 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -35,8 +37,10 @@ def run(tracker: JitTrackTracker, scale: int = 1) -> list[tuple[list[Track], np.
     return out
 
 
-def test_identities_persist_and_follow_a_translated_scene(trained_tiny) -> None:
-    tracker = JitTrackTracker(trained_tiny.model, RUNTIME)
+@pytest.mark.parametrize("detection_check", [False, True], ids=["motr", "detection-check"])
+def test_identities_persist_and_follow_a_translated_scene(trained_tiny, detection_check) -> None:
+    runtime = dataclasses.replace(RUNTIME, detection_check=detection_check)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
     owner: dict[int, int] = {}  # ground-truth object → track id
     for t, (tracks, gt) in enumerate(run(tracker)):
         assert len(tracks) == 3, f"frame {t}: {tracks}"
@@ -145,3 +149,16 @@ def test_runtime_box_overlaps_match_hand_values() -> None:
     np.testing.assert_allclose(np.diag(iou), 1.0)
     assert iou[0, 1] == pytest.approx(0.19 / 0.21, rel=1e-6)
     assert iou[0, 2] == 0.0
+
+
+def test_detection_check_kills_a_track_no_detection_confirms(trained_tiny) -> None:
+    """A scene whose objects vanish: with the detection check every track dies after
+    ``miss_tolerance`` frames without a confirming detection."""
+    runtime = dataclasses.replace(RUNTIME, detection_check=True, miss_tolerance=2)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    image, _, _ = render(OFFSETS[0])
+    assert len(tracker.update(rgb_uint8(image))) == 3
+    blank = np.full_like(rgb_uint8(image), int(np.median(rgb_uint8(image))))
+    for _ in range(2):
+        tracker.update(blank)
+    assert tracker.num_live_tracks == 0

@@ -268,6 +268,21 @@ class RuntimeConfig:
     birth_iou: float = 0.5
     """A detection overlapping a live track's box by IoU > this is that track, not a birth
     (MOTR's detection queries learn this; the rule covers what they miss). 1 turns it off."""
+    detection_check: bool = False
+    """Decode every frame a second time without track queries (a pure detection pass, one
+    more decoder run) and use it for track management: births come from its detections (not
+    overlapping a live track by IoU > ``birth_iou``); tracks and its detections (score ≥
+    ``confirm_score``) are matched one to one by IoU (Hungarian), a track without a match of
+    IoU ≥ ``confirm_iou`` counts a miss, and a track matched by IoU ≥ ``snap_iou`` takes that
+    detection's box as its next reference box. Identities stay with the track queries.
+    Off: MOTR's runtime."""
+    confirm_score: float = 0.3
+    """Detection score that can confirm a track (``detection_check``)."""
+    confirm_iou: float = 0.3
+    """IoU with a detection that confirms a track (``detection_check``)."""
+    snap_iou: float = 0.5
+    """IoU of a track with its matched detection above which the detection's box becomes the
+    track's next reference box (``detection_check``); 1 turns it off."""
 
     def __post_init__(self) -> None:
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
@@ -282,6 +297,11 @@ class RuntimeConfig:
         _check_int("max_tracks", self.max_tracks, 1, 10_000)
         _check_range("duplicate_iou", self.duplicate_iou, 0.0, 1.0)
         _check_range("birth_iou", self.birth_iou, 0.0, 1.0)
+        if not isinstance(self.detection_check, bool):
+            raise ValueError(f"detection_check={self.detection_check!r} must be a bool")
+        _check_range("confirm_score", self.confirm_score, 0.0, 1.0)
+        _check_range("confirm_iou", self.confirm_iou, 0.0, 1.0)
+        _check_range("snap_iou", self.snap_iou, 0.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -291,3 +291,13 @@ class JitTrackModel(nn.Module):
         content = out.query_content[keep][None]
         new_content = self.qim(hidden, content)[0]
         return TrackQueries(new_content, out.boxes[-1, keep].detach())
+
+    def propagate_pair(
+        self, out: FrameOutput, keep: Tensor, other: FrameOutput, keep_other: Tensor
+    ) -> TrackQueries:
+        """Like :meth:`propagate` over queries ``keep`` of ``out`` followed by ``keep_other``
+        of ``other`` (a second decoding of the same frame), updated together by QIM."""
+        hidden = torch.cat((out.hidden[keep], other.hidden[keep_other]))[None]
+        content = torch.cat((out.query_content[keep], other.query_content[keep_other]))[None]
+        boxes = torch.cat((out.boxes[-1, keep], other.boxes[-1, keep_other]))
+        return TrackQueries(self.qim(hidden, content)[0], boxes.detach())

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.optimize import linear_sum_assignment
 
 from .config import RuntimeConfig
 from .model import JitTrackModel, TrackQueries
@@ -40,15 +41,22 @@ class _LiveTracks:
     misses: list[int] = field(default_factory=list)
 
 
+def _cross_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU (N, M) of normalised cxcywh boxes a (N, 4) and b (M, 4)."""
+    ax0, ay0 = a[:, 0] - 0.5 * a[:, 2], a[:, 1] - 0.5 * a[:, 3]
+    ax1, ay1 = a[:, 0] + 0.5 * a[:, 2], a[:, 1] + 0.5 * a[:, 3]
+    bx0, by0 = b[:, 0] - 0.5 * b[:, 2], b[:, 1] - 0.5 * b[:, 3]
+    bx1, by1 = b[:, 0] + 0.5 * b[:, 2], b[:, 1] + 0.5 * b[:, 3]
+    iw = np.clip(np.minimum(ax1[:, None], bx1) - np.maximum(ax0[:, None], bx0), 0.0, None)
+    ih = np.clip(np.minimum(ay1[:, None], by1) - np.maximum(ay0[:, None], by0), 0.0, None)
+    inter = iw * ih
+    union = (a[:, 2] * a[:, 3])[:, None] + b[:, 2] * b[:, 3] - inter
+    return inter / np.maximum(union, 1e-12)
+
+
 def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
     """IoU (Q, Q) of normalised cxcywh boxes (Q, 4)."""
-    x0, y0 = boxes[:, 0] - 0.5 * boxes[:, 2], boxes[:, 1] - 0.5 * boxes[:, 3]
-    x1, y1 = boxes[:, 0] + 0.5 * boxes[:, 2], boxes[:, 1] + 0.5 * boxes[:, 3]
-    iw = np.clip(np.minimum(x1[:, None], x1) - np.maximum(x0[:, None], x0), 0.0, None)
-    ih = np.clip(np.minimum(y1[:, None], y1) - np.maximum(y0[:, None], y0), 0.0, None)
-    inter = iw * ih
-    area = boxes[:, 2] * boxes[:, 3]
-    return inter / np.maximum(area[:, None] + area - inter, 1e-12)
+    return _cross_iou(boxes, boxes)
 
 
 class JitTrackTracker:
@@ -131,13 +139,35 @@ class JitTrackTracker:
         scores = out.logits[-1].sigmoid().float().cpu().numpy()
         boxes = out.boxes[-1].float().cpu().numpy()
         n_det = out.num_det
+        n_live = len(self._live.ids)
+        track_q = np.arange(n_det, n_det + n_live)
+
+        det = None  # the pure detection pass (detection_check)
+        confirmed = np.ones(n_live, dtype=bool)
+        snap: dict[int, np.ndarray] = {}
+        if rc.detection_check:
+            det = self.model.decode_frame(enc, 0, None)
+            det_scores = det.logits[-1].sigmoid().float().cpu().numpy()
+            det_boxes = det.boxes[-1].float().cpu().numpy()
+            strong = np.flatnonzero(det_scores >= rc.confirm_score)
+            if n_live and strong.size:
+                # One-to-one: a detection confirms at most one track.
+                overlap = _cross_iou(boxes[track_q], det_boxes[strong])  # (M, D)
+                confirmed[:] = False
+                rows, cols = linear_sum_assignment(-overlap)
+                for r, c in zip(rows, cols, strict=True):
+                    confirmed[r] = overlap[r, c] >= rc.confirm_iou
+                    if overlap[r, c] >= rc.snap_iou:
+                        snap[int(track_q[r])] = det_boxes[strong[c]]
+            elif n_live:
+                confirmed[:] = False
 
         survivors: list[tuple[int, int, int]] = []  # (query, id, misses)
         for m, (tid, miss) in enumerate(zip(self._live.ids, self._live.misses, strict=True)):
             s = scores[n_det + m]
-            if s >= rc.birth_score:
+            if s >= rc.birth_score and confirmed[m]:
                 miss = 0
-            elif s < rc.death_score:
+            elif s < rc.death_score or not confirmed[m]:
                 miss += 1
             if miss < rc.miss_tolerance:
                 survivors.append((n_det + m, tid, miss))
@@ -153,28 +183,61 @@ class JitTrackTracker:
             keep.append(q)
             ids.append(tid)
             misses.append(miss)
-        births = np.flatnonzero(scores[:n_det] >= rc.birth_score)
-        births = births[np.argsort(-scores[births], kind="stable")]  # best first
+
+        # Births: from the detection queries of the same pass (MOTR), or from the pure
+        # detection pass (detection_check).
+        b_scores, b_boxes = (
+            (scores[:n_det], boxes[:n_det])
+            if det is None
+            else (
+                det_scores,
+                det_boxes,
+            )
+        )
+        births = np.flatnonzero(b_scores >= rc.birth_score)
+        births = births[np.argsort(-b_scores[births], kind="stable")]  # best first
+        born: list[int] = []
         for q in births:
-            if len(keep) >= rc.max_tracks:
+            if len(keep) + len(born) >= rc.max_tracks:
                 break
-            if keep and iou[q, keep].max() > rc.birth_iou:
+            taken = np.concatenate((boxes[keep], b_boxes[born])) if keep or born else None
+            if taken is not None and _cross_iou(b_boxes[q : q + 1], taken).max() > rc.birth_iou:
                 continue  # an object already tracked (or born this frame)
-            keep.append(int(q))
-            ids.append(self._next_id)
-            misses.append(0)
-            self._next_id += 1
+            born.append(int(q))
+        if det is None:
+            keep.extend(born)
+        ids_born = list(range(self._next_id, self._next_id + len(born)))
+        self._next_id += len(born)
 
         keep_t = torch.as_tensor(keep, dtype=torch.long, device=out.logits.device)
-        self._live = _LiveTracks(self.model.propagate(out, keep_t), ids, misses)
+        if det is None:
+            ids.extend(ids_born)
+            misses.extend([0] * len(born))
+            queries = self.model.propagate(out, keep_t)
+            report = [(q, tid, scores[q], boxes[q]) for q, tid in zip(keep, ids, strict=True)]
+        else:
+            born_t = torch.as_tensor(born, dtype=torch.long, device=out.logits.device)
+            queries = self.model.propagate_pair(out, keep_t, det, born_t)
+            if snap:
+                ref = queries.boxes.clone()
+                for k, q in enumerate(keep):
+                    if q in snap:
+                        ref[k] = torch.as_tensor(snap[q], dtype=ref.dtype, device=ref.device)
+                queries.boxes = ref
+            report = [(q, tid, scores[q], boxes[q]) for q, tid in zip(keep, ids, strict=True)]
+            report += [
+                (q, tid, det_scores[q], det_boxes[q]) for q, tid in zip(born, ids_born, strict=True)
+            ]
+            ids = ids + ids_born
+            misses = misses + [0] * len(born)
+        self._live = _LiveTracks(queries, ids, misses)
         self.frame_index += 1
 
         reported: list[Track] = []
         scale = np.array([width, height, width, height], dtype=np.float32)
-        for q, tid in zip(keep, ids, strict=True):
-            s = float(scores[q])
-            cx, cy, w, h = boxes[q]
+        for _q, tid, s, box in report:
+            cx, cy, w, h = box
             xywh = np.array([cx - 0.5 * w, cy - 0.5 * h, w, h], dtype=np.float32) * scale
             if s >= rc.output_score and xywh[2] * xywh[3] >= rc.min_area_px:
-                reported.append(Track(tid, xywh, s))
+                reported.append(Track(tid, xywh, float(s)))
         return reported
