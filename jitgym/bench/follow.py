@@ -153,6 +153,34 @@ def make_env(scenario: str, perception: str, max_episode_steps: int | None = Non
     return gym.make(ENV_ID, **kwargs)
 
 
+def _episode_result(
+    policy: str,
+    scenario: str,
+    perception: str,
+    seed: int,
+    info: dict[str, Any],
+    reason: str,
+    **measured: Any,
+) -> EpisodeResult:
+    """An :class:`EpisodeResult` from the last step's ``info`` and the termination ``reason``;
+    ``measured`` holds the fields averaged or timed over the episode."""
+    collision_kind = info.get("collision") or ""
+    return EpisodeResult(
+        policy=policy,
+        scenario=scenario,
+        perception=perception,
+        seed=int(seed),
+        success=bool(info["success"]),
+        termination_reason=reason,
+        collision=bool(collision_kind),
+        collision_kind=str(collision_kind),
+        mislead=reason == "mislead" or info.get("locked_on") in ("distractor", "bystander"),
+        lost=reason == "lost",
+        id_switches=int(info["target_id_switches"]),
+        **measured,
+    )
+
+
 def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     """Fly one episode of ``spec.policy`` in a fresh env (runs in a worker process)."""
     from policies import load_policy
@@ -184,19 +212,13 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     finally:
         env.close()
     reason = info.get("termination_reason") or ("time_limit" if truncated else "")
-    collision_kind = info.get("collision") or ""
-    return EpisodeResult(
-        policy=spec.policy,
-        scenario=spec.scenario,
-        perception=spec.perception,
-        seed=int(spec.seed),
-        success=bool(info["success"]),
-        termination_reason=reason,
-        collision=bool(collision_kind),
-        collision_kind=str(collision_kind),
-        mislead=reason == "mislead" or info.get("locked_on") in ("distractor", "bystander"),
-        lost=reason == "lost",
-        id_switches=int(info["target_id_switches"]),
+    return _episode_result(
+        spec.policy,
+        spec.scenario,
+        spec.perception,
+        spec.seed,
+        info,
+        reason,
         mean_distance_error_m=distance_error / max(steps, 1),
         fraction_in_view=in_view / max(steps, 1),
         fraction_locked_on_target=locked_on_target / max(steps, 1),
@@ -681,19 +703,13 @@ def plot_episode(
     finally:
         env.close()
     d_star = u.config.follow_distance_m
-    collision_kind = info.get("collision") or ""
-    return EpisodeResult(
-        policy=policy_name,
-        scenario=scenario,
-        perception=perception,
-        seed=int(seed),
-        success=bool(info["success"]),
-        termination_reason=reason,
-        collision=bool(collision_kind),
-        collision_kind=str(collision_kind),
-        mislead=reason == "mislead" or info.get("locked_on") in ("distractor", "bystander"),
-        lost=reason == "lost",
-        id_switches=int(info["target_id_switches"]),
+    return _episode_result(
+        policy_name,
+        scenario,
+        perception,
+        seed,
+        info,
+        reason,
         mean_distance_error_m=float(np.mean(np.abs(np.array(log["d"]) - d_star))),
         fraction_in_view=float(np.mean(log["view"])),
         fraction_locked_on_target=float(np.mean(log["lock"])),
