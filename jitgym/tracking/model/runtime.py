@@ -41,6 +41,11 @@ class _LiveTracks:
     misses: list[int] = field(default_factory=list)
 
 
+def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
+    """Last-layer scores (Q,) and normalised cxcywh boxes (Q, 4) of a frame output."""
+    return out.logits[-1].sigmoid().float().cpu().numpy(), out.boxes[-1].float().cpu().numpy()
+
+
 def _cross_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """IoU (N, M) of normalised cxcywh boxes a (N, 4) and b (M, 4)."""
     ax0, ay0 = a[:, 0] - 0.5 * a[:, 2], a[:, 1] - 0.5 * a[:, 3]
@@ -136,108 +141,109 @@ class JitTrackTracker:
         height, width = rgb.shape[:2]
         enc = self.model.encode(image)
         out = self.model.decode_frame(enc, 0, self._live.queries)
-        scores = out.logits[-1].sigmoid().float().cpu().numpy()
-        boxes = out.boxes[-1].float().cpu().numpy()
+        scores, boxes = _scores_boxes(out)
         n_det = out.num_det
-        n_live = len(self._live.ids)
-        track_q = np.arange(n_det, n_det + n_live)
+        # Births come from this pass's detection queries (MOTR) or from a track-free pass.
+        src = self.model.decode_frame(enc, 0, None) if rc.detection_check else out
+        src_scores, src_boxes = (scores, boxes) if src is out else _scores_boxes(src)
+        src_scores, src_boxes = src_scores[:n_det], src_boxes[:n_det]
 
-        det = None  # the pure detection pass (detection_check)
-        confirmed = np.ones(n_live, dtype=bool)
-        snap: dict[int, np.ndarray] = {}
+        track_boxes = boxes[n_det:]
+        confirmed = np.ones(len(self._live.ids), dtype=bool)
+        snap: dict[int, np.ndarray] = {}  # live-track index → next reference box
         if rc.detection_check:
-            det = self.model.decode_frame(enc, 0, None)
-            det_scores = det.logits[-1].sigmoid().float().cpu().numpy()
-            det_boxes = det.boxes[-1].float().cpu().numpy()
-            strong = np.flatnonzero(det_scores >= rc.confirm_score)
-            if n_live and strong.size:
-                # One-to-one: a detection confirms at most one track.
-                overlap = _cross_iou(boxes[track_q], det_boxes[strong])  # (M, D)
-                confirmed[:] = False
-                rows, cols = linear_sum_assignment(-overlap)
-                for r, c in zip(rows, cols, strict=True):
-                    confirmed[r] = overlap[r, c] >= rc.confirm_iou
-                    if overlap[r, c] >= rc.snap_iou:
-                        snap[int(track_q[r])] = det_boxes[strong[c]]
-            elif n_live:
-                confirmed[:] = False
-
-        survivors: list[tuple[int, int, int]] = []  # (query, id, misses)
-        for m, (tid, miss) in enumerate(zip(self._live.ids, self._live.misses, strict=True)):
-            s = scores[n_det + m]
-            if s >= rc.birth_score and confirmed[m]:
-                miss = 0
-            elif s < rc.death_score or not confirmed[m]:
-                miss += 1
-            if miss < rc.miss_tolerance:
-                survivors.append((n_det + m, tid, miss))
-        iou = _pairwise_iou(boxes)
-        # One object held by two tracks: the better-scoring one (the older on a tie) stays.
-        survivors.sort(key=lambda r: (-scores[r[0]], r[1]))
-        keep: list[int] = []
-        ids: list[int] = []
-        misses: list[int] = []
-        for q, tid, miss in survivors:
-            if keep and iou[q, keep].max() > rc.duplicate_iou:
-                continue
-            keep.append(q)
-            ids.append(tid)
-            misses.append(miss)
-
-        # Births: from the detection queries of the same pass (MOTR), or from the pure
-        # detection pass (detection_check).
-        b_scores, b_boxes = (
-            (scores[:n_det], boxes[:n_det])
-            if det is None
-            else (
-                det_scores,
-                det_boxes,
-            )
+            confirmed, snap = self._check_tracks(track_boxes, src_scores, src_boxes)
+        kept = self._surviving_tracks(scores[n_det:], track_boxes, confirmed)
+        born = self._births(src_scores, src_boxes, track_boxes[kept])
+        ids = [self._live.ids[m] for m in kept] + list(
+            range(self._next_id, self._next_id + len(born))
         )
-        births = np.flatnonzero(b_scores >= rc.birth_score)
-        births = births[np.argsort(-b_scores[births], kind="stable")]  # best first
-        born: list[int] = []
-        for q in births:
-            if len(keep) + len(born) >= rc.max_tracks:
-                break
-            taken = np.concatenate((boxes[keep], b_boxes[born])) if keep or born else None
-            if taken is not None and _cross_iou(b_boxes[q : q + 1], taken).max() > rc.birth_iou:
-                continue  # an object already tracked (or born this frame)
-            born.append(int(q))
-        if det is None:
-            keep.extend(born)
-        ids_born = list(range(self._next_id, self._next_id + len(born)))
+        misses = [self._live.misses[m] for m in kept] + [0] * len(born)
         self._next_id += len(born)
 
-        keep_t = torch.as_tensor(keep, dtype=torch.long, device=out.logits.device)
-        if det is None:
-            ids.extend(ids_born)
-            misses.extend([0] * len(born))
-            queries = self.model.propagate(out, keep_t)
-            report = [(q, tid, scores[q], boxes[q]) for q, tid in zip(keep, ids, strict=True)]
-        else:
-            born_t = torch.as_tensor(born, dtype=torch.long, device=out.logits.device)
-            queries = self.model.propagate_pair(out, keep_t, det, born_t)
-            if snap:
-                ref = queries.boxes.clone()
-                for k, q in enumerate(keep):
-                    if q in snap:
-                        ref[k] = torch.as_tensor(snap[q], dtype=ref.dtype, device=ref.device)
-                queries.boxes = ref
-            report = [(q, tid, scores[q], boxes[q]) for q, tid in zip(keep, ids, strict=True)]
-            report += [
-                (q, tid, det_scores[q], det_boxes[q]) for q, tid in zip(born, ids_born, strict=True)
-            ]
-            ids = ids + ids_born
-            misses = misses + [0] * len(born)
+        device = out.logits.device
+        keep_t = torch.as_tensor([n_det + m for m in kept], dtype=torch.long, device=device)
+        born_t = torch.as_tensor(born, dtype=torch.long, device=device)
+        queries = self.model.propagate_pair(out, keep_t, src, born_t)
+        for k, m in enumerate(kept):
+            if m in snap:
+                queries.boxes[k] = torch.as_tensor(snap[m], dtype=queries.boxes.dtype)
         self._live = _LiveTracks(queries, ids, misses)
         self.frame_index += 1
 
+        report_scores = np.concatenate((scores[n_det:][kept], src_scores[born]))
+        report_boxes = np.concatenate((track_boxes[kept], src_boxes[born])).reshape(-1, 4)
         reported: list[Track] = []
         scale = np.array([width, height, width, height], dtype=np.float32)
-        for _q, tid, s, box in report:
-            cx, cy, w, h = box
+        for tid, s, (cx, cy, w, h) in zip(ids, report_scores, report_boxes, strict=True):
             xywh = np.array([cx - 0.5 * w, cy - 0.5 * h, w, h], dtype=np.float32) * scale
             if s >= rc.output_score and xywh[2] * xywh[3] >= rc.min_area_px:
                 reported.append(Track(tid, xywh, float(s)))
         return reported
+
+    def _check_tracks(
+        self, track_boxes: np.ndarray, det_scores: np.ndarray, det_boxes: np.ndarray
+    ) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        """Detection check: match tracks (M, 4) one to one with the confident detections by
+        IoU; returns which tracks are confirmed and, for those matched by IoU ≥ ``snap_iou``,
+        the detection box to use as the next reference."""
+        rc = self.runtime
+        confirmed = np.zeros(len(track_boxes), dtype=bool)
+        snap: dict[int, np.ndarray] = {}
+        strong = np.flatnonzero(det_scores >= rc.confirm_score)
+        if len(track_boxes) == 0 or strong.size == 0:
+            return confirmed, snap
+        overlap = _cross_iou(track_boxes, det_boxes[strong])  # (M, D)
+        rows, cols = linear_sum_assignment(-overlap)
+        for r, c in zip(rows, cols, strict=True):
+            confirmed[r] = overlap[r, c] >= rc.confirm_iou
+            if overlap[r, c] >= rc.snap_iou:
+                snap[int(r)] = det_boxes[strong[c]]
+        return confirmed, snap
+
+    def _surviving_tracks(
+        self, track_scores: np.ndarray, track_boxes: np.ndarray, confirmed: np.ndarray
+    ) -> list[int]:
+        """Live-track indices that stay alive (updating their miss counters in place), best
+        first; of two tracks holding one object (IoU > ``duplicate_iou``) the better-scoring
+        one (the older on a tie) stays."""
+        rc = self.runtime
+        survivors = []
+        for m, miss in enumerate(self._live.misses):
+            s = track_scores[m]
+            if s >= rc.birth_score and confirmed[m]:
+                miss = 0
+            elif s < rc.death_score or not confirmed[m]:
+                miss += 1
+            self._live.misses[m] = miss
+            if miss < rc.miss_tolerance:
+                survivors.append(m)
+        survivors.sort(key=lambda m: (-track_scores[m], self._live.ids[m]))
+        iou = _pairwise_iou(track_boxes)
+        kept: list[int] = []
+        for m in survivors:
+            if kept and iou[m, kept].max() > rc.duplicate_iou:
+                continue
+            kept.append(m)
+        return kept
+
+    def _births(
+        self, det_scores: np.ndarray, det_boxes: np.ndarray, kept_boxes: np.ndarray
+    ) -> list[int]:
+        """Detection-query indices that start tracks: score ≥ ``birth_score``, best first, not
+        overlapping a kept track or an earlier birth by IoU > ``birth_iou``, up to
+        ``max_tracks`` live tracks."""
+        rc = self.runtime
+        candidates = np.flatnonzero(det_scores >= rc.birth_score)
+        candidates = candidates[np.argsort(-det_scores[candidates], kind="stable")]
+        born: list[int] = []
+        taken = [kept_boxes.reshape(-1, 4)]
+        for q in candidates:
+            if len(kept_boxes) + len(born) >= rc.max_tracks:
+                break
+            occupied = np.concatenate(taken)
+            if len(occupied) and _cross_iou(det_boxes[q : q + 1], occupied).max() > rc.birth_iou:
+                continue  # an object already tracked (or born this frame)
+            born.append(int(q))
+            taken.append(det_boxes[q : q + 1])
+        return born
