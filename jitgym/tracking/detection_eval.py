@@ -16,18 +16,12 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from jitgym.tracking.data.sequence import MotSequence
+from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 from jitgym.tracking.model.heatmap import topk_boxes
 from jitgym.tracking.model.model import JitTrackModel
 
-
-def box_iou_cxcywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU (N, M) of boxes a (N, 4) and b (M, 4) given as cx, cy, w, h (any common unit)."""
-    a0, a1 = a[:, :2] - a[:, 2:] / 2, a[:, :2] + a[:, 2:] / 2
-    b0, b1 = b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2
-    wh = np.clip(np.minimum(a1[:, None], b1[None]) - np.maximum(a0[:, None], b0[None]), 0, None)
-    inter = wh[..., 0] * wh[..., 1]
-    union = a[:, 2:].prod(1)[:, None] + b[:, 2:].prod(1)[None] - inter
-    return inter / np.maximum(union, 1e-12)
+box_iou_cxcywh = numpy_iou_cxcywh
+"""IoU (N, M) of boxes a (N, 4) and b (M, 4) given as cx, cy, w, h (any common unit)."""
 
 
 def matched_true_positives(pred: np.ndarray, gt: np.ndarray, iou: float = 0.5) -> int:

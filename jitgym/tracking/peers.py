@@ -34,6 +34,7 @@ import trackers
 
 from jitgym.tracking.data.motchallenge import write_mot_detections, write_mot_results
 from jitgym.tracking.data.sequence import MotSequence, xywh_to_xyxy
+from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 
 __all__ = [
     "PEER_TRACKERS",
@@ -205,18 +206,13 @@ def nms_xywh(box_xywh: np.ndarray, confidence: np.ndarray, iou_threshold: float)
         (K,) int64 indices of the kept boxes, best score first.
     """
     boxes = np.asarray(box_xywh, dtype=np.float64).reshape(-1, 4)
+    boxes = np.concatenate((boxes[:, :2] + 0.5 * boxes[:, 2:], boxes[:, 2:]), axis=1)
     order = np.argsort(-np.asarray(confidence, dtype=np.float64), kind="stable")
-    x0, y0 = boxes[:, 0], boxes[:, 1]
-    x1, y1 = x0 + boxes[:, 2], y0 + boxes[:, 3]
-    area = boxes[:, 2] * boxes[:, 3]
     keep: list[int] = []
     while order.size:
         best, rest = order[0], order[1:]
         keep.append(int(best))
-        iw = np.clip(np.minimum(x1[best], x1[rest]) - np.maximum(x0[best], x0[rest]), 0.0, None)
-        ih = np.clip(np.minimum(y1[best], y1[rest]) - np.maximum(y0[best], y0[rest]), 0.0, None)
-        inter = iw * ih
-        iou = inter / np.maximum(area[best] + area[rest] - inter, 1e-12)
+        iou = numpy_iou_cxcywh(boxes[best : best + 1], boxes[rest])[0]
         order = rest[iou <= iou_threshold]
     return np.array(keep, dtype=np.int64)
 

@@ -21,6 +21,18 @@ def tiny_data(tmp_path_factory):
     return root
 
 
+def tiny_baseline_checkpoint(data_root, out_dir):
+    """A MOTR baseline trained for 2 steps on the tiny data (a checkpoint to run and tune)."""
+    cfg = TrainConfig(
+        preset="motr-baseline",
+        data_root=str(data_root),
+        out_dir=str(out_dir),
+        total_steps=2,
+        threads=1,
+    )
+    return train(cfg, progress=False)
+
+
 def test_tiny_training_checkpoint_and_resume(tiny_data, tmp_path):
     torch.set_num_threads(1)
     cfg = TrainConfig(
@@ -53,14 +65,7 @@ def test_tiny_training_checkpoint_and_resume(tiny_data, tmp_path):
 
 def test_track_run_writes_mot_rows_and_video(tiny_data, tmp_path, capsys):
     torch.set_num_threads(1)
-    cfg = TrainConfig(
-        preset="motr-baseline",
-        data_root=str(tiny_data),
-        out_dir=str(tmp_path / "r"),
-        total_steps=2,
-        threads=1,
-    )
-    ckpt = train(cfg, progress=False)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
     seq = tiny_data / "train" / "jit-train-000"
     assert (
         main(
@@ -158,14 +163,7 @@ def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
         runtime_grid(RuntimeConfig(), {"birth": (0.5,)})
 
     torch.set_num_threads(1)
-    cfg = TrainConfig(
-        preset="motr-baseline",
-        data_root=str(tiny_data),
-        out_dir=str(tmp_path / "r"),
-        total_steps=2,
-        threads=1,
-    )
-    ckpt = train(cfg, progress=False)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
     make_dataset(
         DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
         workers=1,

@@ -4,6 +4,7 @@ width, height and "xyxy" is left, top, right, bottom, in whatever unit the calle
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -75,3 +76,14 @@ def elementwise_giou(a_xyxy: Tensor, b_xyxy: Tensor) -> Tensor:
     wh_c = (rb_c - lt_c).clamp(min=0)
     hull = (wh_c[:, 0] * wh_c[:, 1]).clamp(min=1e-9)
     return inter / union - (hull - union) / hull
+
+
+def numpy_iou_cxcywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU (N, M) of numpy boxes a (N, 4) and b (M, 4) given as cx, cy, w, h (any common
+    unit); the run-time tracker, the detection diagnostic and the peers' NMS share it."""
+    a0, a1 = a[:, :2] - 0.5 * a[:, 2:], a[:, :2] + 0.5 * a[:, 2:]
+    b0, b1 = b[:, :2] - 0.5 * b[:, 2:], b[:, :2] + 0.5 * b[:, 2:]
+    wh = np.clip(np.minimum(a1[:, None], b1[None]) - np.maximum(a0[:, None], b0[None]), 0, None)
+    inter = wh[..., 0] * wh[..., 1]
+    union = (a[:, 2] * a[:, 3])[:, None] + b[:, 2] * b[:, 3] - inter
+    return inter / np.maximum(union, 1e-12)

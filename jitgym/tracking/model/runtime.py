@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
+from .box_ops import numpy_iou_cxcywh
 from .config import RuntimeConfig
 from .model import JitTrackModel, TrackQueries
 from .track import Track
@@ -46,22 +47,9 @@ def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
     return out.logits[-1].sigmoid().float().cpu().numpy(), out.boxes[-1].float().cpu().numpy()
 
 
-def _cross_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU (N, M) of normalised cxcywh boxes a (N, 4) and b (M, 4)."""
-    ax0, ay0 = a[:, 0] - 0.5 * a[:, 2], a[:, 1] - 0.5 * a[:, 3]
-    ax1, ay1 = a[:, 0] + 0.5 * a[:, 2], a[:, 1] + 0.5 * a[:, 3]
-    bx0, by0 = b[:, 0] - 0.5 * b[:, 2], b[:, 1] - 0.5 * b[:, 3]
-    bx1, by1 = b[:, 0] + 0.5 * b[:, 2], b[:, 1] + 0.5 * b[:, 3]
-    iw = np.clip(np.minimum(ax1[:, None], bx1) - np.maximum(ax0[:, None], bx0), 0.0, None)
-    ih = np.clip(np.minimum(ay1[:, None], by1) - np.maximum(ay0[:, None], by0), 0.0, None)
-    inter = iw * ih
-    union = (a[:, 2] * a[:, 3])[:, None] + b[:, 2] * b[:, 3] - inter
-    return inter / np.maximum(union, 1e-12)
-
-
 def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
     """IoU (Q, Q) of normalised cxcywh boxes (Q, 4)."""
-    return _cross_iou(boxes, boxes)
+    return numpy_iou_cxcywh(boxes, boxes)
 
 
 class JitTrackTracker:
@@ -193,7 +181,7 @@ class JitTrackTracker:
         strong = np.flatnonzero(det_scores >= rc.confirm_score)
         if len(track_boxes) == 0 or strong.size == 0:
             return confirmed, snap
-        overlap = _cross_iou(track_boxes, det_boxes[strong])  # (M, D)
+        overlap = numpy_iou_cxcywh(track_boxes, det_boxes[strong])  # (M, D)
         rows, cols = linear_sum_assignment(-overlap)
         for r, c in zip(rows, cols, strict=True):
             confirmed[r] = overlap[r, c] >= rc.confirm_iou
@@ -242,7 +230,10 @@ class JitTrackTracker:
             if len(kept_boxes) + len(born) >= rc.max_tracks:
                 break
             occupied = np.concatenate(taken)
-            if len(occupied) and _cross_iou(det_boxes[q : q + 1], occupied).max() > rc.birth_iou:
+            if (
+                len(occupied)
+                and numpy_iou_cxcywh(det_boxes[q : q + 1], occupied).max() > rc.birth_iou
+            ):
                 continue  # an object already tracked (or born this frame)
             born.append(int(q))
             taken.append(det_boxes[q : q + 1])
