@@ -7,7 +7,8 @@ Writes to ``--out``: ``final/`` (model.zip, obs_norm.npz, policy.json: load it w
 ``policies.load_policy("<folder>", env)``), ``checkpoints/`` (model + VecNormalize every
 ``checkpoint_freq`` steps, for ``--resume``), ``best_sb3/`` (SB3's best-evaluation model.zip;
 pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs), ``tb/`` (TensorBoard) and
-``eval/evaluations.npz`` (the evaluation curve).
+``eval/evaluations.npz`` (the evaluation curve) and ``training_curves.png`` (evaluation and
+training returns and the training success rate against env steps).
 
 Perception during training is a choice: ``oracle`` (no rendering, ≈ 150–200 env steps/s here)
 or a frozen tracker (``jittrack``: renders and runs the network every step, far slower but what
@@ -33,6 +34,9 @@ class Args:
     """scenario, or a comma-separated mix drawn per episode (the curriculum's mix)"""
     perception: str = "oracle"
     """perception backend during training: oracle (fast) or jittrack / motr-baseline (slow)"""
+    perception_kwargs: str = ""
+    """JSON object of perception options, e.g. '{"miss_rate": 0.3, "id_swap_prob": 0.2}' (a
+    noisier oracle, closer to a trained tracker's failures); empty: the backend's defaults"""
     total_timesteps: int = 300_000
     """environment steps to train for (summed over all envs)"""
     n_envs: int = 2
@@ -73,7 +77,7 @@ def main(args: Args):
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-    from jitgym.rl import make_env_fn, save_policy
+    from jitgym.rl import make_env_fn, plot_training_curves, save_policy
 
     if args.algo not in ("ppo", "sac"):
         raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
@@ -88,9 +92,11 @@ def main(args: Args):
     torch.set_num_threads(args.threads)
 
     # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecNormalize ---------------------------
-    env_kwargs = {"scenario": args.scenario, "perception": args.perception}
+    env_kwargs: dict = {"scenario": args.scenario, "perception": args.perception}
+    if args.perception_kwargs:
+        env_kwargs["perception_kwargs"] = _json_object("--perception-kwargs", args.perception_kwargs)
     fns = [
-        make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"))
+        make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
         for i in range(args.n_envs)
     ]
     vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and args.n_envs > 1) else DummyVecEnv
@@ -129,24 +135,30 @@ def main(args: Args):
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False, clip_obs=10.0)
     eval_env.obs_rms = venv.obs_rms
 
+    evaluation = EvalCallback(
+        eval_env,
+        n_eval_episodes=args.eval_episodes,
+        eval_freq=max(1, args.eval_freq // args.n_envs),
+        best_model_save_path=str(out / "best_sb3"),
+        log_path=str(out / "eval"),
+        deterministic=True,
+    )
+    if model is not None:  # resumed: continue the evaluation curve and the best-so-far
+        _restore_evaluations(evaluation, out / "eval" / "evaluations.npz")
     callbacks = [
-        EvalCallback(
-            eval_env,
-            n_eval_episodes=args.eval_episodes,
-            eval_freq=max(1, args.eval_freq // args.n_envs),
-            best_model_save_path=str(out / "best_sb3"),
-            log_path=str(out / "eval"),
-            deterministic=True,
-        ),
+        evaluation,
         CheckpointCallback(
             save_freq=max(1, args.checkpoint_freq // args.n_envs),
             save_path=str(ckpt_dir),
             save_vecnormalize=True,
         ),
     ]
+    # SB3 counts a resumed learn() on top of the loaded step counter; --total-timesteps is the
+    # run's total, so only the remainder is trained.
+    remaining = max(0, args.total_timesteps - model.num_timesteps) if args.resume else None
     t0 = time.perf_counter()
     model.learn(
-        total_timesteps=args.total_timesteps,
+        total_timesteps=args.total_timesteps if remaining is None else remaining,
         callback=callbacks,
         progress_bar=args.progress_bar,
         reset_num_timesteps=not args.resume,
@@ -165,7 +177,35 @@ def main(args: Args):
     )
     venv.close()
     eval_env.close()
+    plot_training_curves(out, out / "training_curves.png")
     return final, model
+
+
+def _json_object(flag: str, text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{flag} must be a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{flag} must be a JSON object, got {text!r}")
+    return value
+
+
+def _restore_evaluations(callback, path: Path) -> None:
+    """Load an earlier run's ``evaluations.npz`` into ``callback`` so SB3 appends to it (it
+    rewrites the file at every evaluation) and keeps the best mean reward reached so far."""
+    import numpy as np
+
+    if not path.exists():
+        return
+    data = np.load(path)
+    callback.evaluations_timesteps = [int(t) for t in data["timesteps"]]
+    callback.evaluations_results = [list(r) for r in data["results"]]
+    callback.evaluations_length = [list(n) for n in data["ep_lengths"]]
+    if "successes" in data and len(data["successes"]):
+        callback.evaluations_successes = [list(s) for s in data["successes"]]
+    if len(data["results"]):
+        callback.best_mean_reward = float(np.max(np.mean(data["results"], axis=1)))
 
 
 if __name__ == "__main__":

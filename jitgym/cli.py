@@ -21,17 +21,25 @@ def _print_result(result: dict, as_json: bool) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    from jitgym.bench.follow import format_table, summary_json
     from jitgym.demo import run_demo
 
-    results = run_demo(
-        args.out, scenario=args.scenario, policy=args.policy, episodes=args.episodes, seed=args.seed
+    result, paths = run_demo(
+        args.out,
+        policies=_split(args.policies) if args.policies else None,
+        scenario=args.scenario,
+        perception=args.perception,
+        episodes=args.episodes,
+        seed_start=args.seed_start,
+        workers=args.workers,
+        videos=not args.no_videos,
+        max_episode_steps=args.max_episode_steps,
+        progress=not args.no_progress,
     )
+    print(format_table(result.summary))
+    print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
     if args.json:
-        print(json.dumps({"episodes": results}))
-    else:
-        for r in results:
-            _print_result(r, False)
-            print()
+        print(json.dumps(summary_json(result, outputs=paths, seed_start=args.seed_start)))
     return 0
 
 
@@ -137,12 +145,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jitgym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="run the main demo and write videos and plots")
+    demo = sub.add_parser(
+        "demo",
+        help="the full loop: planner vs the learned policy with JitTrack in occlusion",
+        description="Fly the planner baseline and the shipped learned policies through a "
+        "scenario with a frozen tracker in the loop; print the comparison table and write the "
+        "CSVs, the success chart and one video per policy.",
+    )
     demo.add_argument("--out", default="runs/demo", help="output folder")
+    demo.add_argument(
+        "--policies", default=None, help="comma list (default: planner + the shipped policies)"
+    )
     demo.add_argument("--scenario", default="occlusion")
-    demo.add_argument("--policy", default="pursuit")
-    demo.add_argument("--episodes", type=int, default=1)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--perception", default="jittrack", help="perception backend")
+    demo.add_argument("--episodes", type=int, default=3, help="episodes per policy")
+    demo.add_argument("--seed-start", type=int, default=0, help="first env seed")
+    demo.add_argument("--workers", type=int, default=2, help="worker processes")
+    demo.add_argument(
+        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
+    )
+    demo.add_argument("--no-videos", action="store_true", help="skip the videos")
+    demo.add_argument("--no-progress", action="store_true", help="no progress bars")
     demo.add_argument("--json", action="store_true")
     demo.set_defaults(func=_cmd_demo)
 

@@ -1,6 +1,8 @@
-"""The main demo: a follow policy in the env, with the onboard video and a flight plot.
+"""The main demo: the planner baseline and the shipped learned policy following a person through
+the ``occlusion`` scenario with the frozen JitTrack tracker in the loop (:func:`run_demo`), with
+the comparison table, the success chart and one onboard video per policy.
 
-For each episode it writes ``<policy>_<scenario>_seed<k>.mp4`` (the env's ``rgb_array`` render:
+For each video episode it writes ``<policy>_<scenario>_seed<k>.mp4`` (the env's ``rgb_array`` render:
 all tracks in white, the locked one in blue, distance / bearing / lock status on top) and a PNG
 with the top view (drone, target, distractor, obstacles) and, over time, the distance to the
 target, the bearing, whether the lock is on the target and the camera shake.
@@ -92,19 +94,46 @@ def run_episode_with_video(
     return result
 
 
+def default_demo_policies() -> list[str]:
+    """The planner baseline and every learned policy shipped under ``policies/`` (the scripted
+    pursuit instead when none is shipped)."""
+    from policies import policy_names
+
+    learned = [n for n in policy_names() if n not in ("planner", "pursuit")]
+    return ["planner", *(learned or ["pursuit"])]
+
+
 def run_demo(
     out_dir: str | Path,
+    policies: list[str] | None = None,
     scenario: str = "occlusion",
-    policy: str = "pursuit",
-    episodes: int = 1,
-    seed: int = 0,
+    perception: str = "jittrack",
+    episodes: int = 3,
+    seed_start: int = 0,
+    workers: int = 2,
+    videos: bool = True,
+    max_episode_steps: int | None = None,
     progress: bool = True,
-) -> list[dict]:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    return [
-        run_episode_with_video(
-            "jitgym/Follow-v0", policy, seed + k, out, {"scenario": scenario}, progress
-        )
-        for k in range(episodes)
-    ]
+):
+    """The full loop: every policy (default :func:`default_demo_policies`) flies ``episodes``
+    seeds of ``scenario`` with the frozen tracker ``perception`` in the env; writes the
+    benchmark's CSVs and success chart and one onboard video (+ flight plot) per policy to
+    ``out_dir``. Returns ``(BenchmarkResult, {output name: path})``."""
+    from jitgym.bench.follow import run_benchmark, write_outputs, write_videos
+
+    policies = default_demo_policies() if policies is None else list(policies)
+    result = run_benchmark(
+        policies=policies,
+        scenarios=[scenario],
+        perceptions=[perception],
+        episodes=episodes,
+        seed_start=seed_start,
+        workers=workers,
+        max_episode_steps=max_episode_steps,
+        progress=progress,
+    )
+    paths = write_outputs(result, out_dir)
+    if videos:
+        made = write_videos(result, out_dir, max_episode_steps, progress=progress)
+        paths.update({f"video_{name}": path for name, path in made.items()})
+    return result, paths

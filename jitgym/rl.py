@@ -47,10 +47,16 @@ def dataclass_parser(cls, description: str = ""):
 
 
 def make_env_fn(
-    env_id: str, env_kwargs: dict[str, Any], seed: int, rank: int, monitor_dir: str | None = None
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    seed: int,
+    rank: int,
+    monitor_dir: str | None = None,
+    append_monitor: bool = False,
 ):
     """A picklable factory: ``gymnasium.make`` (with the ``jitgym:`` prefix so subprocess workers
-    import the package) wrapped in SB3's ``Monitor``."""
+    import the package) wrapped in SB3's ``Monitor`` (appending to an existing monitor CSV when
+    ``append_monitor``, as a resumed run does)."""
 
     def _init():
         from stable_baselines3.common.monitor import Monitor
@@ -61,6 +67,7 @@ def make_env_fn(
             env,
             None if monitor_dir is None else str(Path(monitor_dir) / str(rank)),
             info_keywords=("success",),
+            override_existing=not append_monitor,
         )
         env.reset(seed=seed + rank)
         env.action_space.seed(seed + rank)
@@ -116,3 +123,73 @@ def save_policy(folder: str | Path, model, vec_normalize, algo: str, extra: dict
     )
     (folder / "policy.json").write_text(json.dumps({"algo": algo, **extra}, indent=2))
     return folder
+
+
+def read_monitor(monitor_dir: str | Path) -> dict[str, np.ndarray]:
+    """Episodes of every ``*.monitor.csv`` in ``monitor_dir``, merged and ordered by wall time:
+    ``r`` (return), ``l`` (length), ``t`` (seconds since the first env started), ``success``
+    (1/0) and ``steps`` (cumulative env steps over all envs at each episode's end)."""
+    import csv
+
+    rows: list[tuple[float, float, float, float]] = []
+    for path in sorted(Path(monitor_dir).glob("*.monitor.csv")):
+        with path.open() as handle:
+            handle.readline()  # the JSON header
+            for row in csv.DictReader(handle):
+                success = 1.0 if row.get("success") == "True" else 0.0
+                rows.append((float(row["t"]), float(row["r"]), float(row["l"]), success))
+    rows.sort()
+    data = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return {
+        "t": data[:, 0],
+        "r": data[:, 1],
+        "l": data[:, 2],
+        "success": data[:, 3],
+        "steps": np.cumsum(data[:, 2]),
+    }
+
+
+def plot_training_curves(
+    run_dir: str | Path, path: str | Path, window: int = 50, monitor_offset_steps: int = 0
+) -> Path:
+    """Training curves of a ``train_rl.py`` run: the evaluation return on the held-out seeds
+    (``eval/evaluations.npz``, mean ± std) and, from the monitor CSVs, the training episodes'
+    return and success rate (moving averages over ``window`` episodes) against env steps.
+    ``monitor_offset_steps``: env steps taken before the monitor CSVs' first episode (a run
+    whose early monitor rows are gone)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir, path = Path(run_dir), Path(path)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    ev_path = run_dir / "eval" / "evaluations.npz"
+    if ev_path.exists():
+        ev = np.load(ev_path)
+        mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
+        axes[0].plot(ev["timesteps"], mean, "o-", color="C1", label="evaluation (held-out seeds)")
+        axes[0].fill_between(ev["timesteps"], mean - std, mean + std, color="C1", alpha=0.2)
+    mon = read_monitor(run_dir / "monitor")
+    if len(mon["r"]) >= 1:
+        k = max(1, min(window, len(mon["r"])))
+        kernel = np.ones(k) / k
+        steps = mon["steps"][k - 1 :] + monitor_offset_steps
+        axes[0].plot(steps, np.convolve(mon["r"], kernel, "valid"), color="C0",
+                     label=f"training episodes ({k}-episode mean)")  # fmt: skip
+        axes[1].plot(steps, 100 * np.convolve(mon["success"], kernel, "valid"), color="C0")
+    axes[0].set_xlabel("env steps")
+    axes[0].set_ylabel("episode return")
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[1].set_xlabel("env steps")
+    axes[1].set_ylabel("training success (%)")
+    axes[1].set_ylim(0, 100)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k")
+    fig.suptitle(f"train_rl.py: {run_dir.name}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

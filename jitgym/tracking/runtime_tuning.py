@@ -25,9 +25,11 @@ from jitgym.tracking.shipped import frames_from_sequence, run_tracker
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "detection_check": (True,),
-    "birth_score": (0.5, 0.6, 0.7),
-    "miss_tolerance": (2, 4),
-    "output_score": (0.3, 0.45),
+    "camera_motion": (False, True),
+    "revive_frames": (0, 30),
+    "birth_score": (0.7, 0.8),
+    "miss_tolerance": (2, 3),
+    "output_score": (0.45,),
 }
 """Values tried per field (the rest stay as in the checkpoint); combinations with death >
 birth are skipped."""

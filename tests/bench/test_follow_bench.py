@@ -155,3 +155,33 @@ def test_representative_episode_is_the_median_of_the_common_outcome(tmp_path):
     videos = write_videos(result, tmp_path, max_episode_steps=5, progress=False)
     assert set(videos) == {"pursuit"}
     assert (tmp_path / "pursuit_straight_seed0.mp4").stat().st_size > 1000
+
+
+def test_demo_flies_every_policy_with_the_tracker_and_writes_table_chart_videos(tmp_path, capsys):
+    # The README's main job at a tiny budget: the frozen JitTrack in the loop (real rendering
+    # and the shipped checkpoint), two policies, one short episode each.
+    out = tmp_path / "demo"
+    code = main(
+        [
+            "demo", "--policies", "pursuit,planner", "--episodes", "1", "--workers", "1",
+            "--max-episode-steps", "8", "--out", str(out), "--no-progress", "--json",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    rows = {(r["policy"], r["scenario"], r["perception"]) for r in result["summary"]}
+    assert rows == {("pursuit", "occlusion", "jittrack"), ("planner", "occlusion", "jittrack")}
+    assert any(line.startswith("| planner | occlusion | jittrack | 1 |") for line in lines)
+    assert (out / "success_rates.png").stat().st_size > 1000
+    for policy in ("pursuit", "planner"):
+        assert (out / f"{policy}_occlusion_seed0.mp4").stat().st_size > 1000
+
+
+def test_default_demo_policies_are_the_planner_and_the_shipped_learned_ones():
+    from jitgym.demo import default_demo_policies
+    from policies import policy_names
+
+    names = default_demo_policies()
+    learned = [n for n in policy_names() if n not in ("planner", "pursuit")]
+    assert names[0] == "planner" and names[1:] == (learned or ["pursuit"])

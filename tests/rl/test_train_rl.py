@@ -88,3 +88,32 @@ def test_help_text_comes_from_field_docstrings():
 
     text = dataclass_parser(mod.Args).format_help()
     assert "comma-separated mix drawn per episode" in text and "--total-timesteps" in text
+
+
+def test_resume_continues_counts_monitor_and_evaluations(tmp_path):
+    mod = _train_rl()
+    torch.set_num_threads(1)
+    run = tmp_path / "run"
+    kw = dict(checkpoint_freq=64, eval_freq=64, eval_episodes=1)
+    mod.main(_args(mod, run, total_timesteps=64, **kw))
+    rows_before = len((run / "monitor" / "0.monitor.csv").read_text().splitlines())
+    _, model = mod.main(_args(mod, run, total_timesteps=128, resume=True, **kw))
+    # The step counter continues from the 64-step checkpoint instead of restarting at 0.
+    assert 128 <= model.num_timesteps < 256
+    evaluations = np.load(run / "eval" / "evaluations.npz")
+    assert list(evaluations["timesteps"]) == [64, 128]
+    # The monitor CSV is appended to (its header once), not overwritten.
+    lines = (run / "monitor" / "0.monitor.csv").read_text().splitlines()
+    assert len(lines) >= rows_before and sum(line.startswith("#") for line in lines) == 1
+
+
+def test_perception_kwargs_reach_the_env_and_bad_json_is_rejected(tmp_path):
+    mod = _train_rl()
+    _, model = mod.main(
+        _args(mod, tmp_path / "noisy", perception_kwargs='{"miss_rate": 0.5, "id_swap_prob": 0.2}')
+    )
+    config = model.get_env().get_attr("config")[0]
+    assert dict(config.perception_kwargs) == {"miss_rate": 0.5, "id_swap_prob": 0.2}
+    for bad in ("[0.5]", "{miss_rate: 0.5}"):
+        with pytest.raises(ValueError, match="--perception-kwargs must be a JSON object"):
+            mod.main(_args(mod, tmp_path / "bad", perception_kwargs=bad))

@@ -37,9 +37,17 @@ def run(tracker: JitTrackTracker, scale: int = 1) -> list[tuple[list[Track], np.
     return out
 
 
-@pytest.mark.parametrize("detection_check", [False, True], ids=["motr", "detection-check"])
-def test_identities_persist_and_follow_a_translated_scene(trained_tiny, detection_check) -> None:
-    runtime = dataclasses.replace(RUNTIME, detection_check=detection_check)
+@pytest.mark.parametrize(
+    ("detection_check", "camera_motion"),
+    [(False, False), (True, False), (True, True)],
+    ids=["motr", "detection-check", "camera-motion"],
+)
+def test_identities_persist_and_follow_a_translated_scene(
+    trained_tiny, detection_check, camera_motion
+) -> None:
+    runtime = dataclasses.replace(
+        RUNTIME, detection_check=detection_check, camera_motion=camera_motion
+    )
     tracker = JitTrackTracker(trained_tiny.model, runtime)
     owner: dict[int, int] = {}  # ground-truth object → track id
     for t, (tracks, gt) in enumerate(run(tracker)):
@@ -93,6 +101,32 @@ def test_tracks_die_after_the_miss_tolerance(trained_tiny) -> None:
     tracker.update(empty)
     assert tracker.num_live_tracks == 0  # second miss: dead
     assert sorted(t.id for t in tracker.update(rgb_uint8(image))) == [4, 5, 6]  # ids never reused
+
+
+@pytest.mark.parametrize(("revive_frames", "gap"), [(5, 3), (5, 8)], ids=["within", "too-late"])
+def test_dead_tracks_get_their_ids_back_within_revive_frames(
+    trained_tiny, revive_frames, gap
+) -> None:
+    tracker = JitTrackTracker(
+        trained_tiny.model,
+        RuntimeConfig(
+            birth_score=0.5, death_score=0.5, output_score=0.5, miss_tolerance=2,
+            revive_frames=revive_frames, revive_iou=0.3,
+        ),
+    )  # fmt: skip
+    image, gt, _ = render(OFFSETS[0])
+    first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(image))}
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    for _ in range(gap):
+        tracker.update(empty)
+    assert tracker.num_live_tracks == 0  # all dead after two misses
+    back = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(image))}
+    if gap <= revive_frames:
+        assert sorted(back) == sorted(first) == [1, 2, 3]  # the same objects, the same ids
+        for tid, box in back.items():
+            np.testing.assert_allclose(box, first[tid], atol=3.0)
+    else:
+        assert sorted(back) == [4, 5, 6]  # forgotten: new ids
 
 
 def test_untrained_model_reports_nothing_and_input_is_checked() -> None:

@@ -283,6 +283,19 @@ class RuntimeConfig:
     snap_iou: float = 0.5
     """IoU of a track with its matched detection above which the detection's box becomes the
     track's next reference box (``detection_check``); 1 turns it off."""
+    camera_motion: bool = False
+    """Before decoding a frame, move the track queries' reference boxes by the camera motion
+    estimated from the previous frame (sparse optical flow + RANSAC similarity, BoT-SORT's
+    CMC; see :mod:`~.camera_motion`). Not in the paper; off: the references stay where the
+    last frame put them."""
+    revive_frames: int = 0
+    """Remember a dead track's id and last box (moved with the camera motion when
+    ``camera_motion``) for this many frames; a birth overlapping it by IoU ≥ ``revive_iou``
+    (one to one, Hungarian) takes the old id back instead of a new one (the lost-track buffer
+    of tracking-by-detection; MOTR has none). 0: off."""
+    revive_iou: float = 0.1
+    """IoU of a birth with a remembered lost track's box that revives its id
+    (``revive_frames``; low because a person who reappears after a shake has moved)."""
 
     def __post_init__(self) -> None:
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
@@ -302,6 +315,10 @@ class RuntimeConfig:
         _check_range("confirm_score", self.confirm_score, 0.0, 1.0)
         _check_range("confirm_iou", self.confirm_iou, 0.0, 1.0)
         _check_range("snap_iou", self.snap_iou, 0.0, 1.0)
+        _check_int("revive_frames", self.revive_frames, 0, 10_000)
+        _check_range("revive_iou", self.revive_iou, 0.0, 1.0, closed=False)
+        if not isinstance(self.camera_motion, bool):
+            raise ValueError(f"camera_motion={self.camera_motion!r} must be a bool")
 
 
 @dataclass(frozen=True)

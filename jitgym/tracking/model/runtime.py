@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
 from .box_ops import numpy_iou_cxcywh
+from .camera_motion import CameraMotion, warp_boxes
 from .config import RuntimeConfig
 from .model import JitTrackModel, TrackQueries
 from .track import Track
@@ -35,11 +36,13 @@ from .track import Track
 
 @dataclass
 class _LiveTracks:
-    """Aligned per-track state: queries (M rows), ids (M,), misses (M,)."""
+    """Aligned per-track state: queries (M rows), ids (M,), misses (M,) and the box (M, 4) of
+    each track's last frame without a miss (what the lost-track memory keeps)."""
 
     queries: TrackQueries
     ids: list[int] = field(default_factory=list)
     misses: list[int] = field(default_factory=list)
+    seen_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
 
 
 def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
@@ -65,6 +68,8 @@ class JitTrackTracker:
         self._device = next(model.parameters()).device
         self._next_id = 1
         self._live = self._empty()
+        self._forget_lost()
+        self._camera_motion = CameraMotion()
         self.frame_index = 0
         """Frames processed since the last reset."""
 
@@ -80,6 +85,11 @@ class JitTrackTracker:
 
         return cls(load_checkpoint(path, map_location=map_location).model, runtime)
 
+    def _forget_lost(self) -> None:
+        self._lost_ids: list[int] = []
+        self._lost_boxes = np.zeros((0, 4), dtype=np.float32)
+        self._lost_ages = np.zeros(0, dtype=np.int64)
+
     def _empty(self) -> _LiveTracks:
         return _LiveTracks(TrackQueries.empty(self.model.d_model, self._device))
 
@@ -87,6 +97,8 @@ class JitTrackTracker:
         """Forget all tracks and restart ids at 1 (call at the start of every sequence)."""
         self._next_id = 1
         self._live = self._empty()
+        self._forget_lost()
+        self._camera_motion.reset()
         self.frame_index = 0
 
     @property
@@ -127,6 +139,9 @@ class JitTrackTracker:
         rc = self.runtime
         image = self._preprocess(rgb)  # validates rgb
         height, width = rgb.shape[:2]
+        if rc.camera_motion:
+            self._compensate_camera_motion(rgb)
+        self._age_lost_tracks()
         enc = self.model.encode(image)
         out = self.model.decode_frame(enc, 0, self._live.queries)
         scores, boxes = _scores_boxes(out)
@@ -143,11 +158,12 @@ class JitTrackTracker:
             confirmed, snap = self._check_tracks(track_boxes, src_scores, src_boxes)
         kept = self._surviving_tracks(scores[n_det:], track_boxes, confirmed)
         born = self._births(src_scores, src_boxes, track_boxes[kept])
-        ids = [self._live.ids[m] for m in kept] + list(
-            range(self._next_id, self._next_id + len(born))
-        )
+        self._remember_lost(kept)
+        ids = [self._live.ids[m] for m in kept] + self._birth_ids(src_boxes[born])
         misses = [self._live.misses[m] for m in kept] + [0] * len(born)
-        self._next_id += len(born)
+        seen = [track_boxes[m] if self._live.misses[m] == 0 else self._live.seen_boxes[m]
+                for m in kept]  # fmt: skip
+        seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), src_boxes[born].reshape(-1, 4)))
 
         device = out.logits.device
         keep_t = torch.as_tensor([n_det + m for m in kept], dtype=torch.long, device=device)
@@ -156,7 +172,7 @@ class JitTrackTracker:
         for k, m in enumerate(kept):
             if m in snap:
                 queries.boxes[k] = torch.as_tensor(snap[m], dtype=queries.boxes.dtype)
-        self._live = _LiveTracks(queries, ids, misses)
+        self._live = _LiveTracks(queries, ids, misses, seen_boxes.astype(np.float32))
         self.frame_index += 1
 
         report_scores = np.concatenate((scores[n_det:][kept], src_scores[born]))
@@ -168,6 +184,72 @@ class JitTrackTracker:
             if s >= rc.output_score and xywh[2] * xywh[3] >= rc.min_area_px:
                 reported.append(Track(tid, xywh, float(s)))
         return reported
+
+    def _compensate_camera_motion(self, rgb: np.ndarray) -> None:
+        """Move the live reference boxes (and the remembered lost tracks' boxes) by the image
+        motion since the last frame (reference centres clipped to the image, sizes to
+        (1e-3, 1]: the decoder takes references inside it)."""
+        matrix = self._camera_motion.update(rgb)
+        height, width = rgb.shape[:2]
+
+        def warp(boxes: np.ndarray) -> np.ndarray:
+            out = warp_boxes(boxes, matrix, width, height)
+            out[:, :2] = out[:, :2].clip(0.0, 1.0)
+            out[:, 2:] = out[:, 2:].clip(1e-3, 1.0)
+            return out
+
+        # Not clipped: a person shaken out of view comes back.
+        if self._lost_boxes.size:
+            self._lost_boxes = warp_boxes(self._lost_boxes, matrix, width, height)
+        if self._live.seen_boxes.size:
+            self._live.seen_boxes = warp_boxes(self._live.seen_boxes, matrix, width, height)
+        queries = self._live.queries
+        if queries.num:
+            warped = warp(queries.boxes.float().cpu().numpy())
+            queries.boxes = torch.as_tensor(warped, dtype=queries.boxes.dtype, device=self._device)
+
+    # ---- lost-track memory (``revive_frames``) ----------------------------------------------
+
+    def _age_lost_tracks(self) -> None:
+        """One more frame for every remembered lost track; forget those past ``revive_frames``."""
+        self._lost_ages = self._lost_ages + 1
+        alive = self._lost_ages <= self.runtime.revive_frames
+        self._lost_ids = [i for i, a in zip(self._lost_ids, alive, strict=True) if a]
+        self._lost_boxes, self._lost_ages = self._lost_boxes[alive], self._lost_ages[alive]
+
+    def _remember_lost(self, kept: list[int]) -> None:
+        """Remember the live tracks that died this frame (id and last box seen without a miss:
+        a track's own prediction drifts while it misses)."""
+        if self.runtime.revive_frames == 0:
+            return
+        dead = sorted(set(range(len(self._live.ids))) - set(kept))
+        if not dead:
+            return
+        self._lost_ids += [self._live.ids[m] for m in dead]
+        dead_boxes = self._live.seen_boxes[dead].reshape(-1, 4)
+        self._lost_boxes = np.concatenate((self._lost_boxes, dead_boxes))
+        self._lost_ages = np.concatenate((self._lost_ages, np.zeros(len(dead), dtype=np.int64)))
+
+    def _birth_ids(self, born_boxes: np.ndarray) -> list[int]:
+        """Ids of this frame's births: a birth matched one to one (Hungarian on IoU, IoU ≥
+        ``revive_iou``) to a remembered lost track takes its id back; the rest get new ids."""
+        ids = [0] * len(born_boxes)
+        if len(born_boxes) and self._lost_ids:
+            overlap = numpy_iou_cxcywh(born_boxes.reshape(-1, 4), self._lost_boxes)
+            rows, cols = linear_sum_assignment(-overlap)
+            revived = [(r, c) for r, c in zip(rows, cols, strict=True)
+                       if overlap[r, c] >= self.runtime.revive_iou]
+            for r, c in revived:
+                ids[r] = self._lost_ids[c]
+            gone = {c for _, c in revived}
+            keep = np.array([c not in gone for c in range(len(self._lost_ids))], dtype=bool)
+            self._lost_ids = [i for i, k in zip(self._lost_ids, keep, strict=True) if k]
+            self._lost_boxes, self._lost_ages = self._lost_boxes[keep], self._lost_ages[keep]
+        for k, tid in enumerate(ids):
+            if tid == 0:
+                ids[k] = self._next_id
+                self._next_id += 1
+        return ids
 
     def _check_tracks(
         self, track_boxes: np.ndarray, det_scores: np.ndarray, det_boxes: np.ndarray
