@@ -21,6 +21,7 @@ parser.add_argument("--eval", type=Path, required=True, help="jitgym track eval 
 parser.add_argument("--detection", type=Path, help="detection_quality JSON")
 parser.add_argument("--status", default="", help="one paragraph: how good it is")
 parser.add_argument("--test-desc", required=True, help="what the test set was, with commands")
+parser.add_argument("--runtime-note", default="", help="how the runtime was chosen, if not by tune alone")
 args = parser.parse_args()
 
 ck = load_checkpoint(args.checkpoint)
@@ -84,7 +85,9 @@ card = f"""# Model card: `{args.name}`
   on {meta['hardware']} ({meta['device']}), side by side with the other preset's training.
 - **Runtime**: birth ≥ {rt.birth_score}, death after {rt.miss_tolerance} frames below
   {rt.death_score}{' or without a confirming detection (detection check on: confirm score ' + str(rt.confirm_score) + ', IoU ' + str(rt.confirm_iou) + ', snap IoU ' + str(rt.snap_iou) + ')' if rt.detection_check else ''}, output ≥ {rt.output_score}, duplicate IoU
-  {rt.duplicate_iou}, birth IoU {rt.birth_iou}{'' if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.
+  {rt.duplicate_iou}, birth IoU {rt.birth_iou}, camera-motion compensation
+  {'on' if getattr(rt, 'camera_motion', False) else 'off'}, lost-track memory {getattr(rt, 'revive_frames', 0)} frames (revive IoU
+  {getattr(rt, 'revive_iou', 0.1)}){'' if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.{(' ' + args.runtime_note) if args.runtime_note else ''}
 {det_text}
 - **Test**: {args.test_desc}
 
