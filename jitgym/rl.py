@@ -193,3 +193,26 @@ def plot_training_curves(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def export_checkpoint(
+    model_zip: str | Path,
+    vecnormalize_pkl: str | Path,
+    folder: str | Path,
+    algo: str = "ppo",
+    extra: dict | None = None,
+) -> Path:
+    """A policy folder (what :func:`save_policy` writes) from a ``CheckpointCallback`` pair:
+    ``rl_model_<N>_steps.zip`` and ``rl_model_vecnormalize_<N>_steps.pkl`` of an ``algo`` run."""
+    import pickle
+
+    from stable_baselines3 import PPO, SAC
+
+    classes = {"ppo": PPO, "sac": SAC}
+    if algo not in classes:
+        raise ValueError(f"algo must be one of {sorted(classes)}, got {algo!r}")
+    model = classes[algo].load(Path(model_zip), device="cpu")
+    with open(vecnormalize_pkl, "rb") as handle:
+        vec_normalize = pickle.load(handle)
+    meta = {"timesteps": int(model.num_timesteps), **(extra or {})}
+    return save_policy(folder, model, vec_normalize, algo, meta)

@@ -117,3 +117,34 @@ def test_perception_kwargs_reach_the_env_and_bad_json_is_rejected(tmp_path):
     for bad in ("[0.5]", "{miss_rate: 0.5}"):
         with pytest.raises(ValueError, match="--perception-kwargs must be a JSON object"):
             mod.main(_args(mod, tmp_path / "bad", perception_kwargs=bad))
+
+
+def test_exported_checkpoint_acts_like_the_checkpoint(tmp_path):
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    from jitgym.rl import SB3FollowPolicy, export_checkpoint
+
+    mod = _train_rl()
+    run = tmp_path / "run"
+    mod.main(_args(mod, run, total_timesteps=64, checkpoint_freq=64))
+    ckpt = run / "checkpoints"
+    folder = export_checkpoint(
+        ckpt / "rl_model_64_steps.zip",
+        ckpt / "rl_model_vecnormalize_64_steps.pkl",
+        tmp_path / "exported",
+        extra={"source": "test"},
+    )
+    policy = SB3FollowPolicy(folder)
+    assert policy.meta["timesteps"] == 64 and policy.meta["source"] == "test"
+    # The same action as the checkpoint's model on the checkpoint's normalised observation.
+    model = PPO.load(ckpt / "rl_model_64_steps.zip", device="cpu")
+    with open(ckpt / "rl_model_vecnormalize_64_steps.pkl", "rb") as handle:
+        vec_normalize = pickle.load(handle)
+    obs = np.random.default_rng(0).uniform(-2, 2, size=model.observation_space.shape)
+    obs = obs.astype(np.float32)
+    expected, _ = model.predict(vec_normalize.normalize_obs(obs), deterministic=True)
+    np.testing.assert_allclose(policy.predict(obs), expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="algo must be one of"):
+        export_checkpoint(ckpt / "rl_model_64_steps.zip", ckpt / "x.pkl", tmp_path / "x", "dqn")
