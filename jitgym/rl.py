@@ -63,12 +63,10 @@ def make_env_fn(
 
         full_id = env_id if ":" in env_id else f"jitgym:{env_id}"
         env = gym.make(full_id, **env_kwargs)
-        env = Monitor(
-            env,
-            None if monitor_dir is None else str(Path(monitor_dir) / str(rank)),
-            info_keywords=("success",),
-            override_existing=not append_monitor,
-        )
+        filename = None if monitor_dir is None else str(Path(monitor_dir) / str(rank))
+        # SB3 writes the CSV header only when it overrides, so append to files that exist.
+        append = append_monitor and filename is not None and Path(filename + ".monitor.csv").exists()
+        env = Monitor(env, filename, info_keywords=("success",), override_existing=not append)
         env.reset(seed=seed + rank)
         env.action_space.seed(seed + rank)
         return env
@@ -126,68 +124,87 @@ def save_policy(folder: str | Path, model, vec_normalize, algo: str, extra: dict
 
 
 def read_monitor(monitor_dir: str | Path) -> dict[str, np.ndarray]:
-    """Episodes of every ``*.monitor.csv`` in ``monitor_dir``, merged and ordered by wall time:
-    ``r`` (return), ``l`` (length), ``t`` (seconds since the first env started), ``success``
-    (1/0) and ``steps`` (cumulative env steps over all envs at each episode's end)."""
+    """Episodes of every ``*.monitor.csv`` in ``monitor_dir`` (one per env of a vectorised
+    env), merged in the order they ended: ``r`` (return), ``l`` (length), ``success`` (1/0)
+    and ``steps`` (env steps over all envs when the episode ended: the envs step together, so
+    that is the env's own step count times the number of envs)."""
     import csv
 
+    files = sorted(Path(monitor_dir).glob("*.monitor.csv"))
     rows: list[tuple[float, float, float, float]] = []
-    for path in sorted(Path(monitor_dir).glob("*.monitor.csv")):
+    for path in files:
+        own_steps = 0.0
         with path.open() as handle:
-            handle.readline()  # the JSON header
-            for row in csv.DictReader(handle):
-                success = 1.0 if row.get("success") == "True" else 0.0
-                rows.append((float(row["t"]), float(row["r"]), float(row["l"]), success))
+            lines = [line for line in handle if not line.startswith("#")]
+        header = lines[0].strip().split(",") if lines and lines[0].startswith("r,") else None
+        reader = csv.DictReader(lines[1:] if header else lines,
+                                fieldnames=header or ["r", "l", "t", "success"])  # fmt: skip
+        for row in reader:
+            own_steps += float(row["l"])
+            success = 1.0 if row.get("success") == "True" else 0.0
+            rows.append((own_steps * len(files), float(row["r"]), float(row["l"]), success))
     rows.sort()
     data = np.array(rows, dtype=np.float64).reshape(-1, 4)
-    return {
-        "t": data[:, 0],
-        "r": data[:, 1],
-        "l": data[:, 2],
-        "success": data[:, 3],
-        "steps": np.cumsum(data[:, 2]),
-    }
+    return {"steps": data[:, 0], "r": data[:, 1], "l": data[:, 2], "success": data[:, 3]}
 
 
 def plot_training_curves(
-    run_dir: str | Path, path: str | Path, window: int = 50, monitor_offset_steps: int = 0
+    run_dirs: str | Path | list[str | Path],
+    path: str | Path,
+    window: int = 50,
+    monitor_offsets: list[int] | None = None,
 ) -> Path:
-    """Training curves of a ``train_rl.py`` run: the evaluation return on the held-out seeds
-    (``eval/evaluations.npz``, mean ± std) and, from the monitor CSVs, the training episodes'
-    return and success rate (moving averages over ``window`` episodes) against env steps.
-    ``monitor_offset_steps``: env steps taken before the monitor CSVs' first episode (a run
-    whose early monitor rows are gone)."""
+    """Training curves of ``train_rl.py`` runs (one run, or the stages of a curriculum in
+    order): the evaluation return on the held-out seeds (``eval/evaluations.npz``, mean ± std)
+    and, from the monitor CSVs, the training episodes' return and success rate (moving averages
+    over ``window`` episodes) against env steps. ``monitor_offsets``: per run, the env steps
+    taken before its monitor CSVs' first episode (a stage resumed from another run's
+    checkpoint starts at that checkpoint's steps; default 0)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    run_dir, path = Path(run_dir), Path(path)
+    runs = [Path(run_dirs)] if isinstance(run_dirs, (str, Path)) else [Path(r) for r in run_dirs]
+    offsets = monitor_offsets or [0] * len(runs)
+    if len(offsets) != len(runs):
+        raise ValueError(f"monitor_offsets has {len(offsets)} values for {len(runs)} runs")
+    path = Path(path)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    ev_path = run_dir / "eval" / "evaluations.npz"
-    if ev_path.exists():
-        ev = np.load(ev_path)
-        mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
-        axes[0].plot(ev["timesteps"], mean, "o-", color="C1", label="evaluation (held-out seeds)")
-        axes[0].fill_between(ev["timesteps"], mean - std, mean + std, color="C1", alpha=0.2)
-    mon = read_monitor(run_dir / "monitor")
-    if len(mon["r"]) >= 1:
-        k = max(1, min(window, len(mon["r"])))
-        kernel = np.ones(k) / k
-        steps = mon["steps"][k - 1 :] + monitor_offset_steps
-        axes[0].plot(steps, np.convolve(mon["r"], kernel, "valid"), color="C0",
-                     label=f"training episodes ({k}-episode mean)")  # fmt: skip
-        axes[1].plot(steps, 100 * np.convolve(mon["success"], kernel, "valid"), color="C0")
+    for i, (run_dir, offset) in enumerate(zip(runs, offsets, strict=True)):
+        label = f" ({run_dir.name})" if len(runs) > 1 else ""
+        ev_path = run_dir / "eval" / "evaluations.npz"
+        if ev_path.exists():
+            ev = np.load(ev_path)
+            mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
+            axes[0].plot(ev["timesteps"], mean, "o-", color=f"C{2 * i + 1}",
+                         label=f"evaluation, held-out seeds{label}")  # fmt: skip
+            axes[0].fill_between(ev["timesteps"], mean - std, mean + std,
+                                 color=f"C{2 * i + 1}", alpha=0.2)  # fmt: skip
+        mon = read_monitor(run_dir / "monitor")
+        if len(mon["r"]) >= 1:
+            k = max(1, min(window, len(mon["r"])))
+            kernel = np.ones(k) / k
+            steps = mon["steps"][k - 1 :] + offset
+            axes[0].plot(steps, np.convolve(mon["r"], kernel, "valid"), color=f"C{2 * i}",
+                         label=f"training, {k}-episode mean{label}")  # fmt: skip
+            axes[1].plot(steps, 100 * np.convolve(mon["success"], kernel, "valid"),
+                         color=f"C{2 * i}", label=run_dir.name)  # fmt: skip
+        if i > 0:
+            for ax in axes:
+                ax.axvline(offset, color="gray", ls="--", lw=1)
     axes[0].set_xlabel("env steps")
     axes[0].set_ylabel("episode return")
-    axes[0].legend(loc="lower right", fontsize=8)
+    axes[0].legend(loc="lower right", fontsize=7)
     axes[1].set_xlabel("env steps")
     axes[1].set_ylabel("training success (%)")
     axes[1].set_ylim(0, 100)
+    if len(runs) > 1:
+        axes[1].legend(loc="lower right", fontsize=7)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k")
-    fig.suptitle(f"train_rl.py: {run_dir.name}")
+    fig.suptitle("train_rl.py: " + " → ".join(r.name for r in runs))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

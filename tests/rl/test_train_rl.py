@@ -105,6 +105,13 @@ def test_resume_continues_counts_monitor_and_evaluations(tmp_path):
     # The monitor CSV is appended to (its header once), not overwritten.
     lines = (run / "monitor" / "0.monitor.csv").read_text().splitlines()
     assert len(lines) >= rows_before and sum(line.startswith("#") for line in lines) == 1
+    from jitgym.rl import read_monitor
+
+    episodes = read_monitor(run / "monitor")
+    # Episode ends are counted in env steps: increasing, and within what was trained.
+    assert len(episodes["r"]) == len(lines) - 2 and np.all(np.diff(episodes["steps"]) > 0)
+    assert episodes["steps"][-1] <= model.num_timesteps
+    assert (run / "training_curves.png").stat().st_size > 1000
 
 
 def test_perception_kwargs_reach_the_env_and_bad_json_is_rejected(tmp_path):
