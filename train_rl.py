@@ -63,6 +63,10 @@ class Args:
     """output folder"""
     resume: bool = False
     """continue from the newest checkpoint in OUT/checkpoints"""
+    init_from: str = ""
+    """start from another run's checkpoint (rl_model_<N>_steps.zip, its VecNormalize .pkl
+    beside it) and continue its step count: the next stage of a curriculum (ignored when
+    --resume finds a checkpoint in OUT)"""
     progress_bar: bool = True
     """show SB3's progress bar"""
     threads: int = 1
@@ -105,16 +109,14 @@ def main(args: Args):
 
     ckpt_dir = out / "checkpoints"
     model = None
-    if args.resume and ckpt_dir.exists():
-        zips = sorted(
-            ckpt_dir.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2])
-        )
-        if zips:
-            steps = zips[-1].stem.split("_")[2]
-            venv = VecNormalize.load(
-                str(ckpt_dir / f"rl_model_vecnormalize_{steps}_steps.pkl"), venv
-            )
-            model = (PPO if args.algo == "ppo" else SAC).load(zips[-1], env=venv, device="cpu")
+    source = _newest_checkpoint(ckpt_dir) if args.resume else None
+    resumed = source is not None
+    if source is None and args.init_from:
+        source = _checkpoint_pair(Path(args.init_from))
+    if source is not None:
+        venv = VecNormalize.load(str(source[1]), venv)
+        model = (PPO if args.algo == "ppo" else SAC).load(source[0], env=venv, device="cpu")
+    continued = model is not None
     if model is None:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
         common = {
@@ -143,7 +145,7 @@ def main(args: Args):
         log_path=str(out / "eval"),
         deterministic=True,
     )
-    if model is not None:  # resumed: continue the evaluation curve and the best-so-far
+    if resumed:  # continue this run's evaluation curve and best-so-far
         _restore_evaluations(evaluation, out / "eval" / "evaluations.npz")
     callbacks = [
         evaluation,
@@ -153,15 +155,15 @@ def main(args: Args):
             save_vecnormalize=True,
         ),
     ]
-    # SB3 counts a resumed learn() on top of the loaded step counter; --total-timesteps is the
-    # run's total, so only the remainder is trained.
-    remaining = max(0, args.total_timesteps - model.num_timesteps) if args.resume else None
+    # SB3 counts a continued learn() on top of the loaded step counter; --total-timesteps is
+    # the total, so only the remainder is trained.
+    remaining = max(0, args.total_timesteps - model.num_timesteps) if continued else None
     t0 = time.perf_counter()
     model.learn(
         total_timesteps=args.total_timesteps if remaining is None else remaining,
         callback=callbacks,
         progress_bar=args.progress_bar,
-        reset_num_timesteps=not args.resume,
+        reset_num_timesteps=not continued,
     )
     wall = time.perf_counter() - t0
     final = save_policy(
@@ -179,6 +181,23 @@ def main(args: Args):
     eval_env.close()
     plot_training_curves(out, out / "training_curves.png")
     return final, model
+
+
+def _checkpoint_pair(model_zip: Path) -> tuple[Path, Path]:
+    """``rl_model_<N>_steps.zip`` and the ``rl_model_vecnormalize_<N>_steps.pkl`` beside it."""
+    parts = model_zip.stem.split("_")
+    if not (model_zip.suffix == ".zip" and len(parts) == 4 and parts[2].isdigit()):
+        raise ValueError(f"--init-from must be an rl_model_<N>_steps.zip checkpoint, got {model_zip}")
+    pkl = model_zip.with_name(f"rl_model_vecnormalize_{parts[2]}_steps.pkl")
+    for path in (model_zip, pkl):
+        if not path.exists():
+            raise FileNotFoundError(f"checkpoint file {path} does not exist")
+    return model_zip, pkl
+
+
+def _newest_checkpoint(ckpt_dir: Path) -> tuple[Path, Path] | None:
+    zips = sorted(ckpt_dir.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2]))
+    return _checkpoint_pair(zips[-1]) if zips else None
 
 
 def _json_object(flag: str, text: str) -> dict:

@@ -155,3 +155,19 @@ def test_exported_checkpoint_acts_like_the_checkpoint(tmp_path):
     np.testing.assert_allclose(policy.predict(obs), expected, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="algo must be one of"):
         export_checkpoint(ckpt / "rl_model_64_steps.zip", ckpt / "x.pkl", tmp_path / "x", "dqn")
+
+
+def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(tmp_path):
+    mod = _train_rl()
+    first = tmp_path / "clean"
+    mod.main(_args(mod, first, total_timesteps=64, checkpoint_freq=64))
+    ckpt = first / "checkpoints" / "rl_model_64_steps.zip"
+    _, model = mod.main(
+        _args(mod, tmp_path / "noisy", total_timesteps=128, init_from=str(ckpt),
+              perception_kwargs='{"miss_rate": 0.3}')
+    )  # fmt: skip
+    assert 128 <= model.num_timesteps < 192  # continued from 64, not restarted at 0
+    with pytest.raises(ValueError, match="--init-from must be"):
+        mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "model.zip")))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "rl_model_5_steps.zip")))
