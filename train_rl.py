@@ -98,7 +98,9 @@ def main(args: Args):
     # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecNormalize ---------------------------
     env_kwargs: dict = {"scenario": args.scenario, "perception": args.perception}
     if args.perception_kwargs:
-        env_kwargs["perception_kwargs"] = _json_object("--perception-kwargs", args.perception_kwargs)
+        env_kwargs["perception_kwargs"] = _json_object(
+            "--perception-kwargs", args.perception_kwargs
+        )
     fns = [
         make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
         for i in range(args.n_envs)
@@ -187,7 +189,9 @@ def _checkpoint_pair(model_zip: Path) -> tuple[Path, Path]:
     """``rl_model_<N>_steps.zip`` and the ``rl_model_vecnormalize_<N>_steps.pkl`` beside it."""
     parts = model_zip.stem.split("_")
     if not (model_zip.suffix == ".zip" and len(parts) == 4 and parts[2].isdigit()):
-        raise ValueError(f"--init-from must be an rl_model_<N>_steps.zip checkpoint, got {model_zip}")
+        raise ValueError(
+            f"--init-from must be an rl_model_<N>_steps.zip checkpoint, got {model_zip}"
+        )
     pkl = model_zip.with_name(f"rl_model_vecnormalize_{parts[2]}_steps.pkl")
     for path in (model_zip, pkl):
         if not path.exists():

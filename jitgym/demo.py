@@ -2,9 +2,9 @@
 the ``occlusion`` scenario with the frozen JitTrack tracker in the loop (:func:`run_demo`), with
 the comparison table, the success chart and one onboard video per policy.
 
-For each video episode it writes ``<policy>_<scenario>_seed<k>.mp4`` (the env's ``rgb_array`` render:
-all tracks in white, the locked one in blue, distance / bearing / lock status on top) and a PNG
-with the top view (drone, target, distractor, obstacles) and, over time, the distance to the
+For each video episode it writes ``<policy>_<scenario>_seed<k>.mp4`` (the env's ``rgb_array``
+render: all tracks in white, the locked one in blue, distance / bearing / lock status on top) and
+a PNG with the top view (drone, target, distractor, obstacles) and, over time, the distance to the
 target, the bearing, whether the lock is on the target and the camera shake.
 """
 

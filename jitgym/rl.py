@@ -65,7 +65,9 @@ def make_env_fn(
         env = gym.make(full_id, **env_kwargs)
         filename = None if monitor_dir is None else str(Path(monitor_dir) / str(rank))
         # SB3 writes the CSV header only when it overrides, so append to files that exist.
-        append = append_monitor and filename is not None and Path(filename + ".monitor.csv").exists()
+        append = (
+            append_monitor and filename is not None and Path(filename + ".monitor.csv").exists()
+        )
         env = Monitor(env, filename, info_keywords=("success",), override_existing=not append)
         env.reset(seed=seed + rank)
         env.action_space.seed(seed + rank)

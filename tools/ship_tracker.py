@@ -21,7 +21,9 @@ parser.add_argument("--eval", type=Path, required=True, help="jitgym track eval 
 parser.add_argument("--detection", type=Path, help="detection_quality JSON")
 parser.add_argument("--status", default="", help="one paragraph: how good it is")
 parser.add_argument("--test-desc", required=True, help="what the test set was, with commands")
-parser.add_argument("--runtime-note", default="", help="how the runtime was chosen, if not by tune alone")
+parser.add_argument(
+    "--runtime-note", default="", help="how the runtime was chosen, if not by tune alone"
+)
 args = parser.parse_args()
 
 ck = load_checkpoint(args.checkpoint)
@@ -31,11 +33,24 @@ meta = dict(ck.meta)
 save_checkpoint(out / f"{args.name}.pt", ck.model, meta=meta)
 metrics = json.loads(args.eval.read_text().strip().splitlines()[-1])
 comb = metrics.get("combined", metrics)
-keys = ("hota", "mota", "motp", "idf1", "id_switches", "recall", "precision",
-        "false_positives", "false_negatives", "mostly_tracked", "mostly_lost", "gt_boxes")
+keys = (
+    "hota",
+    "mota",
+    "motp",
+    "idf1",
+    "id_switches",
+    "recall",
+    "precision",
+    "false_positives",
+    "false_negatives",
+    "mostly_tracked",
+    "mostly_lost",
+    "gt_boxes",
+)
 rows = "\n".join(
     f"| {k} | {comb[k]:.2f} |" if isinstance(comb[k], float) else f"| {k} | {comb[k]} |"
-    for k in keys if k in comb
+    for k in keys
+    if k in comb
 )
 jitter = metrics.get("jitter") or {}
 jitter_rows = ""
@@ -73,21 +88,21 @@ tuning = meta.get("runtime_tuning")
 card = f"""# Model card: `{args.name}`
 
 - **What**: {what}, {params / 1e6:.2f} M parameters, input 256×144.
-- **Config**: `jitgym.tracking.model.config.preset("{tc['preset']}")` (stored in the checkpoint,
+- **Config**: `jitgym.tracking.model.config.preset("{tc["preset"]}")` (stored in the checkpoint,
   with the runtime below).
 - **Data**: `jitgym dataset make --out data/jit --split train` (60 sequences × 200 frames, seed 0,
-  jitter mixed); {meta['data']['sequences']} sequences read.
+  jitter mixed); {meta["data"]["sequences"]} sequences read.
 - **Stage 1** (shared by both shipped trackers): `jitgym track pretrain --out runs/track/detector
   --steps 3000 --batch-size 12 --threads 1` → `{stage1}` (backbone, encoder, heatmap head; 20 min).
-- **Stage 2**: `jitgym track train --preset {tc['preset']} --out-dir {tc['out_dir']}
-  --total-steps {tc['total_steps']} --threads {tc['threads']} --init-detector {stage1}
-  --max-minutes {tc['max_minutes']}`; step {meta['step']} after {meta['elapsed_s'] / 60:.1f} min
-  on {meta['hardware']} ({meta['device']}), side by side with the other preset's training.
+- **Stage 2**: `jitgym track train --preset {tc["preset"]} --out-dir {tc["out_dir"]}
+  --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}
+  --max-minutes {tc["max_minutes"]}`; step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min
+  on {meta["hardware"]} ({meta["device"]}), side by side with the other preset's training.
 - **Runtime**: birth ≥ {rt.birth_score}, death after {rt.miss_tolerance} frames below
-  {rt.death_score}{' or without a confirming detection (detection check on: confirm score ' + str(rt.confirm_score) + ', IoU ' + str(rt.confirm_iou) + ', snap IoU ' + str(rt.snap_iou) + ')' if rt.detection_check else ''}, output ≥ {rt.output_score}, duplicate IoU
+  {rt.death_score}{" or without a confirming detection (detection check on: confirm score " + str(rt.confirm_score) + ", IoU " + str(rt.confirm_iou) + ", snap IoU " + str(rt.snap_iou) + ")" if rt.detection_check else ""}, output ≥ {rt.output_score}, duplicate IoU
   {rt.duplicate_iou}, birth IoU {rt.birth_iou}, camera-motion compensation
-  {'on' if getattr(rt, 'camera_motion', False) else 'off'}, lost-track memory {getattr(rt, 'revive_frames', 0)} frames (revive IoU
-  {getattr(rt, 'revive_iou', 0.1)}){'' if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.{(' ' + args.runtime_note) if args.runtime_note else ''}
+  {"on" if getattr(rt, "camera_motion", False) else "off"}, lost-track memory {getattr(rt, "revive_frames", 0)} frames (revive IoU
+  {getattr(rt, "revive_iou", 0.1)}){"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
 {det_text}
 - **Test**: {args.test_desc}
 

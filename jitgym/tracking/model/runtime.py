@@ -237,8 +237,11 @@ class JitTrackTracker:
         if len(born_boxes) and self._lost_ids:
             overlap = numpy_iou_cxcywh(born_boxes.reshape(-1, 4), self._lost_boxes)
             rows, cols = linear_sum_assignment(-overlap)
-            revived = [(r, c) for r, c in zip(rows, cols, strict=True)
-                       if overlap[r, c] >= self.runtime.revive_iou]
+            revived = [
+                (r, c)
+                for r, c in zip(rows, cols, strict=True)
+                if overlap[r, c] >= self.runtime.revive_iou
+            ]
             for r, c in revived:
                 ids[r] = self._lost_ids[c]
             gone = {c for _, c in revived}
