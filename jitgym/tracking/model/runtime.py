@@ -44,6 +44,16 @@ class _LiveTracks:
     misses: list[int] = field(default_factory=list)
     seen_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
 
+    def __post_init__(self) -> None:
+        if len(self.seen_boxes) == 0 and self.ids:  # not given: the reference boxes
+            self.seen_boxes = self.queries.boxes.float().cpu().numpy().reshape(-1, 4)
+        if not (self.queries.num == len(self.ids) == len(self.misses) == len(self.seen_boxes)):
+            raise ValueError(
+                f"live-track state is not aligned: {self.queries.num} queries, "
+                f"{len(self.ids)} ids, {len(self.misses)} miss counters, "
+                f"{len(self.seen_boxes)} seen boxes"
+            )
+
 
 def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
     """Last-layer scores (Q,) and normalised cxcywh boxes (Q, 4) of a frame output."""
