@@ -180,8 +180,8 @@ def test_demo_flies_every_policy_with_the_tracker_and_writes_table_chart_videos(
 
 def test_default_demo_policies_are_the_planner_and_the_shipped_learned_ones():
     from jitgym.demo import default_demo_policies
-    from policies import policy_names
 
+    # ppo-follow ships under policies/ with its model card; the scripted pursuit is only the
+    # stand-in for when no learned policy is shipped.
     names = default_demo_policies()
-    learned = [n for n in policy_names() if n not in ("planner", "pursuit")]
-    assert names[0] == "planner" and names[1:] == (learned or ["pursuit"])
+    assert names[0] == "planner" and "ppo-follow" in names and "pursuit" not in names
