@@ -97,10 +97,17 @@ def main(args: Args):
 
     # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecNormalize ---------------------------
     env_kwargs: dict = {"scenario": args.scenario, "perception": args.perception}
-    if args.perception_kwargs:
-        env_kwargs["perception_kwargs"] = _json_object(
-            "--perception-kwargs", args.perception_kwargs
-        )
+    perception_kwargs = (
+        _json_object("--perception-kwargs", args.perception_kwargs)
+        if args.perception_kwargs
+        else {}
+    )
+    if args.perception != "oracle":
+        # One torch thread per env process running a tracker: 2 envs × 2 threads on 2 cores
+        # ran at 2.5 env steps/s in all (measured), far below one env's 22.
+        perception_kwargs.setdefault("threads", 1)
+    if perception_kwargs:
+        env_kwargs["perception_kwargs"] = perception_kwargs
     fns = [
         make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
         for i in range(args.n_envs)

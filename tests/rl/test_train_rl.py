@@ -171,3 +171,9 @@ def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(tmp_pa
         mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "model.zip")))
     with pytest.raises(FileNotFoundError, match="does not exist"):
         mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "rl_model_5_steps.zip")))
+
+
+def test_tracker_envs_get_one_torch_thread_unless_told(tmp_path):
+    mod = _train_rl()
+    _, model = mod.main(_args(mod, tmp_path / "jt", perception="jittrack"))
+    assert dict(model.get_env().get_attr("config")[0].perception_kwargs) == {"threads": 1}
