@@ -20,8 +20,27 @@ def _print_result(result: dict, as_json: bool) -> None:
         print(f"{k:<{width}}  {v}")
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
+def _report_follow(result, paths: dict[str, str], args: argparse.Namespace) -> int:
+    """Print a follow benchmark's table, what it wrote and (``--json``) its summary."""
     from jitgym.bench.follow import format_table, summary_json
+
+    print(format_table(result.summary))
+    print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
+    if args.json:
+        print(json.dumps(summary_json(result, outputs=paths, seed_start=args.seed_start)))
+    return 0
+
+
+def _add_episode_options(parser: argparse.ArgumentParser, seed_help: str) -> None:
+    """Options shared by the demo and the follow benchmark: seeds, workers, time limit."""
+    parser.add_argument("--seed-start", type=int, default=0, help=seed_help)
+    parser.add_argument("--workers", type=int, default=2, help="worker processes")
+    parser.add_argument(
+        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
+    )
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
     from jitgym.demo import run_demo
 
     result, paths = run_demo(
@@ -36,11 +55,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         max_episode_steps=args.max_episode_steps,
         progress=not args.no_progress,
     )
-    print(format_table(result.summary))
-    print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
-    if args.json:
-        print(json.dumps(summary_json(result, outputs=paths, seed_start=args.seed_start)))
-    return 0
+    return _report_follow(result, paths, args)
 
 
 def _cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -159,11 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="occlusion")
     demo.add_argument("--perception", default="jittrack", help="perception backend")
     demo.add_argument("--episodes", type=int, default=3, help="episodes per policy")
-    demo.add_argument("--seed-start", type=int, default=0, help="first env seed")
-    demo.add_argument("--workers", type=int, default=2, help="worker processes")
-    demo.add_argument(
-        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
-    )
+    _add_episode_options(demo, "first env seed")
     demo.add_argument("--no-videos", action="store_true", help="skip the videos")
     demo.add_argument("--no-progress", action="store_true", help="no progress bars")
     demo.add_argument("--json", action="store_true")
@@ -265,13 +276,7 @@ the MOTR baseline; the paper flew 10 flights each, 90 % vs 0 % success)."""
 
 
 def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
-    from jitgym.bench.follow import (
-        format_table,
-        run_benchmark,
-        summary_json,
-        write_outputs,
-        write_videos,
-    )
+    from jitgym.bench.follow import run_benchmark, write_outputs, write_videos
 
     if args.preset is not None:
         for key, value in FOLLOW_PRESETS[args.preset].items():
@@ -301,11 +306,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
             result, args.out, args.max_episode_steps, progress=not args.no_progress
         )
         paths.update({f"video_{name}": path for name, path in videos.items()})
-    print(format_table(result.summary))
-    print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
-    if args.json:
-        print(json.dumps(summary_json(result, outputs=paths, seed_start=args.seed_start)))
-    return 0
+    return _report_follow(result, paths, args)
 
 
 def _add_follow_commands(sub, bsub) -> None:
@@ -338,11 +339,7 @@ def _add_follow_commands(sub, bsub) -> None:
     bf.add_argument("--scenarios", help="comma-separated (default straight,turning,cluttered)")
     bf.add_argument("--perception", help="comma-separated backend names (default oracle)")
     bf.add_argument("--episodes", type=int, help="episodes (seeds) per combination (default 50)")
-    bf.add_argument("--seed-start", type=int, default=0, help="episode k uses reset(seed=k)")
-    bf.add_argument("--workers", type=int, default=2, help="worker processes")
-    bf.add_argument(
-        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
-    )
+    _add_episode_options(bf, "episode k uses reset(seed=k)")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument("--no-progress", action="store_true", help="no progress bar")
     bf.add_argument(
