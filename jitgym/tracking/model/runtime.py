@@ -201,13 +201,6 @@ class JitTrackTracker:
         (1e-3, 1]: the decoder takes references inside it)."""
         matrix = self._camera_motion.update(rgb)
         height, width = rgb.shape[:2]
-
-        def warp(boxes: np.ndarray) -> np.ndarray:
-            out = warp_boxes(boxes, matrix, width, height)
-            out[:, :2] = out[:, :2].clip(0.0, 1.0)
-            out[:, 2:] = out[:, 2:].clip(1e-3, 1.0)
-            return out
-
         # Not clipped: a person shaken out of view comes back.
         if self._lost_boxes.size:
             self._lost_boxes = warp_boxes(self._lost_boxes, matrix, width, height)
@@ -215,7 +208,9 @@ class JitTrackTracker:
             self._live.seen_boxes = warp_boxes(self._live.seen_boxes, matrix, width, height)
         queries = self._live.queries
         if queries.num:
-            warped = warp(queries.boxes.float().cpu().numpy())
+            warped = warp_boxes(queries.boxes.float().cpu().numpy(), matrix, width, height)
+            warped[:, :2] = warped[:, :2].clip(0.0, 1.0)
+            warped[:, 2:] = warped[:, 2:].clip(1e-3, 1.0)
             queries.boxes = torch.as_tensor(warped, dtype=queries.boxes.dtype, device=self._device)
 
     # ---- lost-track memory (``revive_frames``) ----------------------------------------------
@@ -223,9 +218,12 @@ class JitTrackTracker:
     def _age_lost_tracks(self) -> None:
         """One more frame for every remembered lost track; forget those past ``revive_frames``."""
         self._lost_ages = self._lost_ages + 1
-        alive = self._lost_ages <= self.runtime.revive_frames
-        self._lost_ids = [i for i, a in zip(self._lost_ids, alive, strict=True) if a]
-        self._lost_boxes, self._lost_ages = self._lost_boxes[alive], self._lost_ages[alive]
+        self._keep_lost(self._lost_ages <= self.runtime.revive_frames)
+
+    def _keep_lost(self, keep: np.ndarray) -> None:
+        """Keep the remembered lost tracks where the bool mask ``keep`` is true."""
+        self._lost_ids = [i for i, k in zip(self._lost_ids, keep, strict=True) if k]
+        self._lost_boxes, self._lost_ages = self._lost_boxes[keep], self._lost_ages[keep]
 
     def _remember_lost(self, kept: list[int]) -> None:
         """Remember the live tracks that died this frame (id and last box seen without a miss:
@@ -255,9 +253,7 @@ class JitTrackTracker:
             for r, c in revived:
                 ids[r] = self._lost_ids[c]
             gone = {c for _, c in revived}
-            keep = np.array([c not in gone for c in range(len(self._lost_ids))], dtype=bool)
-            self._lost_ids = [i for i, k in zip(self._lost_ids, keep, strict=True) if k]
-            self._lost_boxes, self._lost_ages = self._lost_boxes[keep], self._lost_ages[keep]
+            self._keep_lost(np.array([c not in gone for c in range(len(self._lost_ids))], bool))
         for k, tid in enumerate(ids):
             if tid == 0:
                 ids[k] = self._next_id
