@@ -186,6 +186,22 @@ def run_row(job: dict[str, Any]) -> dict[str, Any]:
         from jitgym.tracking.model.config import RuntimeConfig
 
         tracker.runtime = RuntimeConfig(**job["runtime"])
+    tuned = None
+    if job.get("tune_val") is not None:
+        from jitgym.tracking.runtime_tuning import tune_runtime
+
+        best, grid = tune_runtime(
+            tracker,
+            job["tune_val"],
+            {"birth_score": tuple(job["tune_births"])},
+            job["tune_sequences"],
+        )
+        tuned = {
+            "birth_score": best.birth_score,
+            "grid": grid,
+            "tune_s": round(time.perf_counter() - t0, 1),
+        }
+        t0 = time.perf_counter()
     test = Path(job["test"])
     pred = row_dir / "pred"
     for stale in pred.glob("*.txt") if pred.is_dir() else ():
@@ -213,6 +229,10 @@ def run_row(job: dict[str, Any]) -> dict[str, Any]:
         "idf1": _finite(s.idf1),
         "ids": s.id_switches,
         "gt_boxes": s.gt_boxes,
+        "recall": _finite(s.recall),
+        "precision": _finite(s.precision),
+        "birth_score": tracker.runtime.birth_score,
+        "tuning": tuned,
         "ids_per_1k_high_shake": None if high is None else _finite(high.id_switches_per_1000_gt),
         "high_shake_edge": None if results.jitter is None else results.jitter.edges[1],
         "shake_measure": None if results.jitter is None else results.jitter.measure,
@@ -261,6 +281,12 @@ def format_tables(summary: dict[str, Any]) -> str:
             if summary.get("runtime")
             else "each row's defaults"
         )
+        + (
+            f"; the birth score chosen per row from {summary['tune_births']} on the first "
+            f"{summary['tune_sequences']} sequences of `{summary['tune_val']}` (column birth)"
+            if summary.get("tune_val")
+            else ""
+        )
         + f". Command: `{summary['command']}`",
         "",
     ]
@@ -271,14 +297,17 @@ def format_tables(summary: dict[str, Any]) -> str:
         lines += [
             f"**{title}**",
             "",
-            "| row | HOTA | MOTA | IDF1 | IDs | IDs/1k boxes high shake |",
-            "| --- | ---: | ---: | ---: | ---: | ---: |",
+            "| row | HOTA | MOTA | IDF1 | IDs | IDs/1k boxes high shake | recall | precision "
+            "| birth |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for name, label in present:
             r = rows[name]
             lines.append(
                 f"| {label} | {_fmt(r['hota'])} | {_fmt(r['mota'])} | {_fmt(r['idf1'])} | "
-                f"{_fmt(r['ids'])} | {_fmt(r['ids_per_1k_high_shake'])} |"
+                f"{_fmt(r['ids'])} | {_fmt(r['ids_per_1k_high_shake'])} | "
+                f"{_fmt(r.get('recall'), 1)} | {_fmt(r.get('precision'), 1)} | "
+                f"{_fmt(r.get('birth_score'), 2)} |"
             )
         lines.append("")
     lines.append(MARK_END)
@@ -311,6 +340,10 @@ def _command(**kw: Any) -> str:
         parts += ["--rows", ",".join(kw["rows"])]
     if kw.get("runtime_from") is not None:
         parts += ["--runtime-from", str(kw["runtime_from"])]
+    if kw.get("tune_val") is not None:
+        parts += ["--tune-val", str(kw["tune_val"])]
+        parts += ["--tune-births", ",".join(f"{b:g}" for b in kw["tune_births"])]
+        parts += ["--tune-sequences", str(kw["tune_sequences"])]
     return shlex.join(str(p) for p in parts)
 
 
@@ -327,6 +360,9 @@ def run_ablation(
     docs: str | Path | None = "docs/tracker.md",
     rows: list[str] | None = None,
     runtime_from: str | Path | None = None,
+    tune_val: str | Path | None = None,
+    tune_births: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8),
+    tune_sequences: int = 3,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Train, track and score every requested row; write ``out/results.json`` and the tables.
@@ -343,6 +379,13 @@ def run_ablation(
         raise ValueError(f"steps must be an int >= 1, got {steps!r}")
     if threads < 1 or workers < 1:
         raise ValueError(f"threads and workers must be >= 1, got {threads}, {workers}")
+    if tune_val is not None:
+        if not Path(tune_val).is_dir():
+            raise FileNotFoundError(f"--tune-val {tune_val}: no such folder")
+        if not tune_births or not all(0.0 < b < 1.0 for b in tune_births):
+            raise ValueError(f"tune_births must be scores in (0, 1), got {tune_births!r}")
+        if not (isinstance(tune_sequences, int) and tune_sequences >= 1):
+            raise ValueError(f"tune_sequences must be an int >= 1, got {tune_sequences!r}")
     _check_tables()
     names = resolve_rows(rows)
     test = Path(test)
@@ -369,6 +412,9 @@ def run_ablation(
         out=str(out),
         rows=rows,
         runtime_from=runtime_from,
+        tune_val=tune_val,
+        tune_births=tune_births,
+        tune_sequences=tune_sequences,
     )
     workers = min(workers, len(names))
     jobs = [
@@ -382,6 +428,9 @@ def run_ablation(
             "sequences": seq_names,
             "out": str(out),
             "runtime": runtime,
+            "tune_val": None if tune_val is None else str(tune_val),
+            "tune_births": list(tune_births),
+            "tune_sequences": tune_sequences,
             "progress": progress and workers == 1,
         }
         for name in names
@@ -414,6 +463,9 @@ def run_ablation(
         "workers": workers,
         "command": command,
         "runtime": runtime,
+        "tune_val": None if tune_val is None else str(tune_val),
+        "tune_births": None if tune_val is None else list(tune_births),
+        "tune_sequences": None if tune_val is None else tune_sequences,
         "wall_s": round(time.perf_counter() - t0, 1),
         "tables": {
             "table1": [[n, label] for n, label in TABLE1 if n in done],
@@ -459,6 +511,19 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="score every row with this checkpoint's run-time thresholds (e.g. a tuned one)",
     )
+    p.add_argument(
+        "--tune-val",
+        default=None,
+        help="validation split on which each row's birth score is chosen before scoring",
+    )
+    p.add_argument(
+        "--tune-births",
+        default="0.5,0.6,0.7,0.8",
+        help="comma-separated birth scores tried per row with --tune-val",
+    )
+    p.add_argument(
+        "--tune-sequences", type=int, default=3, help="validation sequences used per row"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
     p.set_defaults(func=_run_ablation_command)
@@ -466,6 +531,15 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
 
 def _run_ablation_command(args: argparse.Namespace) -> int:
     rows = None if args.rows is None else [r.strip() for r in args.rows.split(",") if r.strip()]
+    try:
+        births = tuple(float(b) for b in args.tune_births.split(",") if b.strip())
+    except ValueError:
+        print(
+            f"jitgym track ablation: error: --tune-births {args.tune_births!r}: "
+            "expected comma-separated numbers such as 0.5,0.6,0.7",
+            file=sys.stderr,
+        )
+        return 2
     try:
         summary = run_ablation(
             data_root=args.data_root,
@@ -479,6 +553,9 @@ def _run_ablation_command(args: argparse.Namespace) -> int:
             docs=args.docs,
             rows=rows,
             runtime_from=args.runtime_from,
+            tune_val=args.tune_val,
+            tune_births=births,
+            tune_sequences=args.tune_sequences,
             progress=not args.no_progress,
         )
     except (FileNotFoundError, ValueError) as error:

@@ -25,14 +25,19 @@ from jitgym.tracking.shipped import frames_from_sequence, run_tracker
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "detection_check": (True,),
-    "camera_motion": (False, True),
-    "revive_frames": (0, 30),
-    "birth_score": (0.7, 0.8),
-    "miss_tolerance": (2, 3),
-    "output_score": (0.45,),
+    "report_detections": (True,),
+    "camera_motion": (True,),
+    "revive_frames": (30,),
+    "death_score": (0.4,),
+    "birth_score": (0.5, 0.6, 0.7),
+    "miss_tolerance": (1, 2),
+    "revive_distance": (0.0, 3.0),
+    "revive_colour": (0.0, 0.4),
 }
 """Values tried per field (the rest stay as in the checkpoint); combinations with death >
-birth are skipped."""
+birth are skipped. The v1.2 run time: detections reported under the track queries' ids
+(``report_detections``), camera-motion compensation and a 30-frame lost-track memory on;
+24 combinations of birth score, miss tolerance and the revival cues."""
 
 
 def runtime_grid(

@@ -74,7 +74,7 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
     assert text.startswith("# Tracker\n\nbefore\n\n" + MARK_START)
     assert text.endswith(MARK_END + "\n\nafter\n")
     assert "old table" not in text and text.count(MARK_START) == 1
-    assert "| row | HOTA | MOTA | IDF1 | IDs | IDs/1k boxes high shake |" in text
+    assert "| row | HOTA | MOTA | IDF1 | IDs | IDs/1k boxes high shake | recall |" in text
     assert "| +DTS |" in text and "2 stage-2 steps" in text and "(1 sequence, 10 frames)" in text
 
     ckpts = {name: out / row_slug(name) / "last.pt" for name in saved["rows"]}
@@ -110,6 +110,27 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
     assert "--runtime-from" in shared["command"]
     # An untrained model scores near its 0.01 prior: only the shared low thresholds report boxes.
     assert any(shared["rows"][n]["mota"] != pytest.approx(saved["rows"][n]["mota"]) for n in ckpts)
+
+    # Per-row tuning: each row's birth score is the grid's best by MOTA + IDF1 on validation.
+    tuned_run = run_ablation(
+        **{**kwargs, "runtime_from": tmp_path / "tuned.pt", "docs": docs},
+        tune_val=tiny_data / "test",
+        tune_births=(0.001, 0.9),
+        tune_sequences=1,
+    )
+    assert (
+        "--tune-val" in tuned_run["command"] and "--tune-births 0.001,0.9" in tuned_run["command"]
+    )
+    for row in tuned_run["rows"].values():
+        grid = row["tuning"]["grid"]
+        assert [g["birth_score"] for g in grid] == [0.001, 0.9]
+        best = max(grid, key=lambda g: g["mota"] + g["idf1"])
+        assert row["birth_score"] == row["tuning"]["birth_score"] == best["birth_score"]
+    assert "chosen per row from [0.001, 0.9]" in docs.read_text()
+    with pytest.raises(ValueError, match="tune_births"):
+        run_ablation(**kwargs, tune_val=tiny_data / "test", tune_births=(1.5,))
+    with pytest.raises(FileNotFoundError, match="--tune-val"):
+        run_ablation(**kwargs, tune_val=tmp_path / "missing")
 
 
 def test_docs_without_markers_get_the_section_appended(tmp_path):

@@ -82,3 +82,29 @@ def test_clip_images_of_another_size_are_resized() -> None:
     assert torch.isfinite(out["loss"])
     with pytest.raises(ValueError, match="at least one frame"):
         forward_clip(model, [])
+
+
+@pytest.mark.parametrize("preset", ["motr-baseline", "jittrack"])
+def test_checked_decoding_equals_the_two_passes_it_replaces(preset) -> None:
+    """decode_frame_checked gives decode_frame(tracks) and decode_frame(None) in one pass."""
+    from jitgym.tracking.model.model import TrackQueries
+
+    torch.manual_seed(0)
+    config = (jittrack if preset == "jittrack" else motr_baseline)(tiny_model_config())
+    model = JitTrackModel(config).eval()
+    m = config.model
+    with torch.inference_mode():
+        enc = model.encode(torch.rand(1, 3, m.image_height, m.image_width))
+        tracks = TrackQueries(torch.randn(4, m.d_model), torch.rand(4, 4) * 0.3 + 0.1)
+        with_tracks, without = model.decode_frame(enc, 0, tracks), model.decode_frame(enc, 0)
+        fused, free = model.decode_frame_checked(enc, 0, tracks)
+    for a, b in ((with_tracks, fused), (without, free)):
+        assert b.num_det == a.num_det and b.logits.shape == a.logits.shape
+        for name in ("logits", "boxes", "hidden", "query_content", "det_ref"):
+            torch.testing.assert_close(getattr(b, name), getattr(a, name), atol=1e-5, rtol=1e-5)
+    assert free.num_tracks == 0 and fused.num_tracks == 4
+    if config.mar:
+        torch.testing.assert_close(fused.motion_bias, with_tracks.motion_bias)
+    if config.sqr:
+        torch.testing.assert_close(fused.dilution, with_tracks.dilution)
+        assert float(free.dilution.abs().max()) == 0.0

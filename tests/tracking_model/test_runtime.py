@@ -38,15 +38,18 @@ def run(tracker: JitTrackTracker, scale: int = 1) -> list[tuple[list[Track], np.
 
 
 @pytest.mark.parametrize(
-    ("detection_check", "camera_motion"),
-    [(False, False), (True, False), (True, True)],
-    ids=["motr", "detection-check", "camera-motion"],
+    ("detection_check", "camera_motion", "report_detections"),
+    [(False, False, False), (True, False, False), (True, True, False), (True, True, True)],
+    ids=["motr", "detection-check", "camera-motion", "report-detections"],
 )
 def test_identities_persist_and_follow_a_translated_scene(
-    trained_tiny, detection_check, camera_motion
+    trained_tiny, detection_check, camera_motion, report_detections
 ) -> None:
     runtime = dataclasses.replace(
-        RUNTIME, detection_check=detection_check, camera_motion=camera_motion
+        RUNTIME,
+        detection_check=detection_check,
+        camera_motion=camera_motion,
+        report_detections=report_detections,
     )
     tracker = JitTrackTracker(trained_tiny.model, runtime)
     owner: dict[int, int] = {}  # ground-truth object → track id
@@ -196,3 +199,116 @@ def test_detection_check_kills_a_track_no_detection_confirms(trained_tiny) -> No
     for _ in range(2):
         tracker.update(blank)
     assert tracker.num_live_tracks == 0
+
+
+REPORT = dataclasses.replace(
+    RUNTIME, detection_check=True, report_detections=True, miss_tolerance=2, revive_frames=5
+)
+
+
+def test_report_detections_reports_the_track_free_pass(trained_tiny) -> None:
+    """Every reported box and score is one of the track-free decoder pass's detections (score
+    ≥ birth), under the id of the track it continues."""
+    tracker = JitTrackTracker(trained_tiny.model, REPORT)
+    model = trained_tiny.model
+    for t, offset in enumerate(OFFSETS[:4]):
+        image, _, _ = render(offset)
+        rgb = rgb_uint8(image)
+        tracks = tracker.update(rgb)
+        assert len(tracks) == 3, f"frame {t}: {tracks}"
+        with torch.inference_mode():
+            det = model.decode_frame(model.encode(tracker._preprocess(rgb)), 0, None)
+        scores = det.logits[-1].sigmoid().numpy()
+        cx, cy, w, h = (det.boxes[-1].numpy() * [WIDTH, HEIGHT, WIDTH, HEIGHT]).T
+        boxes = np.stack((cx - w / 2, cy - h / 2, w, h), axis=1)
+        for track in tracks:
+            q = np.abs(boxes - track.box_xywh_px).sum(1).argmin()
+            np.testing.assert_allclose(track.box_xywh_px, boxes[q], atol=1e-3)
+            assert track.score == pytest.approx(float(scores[q]), abs=1e-5)
+            assert scores[q] >= REPORT.birth_score
+    assert sorted(t.id for t in tracks) == [1, 2, 3]
+
+
+def test_report_detections_hides_unmatched_tracks_until_they_die(trained_tiny) -> None:
+    tracker = JitTrackTracker(trained_tiny.model, REPORT)
+    image, _, _ = render(OFFSETS[0])
+    assert len(tracker.update(rgb_uint8(image))) == 3
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    assert tracker.update(empty) == []
+    assert tracker.num_live_tracks == 3  # one miss: alive, not reported
+    assert tracker.update(empty) == [] and tracker.num_live_tracks == 0
+
+
+@pytest.mark.parametrize("revive_distance", [0.0, 2.0], ids=["iou-only", "distance"])
+def test_revival_by_distance_finds_people_who_moved_off_their_box(
+    trained_tiny, revive_distance
+) -> None:
+    """After a gap the scene is back 12 px to the right: no box overlaps its old place
+    (IoU 0 < revive_iou), but each centre lies within 1 box size of where it was."""
+    runtime = dataclasses.replace(REPORT, revive_distance=revive_distance, revive_iou=0.1)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    image, gt, _ = render(OFFSETS[0])
+    first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(image))}
+    assert sorted(first) == [1, 2, 3]
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    for _ in range(2):
+        tracker.update(empty)
+    assert tracker.num_live_tracks == 0
+    moved, moved_gt, _ = render((OFFSETS[0][0] + 12, OFFSETS[0][1]))
+    iou, _ = pairwise_iou(xyxy(moved_gt), xyxy(gt))
+    assert float(iou.max()) == 0.0
+    back = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(moved))}
+    assert len(back) == 3
+    if revive_distance == 0.0:
+        assert sorted(back) == [4, 5, 6]
+    else:
+        assert sorted(back) == [1, 2, 3]
+        for tid, box in back.items():  # each id went to its own object, 12 px on
+            np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
+
+
+@pytest.mark.parametrize("recolour", [False, True], ids=["same-colours", "recoloured"])
+def test_revival_colour_cue_refuses_a_differently_dressed_person(trained_tiny, recolour) -> None:
+    runtime = dataclasses.replace(REPORT, revive_iou=0.3, revive_colour=0.3)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    image, gt, _ = render(OFFSETS[0])
+    assert sorted(t.id for t in tracker.update(rgb_uint8(image))) == [1, 2, 3]
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    for _ in range(2):
+        tracker.update(empty)
+    again = rgb_uint8(image)
+    if recolour:  # each object wears the next object's colour
+        colours = [again[int(y) + 2, int(x) + 2].copy() for x, y, _, _ in gt]
+        for (x, y, w, h), colour in zip(gt.astype(int), colours[1:] + colours[:1], strict=True):
+            again[y : y + h, x : x + w] = colour
+    back = sorted(t.id for t in tracker.update(again))
+    if recolour:  # (the tiny detector may miss a rectangle in a colour it never saw there)
+        assert len(back) >= 2 and min(back) >= 4  # nobody revived: all new ids
+    else:
+        assert back == [1, 2, 3]
+
+
+def test_box_colours_of_a_two_coloured_person() -> None:
+    from jitgym.tracking.model.runtime import _colour_distance, box_colours
+
+    rgb = np.zeros((40, 80, 3), dtype=np.uint8)
+    rgb[10:20, 30:40] = (255, 0, 0)  # shirt: rows 10-19
+    rgb[20:30, 30:40] = (0, 0, 255)  # trousers: rows 20-29
+    box = np.array([[35 / 80, 20 / 40, 10 / 80, 20 / 40]])  # the person: x 30-40, y 10-30
+    colours = box_colours(rgb, box)
+    np.testing.assert_allclose(colours, [[1, 0, 0, 0, 0, 1]], atol=1e-6)
+    outside = box_colours(rgb, np.array([[0.5, -0.8, 0.1, 0.5]]))  # above the image
+    assert np.isnan(outside).all()
+    same = _colour_distance(colours, colours)
+    assert same[0, 0] == 0.0
+    other = _colour_distance(colours, np.array([[0, 0, 1, 0, 0, 1]], dtype=np.float32))
+    assert other[0, 0] == pytest.approx(np.sqrt(2.0))  # the shirts differ, trousers agree
+    half = np.array([[np.nan, np.nan, np.nan, 0, 0, 1]], dtype=np.float32)
+    assert _colour_distance(colours, half)[0, 0] == 0.0  # unknown shirt: only trousers count
+
+
+def test_report_detections_needs_the_detection_check() -> None:
+    with pytest.raises(ValueError, match="report_detections=True needs detection_check"):
+        RuntimeConfig(report_detections=True)
+    with pytest.raises(ValueError, match="revive_distance"):
+        RuntimeConfig(revive_distance=-1.0)

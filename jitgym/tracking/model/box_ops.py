@@ -87,3 +87,13 @@ def numpy_iou_cxcywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     inter = wh[..., 0] * wh[..., 1]
     union = (a[:, 2] * a[:, 3])[:, None] + b[:, 2] * b[:, 3] - inter
     return inter / np.maximum(union, 1e-12)
+
+
+def numpy_center_distance(a: np.ndarray, b: np.ndarray, aspect: float = 1.0) -> np.ndarray:
+    """Centre distance (N, M) of cxcywh boxes a (N, 4) and b (M, 4) in units of the larger
+    box's size ``sqrt(w h)``; ``aspect`` is the image width / height when the boxes are
+    normalised to [0, 1] on both axes (so that distances are measured in pixels' proportions)."""
+    dx = (a[:, None, 0] - b[None, :, 0]) * aspect
+    dy = a[:, None, 1] - b[None, :, 1]
+    area = np.maximum((a[:, 2] * a[:, 3])[:, None], (b[:, 2] * b[:, 3])[None, :]) * aspect
+    return np.hypot(dx, dy) / np.sqrt(np.maximum(area, 1e-12))

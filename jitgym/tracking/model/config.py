@@ -296,6 +296,26 @@ class RuntimeConfig:
     revive_iou: float = 0.1
     """IoU of a birth with a remembered lost track's box that revives its id
     (``revive_frames``; low because a person who reappears after a shake has moved)."""
+    revive_distance: float = 0.0
+    """A birth whose centre lies within this many box sizes (``sqrt(w h)`` of the larger box)
+    of a remembered lost track's box may also take its id back (``revive_frames``): a small
+    person who reappears after a shake rarely overlaps where they were. Births and lost
+    tracks are matched one to one minimising distance − IoU. 0: IoU only."""
+    revive_colour: float = 0.0
+    """A revival (``revive_frames``) also needs the mean colours of the upper and lower part
+    of the birth's box to lie within this RGB distance (0–√3, colours in [0, 1]) of the lost
+    track's running mean, and the distance joins the matching cost. 0: no colour cue."""
+    report_detections: bool = False
+    """Report the detection pass's boxes, with the track queries as the association
+    (needs ``detection_check``): the track-free pass's detections with score ≥
+    ``birth_score`` (of two overlapping by IoU > ``duplicate_iou`` the better one) are matched
+    one to one to the live tracks' predicted boxes (Hungarian on IoU ≥ ``confirm_iou``), then
+    the still unmatched tracks to the detections with ``confirm_score`` ≤ score <
+    ``birth_score`` (ByteTrack's second round). A matched track is reported with its
+    detection's box and score and takes that box as its next reference; an unmatched track is
+    not reported and dies after ``miss_tolerance`` frames; an unmatched confident detection
+    is a birth (or a revived lost id). ``death_score`` and ``output_score`` are not used.
+    Off: tracks are reported with their own boxes and scores (MOTR)."""
 
     def __post_init__(self) -> None:
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
@@ -317,8 +337,17 @@ class RuntimeConfig:
         _check_range("snap_iou", self.snap_iou, 0.0, 1.0)
         _check_int("revive_frames", self.revive_frames, 0, 10_000)
         _check_range("revive_iou", self.revive_iou, 0.0, 1.0, closed=False)
+        _check_range("revive_distance", self.revive_distance, 0.0, 100.0)
+        _check_range("revive_colour", self.revive_colour, 0.0, 2.0)
         if not isinstance(self.camera_motion, bool):
             raise ValueError(f"camera_motion={self.camera_motion!r} must be a bool")
+        if not isinstance(self.report_detections, bool):
+            raise ValueError(f"report_detections={self.report_detections!r} must be a bool")
+        if self.report_detections and not self.detection_check:
+            raise ValueError(
+                "report_detections=True needs detection_check=True (the detections it reports "
+                "come from the track-free decoder pass)"
+            )
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from .config import TrackerConfig
 from .decoder import Decoder
 from .denoising import DenoisingQueries, build_attention_mask
 from .heatmap import CenterHead, HeatmapOutput, topk_boxes
-from .layers import blocked_to_bias, grid_centers, sine_embed
+from .layers import MemoryKV, blocked_to_bias, grid_centers, sine_embed
 from .mar import MotionRectifier, pool_heat_to_tokens
 from .qim import QueryInteraction
 from .sqr import SemanticQueryRefinement
@@ -106,6 +106,26 @@ class FrameOutput:
     @property
     def num_tracks(self) -> int:
         return self.logits.shape[1] - self.num_det
+
+
+@dataclass
+class _Frame:
+    """Inputs shared by the decodings of one frame (see :meth:`JitTrackModel._frame_inputs`)."""
+
+    n_det: int
+    det_ref: Tensor  # (1, n_det, 4)
+    det_content: Tensor  # (1, n_det, d) learned content
+    q_sem: Tensor | None  # (1, n_det, d) SQR's Q_sem, or None without SQR
+    track_content: Tensor  # (1, M, d)
+    track_ref: Tensor  # (1, M, 4), rectified by MAR when on
+    heat_tokens: Tensor  # (1, S)
+    kv: MemoryKV
+    motion_bias: Tensor | None  # (M, 2)
+    heat: HeatmapOutput
+
+    @property
+    def num_tracks(self) -> int:
+        return self.track_content.shape[1]
 
 
 class JitTrackModel(nn.Module):
@@ -208,15 +228,95 @@ class JitTrackModel(nn.Module):
         dn: DenoisingQueries | None = None,
     ) -> FrameOutput:
         """Decode frame ``t`` of ``enc`` with the given track and denoising queries."""
-        cfg = self.config
+        frame = self._frame_inputs(enc, t, tracks)
+        det_content, dilution = frame.det_content, None
+        if self.sqr is not None:
+            det_content, w = self.sqr.dilute(frame.q_sem, frame.track_content)
+            dilution = w[0]
+        contents = [det_content, frame.track_content]
+        refs = [frame.det_ref, frame.track_ref]
+        self_bias = None
+        n_dn = 0
+        if dn is not None:
+            if self.dn_content is None:
+                raise ValueError("denoising queries given but config.denoising is 'none'")
+            n_dn = dn.num_queries
+            contents.insert(0, self.dn_content.expand(1, n_dn, self.d_model))
+            refs.insert(0, dn.boxes[None])
+            blocked = build_attention_mask(
+                dn.num_groups, dn.group_size, frame.n_det + frame.num_tracks, frame.kv.key.device
+            )
+            self_bias = blocked_to_bias(blocked, frame.kv.key.dtype)
+        content = torch.cat(contents, dim=1)
+        ref = torch.cat(refs, dim=1)
+        logits, boxes, hidden = self.decoder(content, ref, frame.kv, self_bias, frame.heat_tokens)
+        return FrameOutput(
+            logits=logits[:, 0, n_dn:],
+            boxes=boxes[:, 0, n_dn:],
+            hidden=hidden[0, n_dn:],
+            query_content=content[0, n_dn:],
+            num_det=frame.n_det,
+            det_ref=frame.det_ref[0],
+            dn_boxes=boxes[:, 0, :n_dn] if dn is not None else None,
+            motion_bias=frame.motion_bias,
+            dilution=dilution,
+            heatmap=frame.heat,
+        )
+
+    def decode_frame_checked(
+        self, enc: EncodedFrames, t: int, tracks: TrackQueries | None = None
+    ) -> tuple[FrameOutput, FrameOutput]:
+        """``(decode_frame(enc, t, tracks), decode_frame(enc, t, None))`` in one decoder pass.
+
+        The run time's detection check needs the frame decoded with the track queries and
+        once without them. Here both share the memory projection, the heatmap peaks and SQR's
+        track-independent part, and run as one query set ``[det, track, det']`` whose
+        self-attention mask keeps ``det'`` (the track-free copy) and the rest from seeing each
+        other, so each half equals its own pass (up to float rounding) at one pass's overhead.
+        """
+        frame = self._frame_inputs(enc, t, tracks)
+        n_det, n_tr = frame.n_det, frame.num_tracks
+        det_content, free_content, dilution = frame.det_content, frame.det_content, None
+        if self.sqr is not None:
+            det_content, w = self.sqr.dilute(frame.q_sem, frame.track_content)
+            free_content, dilution = frame.q_sem, w[0]  # W_dil = 0 without tracks
+        content = torch.cat((det_content, frame.track_content, free_content), dim=1)
+        ref = torch.cat((frame.det_ref, frame.track_ref, frame.det_ref), dim=1)
+        group = torch.zeros(2 * n_det + n_tr, dtype=torch.bool, device=content.device)
+        group[n_det + n_tr :] = True
+        blocked = group[:, None] != group[None, :]
+        self_bias = blocked_to_bias(blocked, content.dtype)
+        logits, boxes, hidden = self.decoder(content, ref, frame.kv, self_bias, frame.heat_tokens)
+
+        def part(rows: slice, motion_bias: Tensor | None, w: Tensor | None) -> FrameOutput:
+            return FrameOutput(
+                logits=logits[:, 0, rows],
+                boxes=boxes[:, 0, rows],
+                hidden=hidden[0, rows],
+                query_content=content[0, rows],
+                num_det=n_det,
+                det_ref=frame.det_ref[0],
+                dn_boxes=None,
+                motion_bias=motion_bias,
+                dilution=w,
+                heatmap=frame.heat,
+            )
+
+        free_w = None if dilution is None else torch.zeros_like(dilution)
+        return (
+            part(slice(0, n_det + n_tr), frame.motion_bias, dilution),
+            part(slice(n_det + n_tr, None), None, free_w),
+        )
+
+    def _frame_inputs(self, enc: EncodedFrames, t: int, tracks: TrackQueries | None) -> _Frame:
+        """What every decoding of frame ``t`` shares: memory projection, heatmap peaks as
+        detection references, MAR-rectified track references, SQR's ``Q_sem``."""
         d = self.d_model
         memory = enc.memory[t : t + 1]
-        memory_pos = enc.memory_pos
         heat = enc.heatmap.frame(t)
         if tracks is None:
             tracks = TrackQueries.empty(d, memory.device, memory.dtype)
-        n_det = cfg.model.num_det_queries
-
+        n_det = self.config.model.num_det_queries
         if self.det_ref is None:
             det_ref = topk_boxes(heat, n_det)[0].detach()  # (1, n_det, 4)
         else:
@@ -224,56 +324,26 @@ class JitTrackModel(nn.Module):
         det_content = self.det_content.weight[None]
         track_content = tracks.content[None]
         track_ref = tracks.boxes[None]
-
         heat_tokens = self.heat_tokens(heat).detach()  # the heatmap is trained by its own loss
-        kv = self.decoder.project_memory(memory, memory_pos, enc.token_xy)
+        kv = self.decoder.project_memory(memory, enc.memory_pos, enc.token_xy)
         motion_bias = None
         if self.mar is not None and tracks.num > 0:
             track_ref, bias = self.mar(
                 track_content, self.decoder.query_pos(track_ref), track_ref, kv, heat_tokens
             )
             motion_bias = bias[0]
-
-        dilution = None
+        q_sem = None
         if self.sqr is not None:
-            det_content, w = self.sqr(
+            q_sem = self.sqr.refine(
                 det_content,
                 self.decoder.query_pos(det_ref),
                 kv,
                 self.decoder.cross_bias(det_ref, heat_tokens),
-                track_content,
             )
-            dilution = w[0]
-
-        contents = [det_content, track_content]
-        refs = [det_ref, track_ref]
-        self_bias = None
-        n_dn = 0
-        if dn is not None:
-            if self.dn_content is None:
-                raise ValueError("denoising queries given but config.denoising is 'none'")
-            n_dn = dn.num_queries
-            contents.insert(0, self.dn_content.expand(1, n_dn, d))
-            refs.insert(0, dn.boxes[None])
-            blocked = build_attention_mask(
-                dn.num_groups, dn.group_size, n_det + tracks.num, memory.device
-            )
-            self_bias = blocked_to_bias(blocked, memory.dtype)
-        content = torch.cat(contents, dim=1)
-        ref = torch.cat(refs, dim=1)
-        logits, boxes, hidden = self.decoder(content, ref, kv, self_bias, heat_tokens)
-        return FrameOutput(
-            logits=logits[:, 0, n_dn:],
-            boxes=boxes[:, 0, n_dn:],
-            hidden=hidden[0, n_dn:],
-            query_content=content[0, n_dn:],
-            num_det=n_det,
-            det_ref=det_ref[0],
-            dn_boxes=boxes[:, 0, :n_dn] if dn is not None else None,
-            motion_bias=motion_bias,
-            dilution=dilution,
-            heatmap=heat,
-        )
+        return _Frame(
+            n_det, det_ref, det_content, q_sem, track_content, track_ref, heat_tokens, kv,
+            motion_bias, heat,
+        )  # fmt: skip
 
     def forward_frame(self, image: Tensor, tracks: TrackQueries | None = None) -> FrameOutput:
         """Encode and decode one image (3, H, W) in [0, 1] at the model size."""

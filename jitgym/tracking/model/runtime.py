@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
-from .box_ops import numpy_iou_cxcywh
+from .box_ops import numpy_center_distance, numpy_iou_cxcywh
 from .camera_motion import CameraMotion, warp_boxes
 from .config import RuntimeConfig
 from .model import JitTrackModel, TrackQueries
@@ -43,21 +43,81 @@ class _LiveTracks:
     ids: list[int] = field(default_factory=list)
     misses: list[int] = field(default_factory=list)
     seen_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
+    appearance: np.ndarray = field(default_factory=lambda: np.zeros((0, 6), np.float32))
 
     def __post_init__(self) -> None:
         if len(self.seen_boxes) == 0 and self.ids:  # not given: the reference boxes
             self.seen_boxes = self.queries.boxes.float().cpu().numpy().reshape(-1, 4)
-        if not (self.queries.num == len(self.ids) == len(self.misses) == len(self.seen_boxes)):
+        if len(self.appearance) == 0 and self.ids:  # not given: unknown
+            self.appearance = np.full((len(self.ids), 6), np.nan, dtype=np.float32)
+        sizes = (self.queries.num, len(self.ids), len(self.misses), len(self.seen_boxes))
+        if len(set(sizes + (len(self.appearance),))) != 1:
             raise ValueError(
                 f"live-track state is not aligned: {self.queries.num} queries, "
                 f"{len(self.ids)} ids, {len(self.misses)} miss counters, "
-                f"{len(self.seen_boxes)} seen boxes"
+                f"{len(self.seen_boxes)} seen boxes, {len(self.appearance)} appearances"
             )
+
+
+def box_colours(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Mean colour (N, 6) in [0, 1] of the upper (shirt) and lower (trousers) part of each
+    person box: rows 20–50 % and 55–90 % of the box height, the middle half of its width.
+
+    rgb: uint8 (H, W, 3); boxes: (N, 4) normalised cxcywh. A part that falls outside the
+    image reads as NaN.
+    """
+    height, width = rgb.shape[:2]
+    out = np.full((len(boxes), 6), np.nan, dtype=np.float32)
+    for k, (cx, cy, w, h) in enumerate(np.reshape(boxes, (-1, 4))):
+        x0 = int(np.floor((cx - 0.25 * w) * width))
+        x1 = max(int(np.ceil((cx + 0.25 * w) * width)), x0 + 1)
+        top = cy - 0.5 * h
+        for part, (a, b) in enumerate(((0.2, 0.5), (0.55, 0.9))):
+            y0 = int(np.floor((top + a * h) * height))
+            y1 = max(int(np.ceil((top + b * h) * height)), y0 + 1)
+            patch = rgb[max(y0, 0) : max(min(y1, height), 0), max(x0, 0) : max(min(x1, width), 0)]
+            if patch.size:
+                out[k, 3 * part : 3 * part + 3] = patch.reshape(-1, 3).mean(0) / 255.0
+    return out
+
+
+def _colour_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Largest per-part RGB distance (N, M) of :func:`box_colours` rows; unknown parts count
+    as equal (a box cut by the image edge neither confirms nor rules out a person)."""
+    diff = a[:, None, :] - b[None, :, :]  # (N, M, 6)
+    parts = np.sqrt(np.nansum(diff.reshape(len(a), len(b), 2, 3) ** 2, axis=-1))
+    return parts.max(-1) if parts.size else np.zeros((len(a), len(b)))
 
 
 def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
     """Last-layer scores (Q,) and normalised cxcywh boxes (Q, 4) of a frame output."""
     return out.logits[-1].sigmoid().float().cpu().numpy(), out.boxes[-1].float().cpu().numpy()
+
+
+def _suppress(order: np.ndarray, boxes: np.ndarray, max_iou: float) -> np.ndarray:
+    """Greedy NMS: of the indices ``order`` (best first) into ``boxes`` (N, 4 cxcywh), those
+    not overlapping an earlier kept one by IoU > ``max_iou``."""
+    kept: list[int] = []
+    for q in order:
+        if kept and numpy_iou_cxcywh(boxes[q : q + 1], boxes[kept]).max() > max_iou:
+            continue
+        kept.append(int(q))
+    return np.asarray(kept, dtype=np.int64)
+
+
+def _match_iou(a: np.ndarray, b: np.ndarray, min_iou: float) -> list[tuple[int, int]]:
+    """One-to-one pairs (i, j) of boxes a (M, 4) and b (N, 4) maximising IoU (Hungarian),
+    those with IoU ≥ ``min_iou``."""
+    if len(a) == 0 or len(b) == 0:
+        return []
+    overlap = numpy_iou_cxcywh(a.reshape(-1, 4), b.reshape(-1, 4))
+    rows, cols = linear_sum_assignment(-overlap)
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if overlap[r, c] >= min_iou]
+
+
+def _overlaps(box: np.ndarray, others: np.ndarray, max_iou: float) -> bool:
+    """Whether ``box`` (4,) overlaps any of ``others`` (K, 4) by IoU > ``max_iou``."""
+    return len(others) > 0 and numpy_iou_cxcywh(box[None], others).max() > max_iou
 
 
 def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
@@ -80,6 +140,8 @@ class JitTrackTracker:
         self._live = self._empty()
         self._forget_lost()
         self._camera_motion = CameraMotion()
+        self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
+        self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
         self.frame_index = 0
         """Frames processed since the last reset."""
 
@@ -99,6 +161,7 @@ class JitTrackTracker:
         self._lost_ids: list[int] = []
         self._lost_boxes = np.zeros((0, 4), dtype=np.float32)
         self._lost_ages = np.zeros(0, dtype=np.int64)
+        self._lost_appearance = np.zeros((0, 6), dtype=np.float32)
 
     def _empty(self) -> _LiveTracks:
         return _LiveTracks(TrackQueries.empty(self.model.d_model, self._device))
@@ -149,17 +212,25 @@ class JitTrackTracker:
         rc = self.runtime
         image = self._preprocess(rgb)  # validates rgb
         height, width = rgb.shape[:2]
+        self._aspect = width / height
+        self._rgb = rgb  # the frame being tracked (the colour cues read it)
         if rc.camera_motion:
             self._compensate_camera_motion(rgb)
         self._age_lost_tracks()
         enc = self.model.encode(image)
-        out = self.model.decode_frame(enc, 0, self._live.queries)
+        # Births come from this pass's detection queries (MOTR) or from a track-free decoding
+        # of the frame (the detection check), both decoded in one pass.
+        if rc.detection_check:
+            out, src = self.model.decode_frame_checked(enc, 0, self._live.queries)
+        else:
+            out = src = self.model.decode_frame(enc, 0, self._live.queries)
         scores, boxes = _scores_boxes(out)
         n_det = out.num_det
-        # Births come from this pass's detection queries (MOTR) or from a track-free pass.
-        src = self.model.decode_frame(enc, 0, None) if rc.detection_check else out
         src_scores, src_boxes = (scores, boxes) if src is out else _scores_boxes(src)
         src_scores, src_boxes = src_scores[:n_det], src_boxes[:n_det]
+        if rc.report_detections:
+            return self._update_by_detections(out, src, boxes[n_det:], src_scores, src_boxes,
+                                              width, height)  # fmt: skip
 
         track_boxes = boxes[n_det:]
         confirmed = np.ones(len(self._live.ids), dtype=bool)
@@ -182,18 +253,118 @@ class JitTrackTracker:
         for k, m in enumerate(kept):
             if m in snap:
                 queries.boxes[k] = torch.as_tensor(snap[m], dtype=queries.boxes.dtype)
-        self._live = _LiveTracks(queries, ids, misses, seen_boxes.astype(np.float32))
+        self._live = _LiveTracks(
+            queries,
+            ids,
+            misses,
+            seen_boxes.astype(np.float32),
+            self._next_appearance(kept, misses, seen_boxes),
+        )
         self.frame_index += 1
 
         report_scores = np.concatenate((scores[n_det:][kept], src_scores[born]))
         report_boxes = np.concatenate((track_boxes[kept], src_boxes[born])).reshape(-1, 4)
+        show = report_scores >= rc.output_score
+        return self._report(ids, report_scores, report_boxes, show, width, height)
+
+    def _report(
+        self,
+        ids: list[int],
+        scores: np.ndarray,
+        boxes: np.ndarray,
+        show: np.ndarray,
+        width: int,
+        height: int,
+    ) -> list[Track]:
+        """Tracks ``ids`` with normalised cxcywh ``boxes`` (N, 4) where ``show`` and the box in
+        pixels of the input frame covers at least ``min_area_px``."""
         reported: list[Track] = []
         scale = np.array([width, height, width, height], dtype=np.float32)
-        for tid, s, (cx, cy, w, h) in zip(ids, report_scores, report_boxes, strict=True):
+        for tid, s, keep, (cx, cy, w, h) in zip(ids, scores, show, boxes, strict=True):
             xywh = np.array([cx - 0.5 * w, cy - 0.5 * h, w, h], dtype=np.float32) * scale
-            if s >= rc.output_score and xywh[2] * xywh[3] >= rc.min_area_px:
+            if keep and xywh[2] * xywh[3] >= self.runtime.min_area_px:
                 reported.append(Track(tid, xywh, float(s)))
         return reported
+
+    def _update_by_detections(
+        self,
+        out,
+        src,
+        track_boxes: np.ndarray,
+        det_scores: np.ndarray,
+        det_boxes: np.ndarray,
+        width: int,
+        height: int,
+    ) -> list[Track]:
+        """The ``report_detections`` step (see :class:`~.config.RuntimeConfig`): detections
+        (N, ...) of the track-free pass are reported under the ids of the tracks (M, 4 predicted
+        boxes) they match."""
+        rc = self.runtime
+        n_live = len(self._live.ids)
+        order = np.argsort(-det_scores, kind="stable")
+        high = _suppress(order[det_scores[order] >= rc.birth_score], det_boxes, rc.duplicate_iou)
+        low = order[(det_scores[order] >= rc.confirm_score) & (det_scores[order] < rc.birth_score)]
+        low = _suppress(low, det_boxes, rc.duplicate_iou)
+        match: dict[int, int] = {}  # live-track index → detection index
+        for pool in (high, low):
+            free = [m for m in range(n_live) if m not in match]
+            for r, c in _match_iou(track_boxes[free], det_boxes[pool], rc.confirm_iou):
+                match[free[r]] = int(pool[c])
+        kept = []
+        for m in range(n_live):
+            self._live.misses[m] = 0 if m in match else self._live.misses[m] + 1
+            if self._live.misses[m] < rc.miss_tolerance:
+                kept.append(m)
+        taken = np.array([det_boxes[match[m]] for m in kept if m in match]).reshape(-1, 4)
+        unmatched = [q for q in high if q not in set(match.values())]
+        born = [q for q in unmatched if not _overlaps(det_boxes[q], taken, rc.birth_iou)]
+        born = born[: max(rc.max_tracks - len(kept), 0)]
+        self._remember_lost(kept)
+        ids = [self._live.ids[m] for m in kept] + self._birth_ids(det_boxes[born])
+        misses = [self._live.misses[m] for m in kept] + [0] * len(born)
+        next_ref = [det_boxes[match[m]] if m in match else track_boxes[m] for m in kept]
+        seen = [det_boxes[match[m]] if m in match else self._live.seen_boxes[m] for m in kept]
+        seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), det_boxes[born].reshape(-1, 4)))
+
+        device = out.logits.device
+        n_det = out.num_det
+        keep_t = torch.as_tensor([n_det + m for m in kept], dtype=torch.long, device=device)
+        born_t = torch.as_tensor(born, dtype=torch.long, device=device)
+        queries = self.model.propagate_pair(out, keep_t, src, born_t)
+        if kept:
+            queries.boxes[: len(kept)] = torch.as_tensor(
+                np.reshape(next_ref, (-1, 4)), dtype=queries.boxes.dtype, device=device
+            )
+        self._live = _LiveTracks(
+            queries,
+            ids,
+            misses,
+            seen_boxes.astype(np.float32),
+            self._next_appearance(kept, misses, seen_boxes),
+        )
+        self.frame_index += 1
+
+        shown = np.array([match.get(m, -1) for m in kept] + born, dtype=np.int64)
+        d = np.maximum(shown, 0)  # unmatched live tracks are not reported
+        return self._report(ids, det_scores[d], det_boxes[d], shown >= 0, width, height)
+
+    def _next_appearance(
+        self, kept: list[int], misses: list[int], seen_boxes: np.ndarray
+    ) -> np.ndarray:
+        """Colours (K, 6) of next frame's tracks (``kept`` live ones, then births): a running
+        mean (½ old + ½ new) refreshed from this frame where a track had no miss; NaN rows
+        while ``revive_colour`` is off (nothing reads them)."""
+        app = np.concatenate((
+            self._live.appearance[kept].reshape(-1, 6),
+            np.full((len(misses) - len(kept), 6), np.nan, dtype=np.float32),
+        ))  # fmt: skip
+        if self.runtime.revive_colour <= 0:
+            return app
+        fresh = np.flatnonzero(np.asarray(misses) == 0)
+        new = box_colours(self._rgb, seen_boxes[fresh])
+        old = app[fresh]
+        app[fresh] = np.where(np.isnan(old), new, np.where(np.isnan(new), old, 0.5 * (old + new)))
+        return app
 
     def _compensate_camera_motion(self, rgb: np.ndarray) -> None:
         """Move the live reference boxes (and the remembered lost tracks' boxes) by the image
@@ -224,6 +395,7 @@ class JitTrackTracker:
         """Keep the remembered lost tracks where the bool mask ``keep`` is true."""
         self._lost_ids = [i for i, k in zip(self._lost_ids, keep, strict=True) if k]
         self._lost_boxes, self._lost_ages = self._lost_boxes[keep], self._lost_ages[keep]
+        self._lost_appearance = self._lost_appearance[keep]
 
     def _remember_lost(self, kept: list[int]) -> None:
         """Remember the live tracks that died this frame (id and last box seen without a miss:
@@ -236,20 +408,31 @@ class JitTrackTracker:
         self._lost_ids += [self._live.ids[m] for m in dead]
         dead_boxes = self._live.seen_boxes[dead].reshape(-1, 4)
         self._lost_boxes = np.concatenate((self._lost_boxes, dead_boxes))
+        dead_app = self._live.appearance[dead].reshape(-1, 6)
+        self._lost_appearance = np.concatenate((self._lost_appearance, dead_app))
         self._lost_ages = np.concatenate((self._lost_ages, np.zeros(len(dead), dtype=np.int64)))
 
     def _birth_ids(self, born_boxes: np.ndarray) -> list[int]:
-        """Ids of this frame's births: a birth matched one to one (Hungarian on IoU, IoU ≥
-        ``revive_iou``) to a remembered lost track takes its id back; the rest get new ids."""
+        """Ids of this frame's births: a birth matched one to one (Hungarian) to a remembered
+        lost track (IoU ≥ ``revive_iou`` or, with ``revive_distance``, centres that close)
+        takes its id back; the rest get new ids."""
+        rc = self.runtime
         ids = [0] * len(born_boxes)
         if len(born_boxes) and self._lost_ids:
-            overlap = numpy_iou_cxcywh(born_boxes.reshape(-1, 4), self._lost_boxes)
-            rows, cols = linear_sum_assignment(-overlap)
-            revived = [
-                (r, c)
-                for r, c in zip(rows, cols, strict=True)
-                if overlap[r, c] >= self.runtime.revive_iou
-            ]
+            born_boxes = born_boxes.reshape(-1, 4)
+            overlap = numpy_iou_cxcywh(born_boxes, self._lost_boxes)
+            ok = overlap >= rc.revive_iou
+            cost = -overlap
+            if rc.revive_distance > 0:
+                dist = numpy_center_distance(born_boxes, self._lost_boxes, self._aspect)
+                ok |= dist < rc.revive_distance
+                cost = dist - overlap
+            if rc.revive_colour > 0:
+                colour = _colour_distance(box_colours(self._rgb, born_boxes), self._lost_appearance)
+                ok &= colour < rc.revive_colour
+                cost = cost + colour
+            rows, cols = linear_sum_assignment(np.where(ok, cost, 1e6))
+            revived = [(r, c) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
             for r, c in revived:
                 ids[r] = self._lost_ids[c]
             gone = {c for _, c in revived}

@@ -64,8 +64,17 @@ class SemanticQueryRefinement(nn.Module):
         """det_content, det_pos (B, N, d); kv the decoder's shared memory projection (F);
         cross_bias (B, heads, N, S) or None; track_content (B, M, d). Returns Q̃_sem (B, N, d)
         and W_dil (B, N)."""
+        return self.dilute(self.refine(det_content, det_pos, kv, cross_bias), track_content)
+
+    def refine(
+        self, det_content: Tensor, det_pos: Tensor, kv: MemoryKV, cross_bias: Tensor | None
+    ) -> Tensor:
+        """Q_sem = SelfAttn(CrossAttn(Q_d, F)) (B, N, d): the part that sees no track query."""
         att, _ = self.cross_attn(det_content + det_pos, kv, cross_bias)
         q = self.norm1(det_content + att)
         qk = q + det_pos
-        q_sem = self.norm2(q + self.self_attn(qk, qk, q))
+        return self.norm2(q + self.self_attn(qk, qk, q))
+
+    def dilute(self, q_sem: Tensor, track_content: Tensor) -> tuple[Tensor, Tensor]:
+        """Q̃_sem (B, N, d) and W_dil (B, N) of :meth:`refine`'s output against the tracks."""
         return dilute(q_sem, track_content, self.strength)
