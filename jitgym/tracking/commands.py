@@ -231,6 +231,19 @@ def add_peers_command(track_subparsers: argparse._SubParsersAction) -> None:
         help="noisy-gt: box noise std as a fraction of box size (default 0.05)",
     )
     parser.add_argument(
+        "--tune-val",
+        type=Path,
+        default=None,
+        help="validation split: choose each peer's thresholds there (MOTA + IDF1 over "
+        "jitgym.tracking.peers.PEER_TUNE_GRID) before running on --seq-root",
+    )
+    parser.add_argument(
+        "--tune-sequences",
+        type=int,
+        default=3,
+        help="with --tune-val: validation sequences used (default 3, as `track tune`)",
+    )
+    parser.add_argument(
         "--eval",
         action="store_true",
         help="score every tracker against --seq-root and print a table",
@@ -252,6 +265,7 @@ def _run_peers(args: argparse.Namespace) -> int:
         NoisyDetectorConfig,
         NoisyGroundTruthDetector,
         run_peers,
+        tune_peers,
     )
 
     names: list[str] = args.trackers
@@ -287,7 +301,16 @@ def _run_peers(args: argparse.Namespace) -> int:
         sequences = read_motchallenge_split(
             args.seq_root, require_images=args.detector == "model" or "botsort" in names
         )
-        result_dirs = run_peers(sequences, args.out, names, detector)
+        tuned: dict = {}
+        if args.tune_val is not None:
+            if args.tune_sequences < 1:
+                raise ValueError(f"--tune-sequences must be >= 1, got {args.tune_sequences}")
+            val = read_motchallenge_split(args.tune_val, require_images=True)
+            tuned = tune_peers(val[: args.tune_sequences], args.tune_val, names, detector)
+            for name, (best, _) in tuned.items():
+                print(f"{name}: tuned on {args.tune_val}: {best}")
+        overrides = {name: best for name, (best, _) in tuned.items()}
+        result_dirs = run_peers(sequences, args.out, names, detector, overrides)
     except (FileNotFoundError, ValueError) as error:
         print(f"jitgym track peers: error: {error}", file=sys.stderr)
         return _BAD_INPUT
@@ -318,7 +341,10 @@ def _run_peers(args: argparse.Namespace) -> int:
     if args.json:
         from dataclasses import asdict
 
-        print(json.dumps({name: asdict(s) for name, s in scores.items()}))
+        out = {name: asdict(s) for name, s in scores.items()}
+        for name, (best, rows) in tuned.items():
+            out[name]["tuned"] = {"overrides": best, "grid": rows}
+        print(json.dumps(out))
     return 0
 
 

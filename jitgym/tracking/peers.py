@@ -47,8 +47,10 @@ __all__ = [
     "make_tracker",
     "model_output_to_detections",
     "nms_xywh",
+    "PEER_TUNE_GRID",
     "run_peers",
     "run_tracker",
+    "tune_peers",
 ]
 
 PEER_TRACKERS: Mapping[str, type] = {
@@ -453,11 +455,91 @@ def run_tracker(
     )
 
 
+PEER_TUNE_GRID: Mapping[str, Mapping[str, tuple[Any, ...]]] = {
+    "sort": {"track_activation_threshold": (0.25, 0.5, 0.6), "minimum_consecutive_frames": (1, 3)},
+    "bytetrack": {
+        "track_activation_threshold": (0.5, 0.6, 0.7),
+        "high_conf_det_threshold": (0.5, 0.6),
+        "minimum_consecutive_frames": (1, 2),
+    },
+    "ocsort": {"high_conf_det_threshold": (0.5, 0.6), "minimum_consecutive_frames": (1, 3)},
+    "botsort": {
+        "track_activation_threshold": (0.5, 0.6, 0.7),
+        "high_conf_det_threshold": (0.5, 0.6),
+        "minimum_consecutive_frames": (1, 2),
+    },
+}
+"""Thresholds tried per peer by :func:`tune_peers` (every combination; the package default of
+each is among them), as JitTrack's run time is tuned by ``jitgym track tune``."""
+
+
+def tune_peers(
+    sequences: Sequence[MotSequence],
+    gt_root: Path,
+    tracker_names: Sequence[str],
+    detector: Detector,
+    grid: Mapping[str, Mapping[str, Sequence[Any]]] | None = None,
+) -> dict[str, tuple[dict[str, Any], list[dict[str, Any]]]]:
+    """Choose each peer's thresholds on validation sequences by MOTA + IDF1.
+
+    Args:
+        sequences: Validation sequences (their ground truth lies under ``gt_root``).
+        gt_root: The validation split folder.
+        tracker_names: Peers to tune, each in :data:`PEER_TRACKERS`.
+        detector: The detection source the peers will run on (detections made once).
+        grid: Peer -> constructor argument -> values (default :data:`PEER_TUNE_GRID`).
+
+    Returns:
+        Peer -> (best overrides, one row per combination with its MOTA, IDF1, HOTA, IDs).
+    """
+    import itertools
+    import tempfile
+
+    from jitgym.tracking.evaluation import evaluate
+
+    grid = PEER_TUNE_GRID if grid is None else grid
+    unknown = [n for n in tracker_names if n not in PEER_TRACKERS or n not in grid]
+    if unknown or not tracker_names:
+        raise ValueError(
+            f"cannot tune trackers {unknown or list(tracker_names)}; choose from {sorted(grid)}"
+        )
+    detections = {seq.name: detector.detect_sequence(seq) for seq in sequences}
+    names = [seq.name for seq in sequences]
+    out: dict[str, tuple[dict[str, Any], list[dict[str, Any]]]] = {}
+    for name in tracker_names:
+        keys = list(grid[name])
+        rows: list[dict[str, Any]] = []
+        best: tuple[float, dict[str, Any]] | None = None
+        for values in itertools.product(*(grid[name][k] for k in keys)):
+            overrides = dict(zip(keys, values, strict=True))
+            with tempfile.TemporaryDirectory() as tmp:
+                for seq in sequences:
+                    result = run_tracker(name, seq, detections[seq.name], **overrides)
+                    write_mot_results(
+                        Path(tmp) / f"{seq.name}.txt",
+                        result.frame,
+                        result.track_id,
+                        result.box_xywh,
+                        result.confidence,
+                    )
+                res = evaluate(gt_root, Path(tmp), names).combined
+            rows.append(
+                {**overrides, "mota": res.mota, "idf1": res.idf1, "hota": res.hota,
+                 "id_switches": res.id_switches}
+            )  # fmt: skip
+            if best is None or res.mota + res.idf1 > best[0]:
+                best = (res.mota + res.idf1, overrides)
+        assert best is not None  # every grid entry has at least one combination
+        out[name] = (best[1], rows)
+    return out
+
+
 def run_peers(
     sequences: Sequence[MotSequence],
     out_dir: Path,
     tracker_names: Sequence[str],
     detector: Detector,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Path]:
     """Detect every sequence once, run every named peer on the detections, write MOT files.
 
@@ -467,6 +549,8 @@ def run_peers(
         tracker_names: Peer names, each in :data:`PEER_TRACKERS`.
         detector: The detection source (:class:`NoisyGroundTruthDetector`,
             :class:`ModelDetector`, or anything with ``detect_sequence``).
+        overrides: Peer -> constructor arguments (e.g. the thresholds :func:`tune_peers`
+            chose); peers not named run with the package defaults.
 
     Returns:
         Tracker name -> its result folder (``out_dir / name``), ready for ``evaluate``.
@@ -489,7 +573,7 @@ def run_peers(
             np.concatenate([d.confidence for _, d in sorted(detections.items())]),
         )
         for name in tracker_names:
-            result = run_tracker(name, sequence, detections)
+            result = run_tracker(name, sequence, detections, **(overrides or {}).get(name, {}))
             write_mot_results(
                 result_dirs[name] / f"{sequence.name}.txt",
                 result.frame,

@@ -14,6 +14,7 @@ from jitgym.tracking.peers import (
     make_tracker,
     run_peers,
     run_tracker,
+    tune_peers,
 )
 
 
@@ -71,3 +72,21 @@ def test_botsort_needs_frames(make_sequence):
     with pytest.raises(ValueError, match="needs frames"):
         run_tracker("botsort", sequence, {})
     assert len(run_tracker("sort", sequence, {}).frame) == 0  # no detections, no tracks
+
+
+def test_tuning_picks_the_best_thresholds_and_run_peers_uses_them(tmp_path, tiny_split):
+    root, sequence = tiny_split
+    detector = NoisyGroundTruthDetector(NoisyDetectorConfig(miss_rate=0.1), seed=0)
+    # A grid with one useless value: nothing is confirmed at an activation score above 1.
+    grid = {"bytetrack": {"track_activation_threshold": (0.5, 1.01)}}
+    tuned = tune_peers([sequence], root, ["bytetrack"], detector, grid)
+    best, rows = tuned["bytetrack"]
+    assert [r["track_activation_threshold"] for r in rows] == [0.5, 1.01]
+    assert best == {"track_activation_threshold": 0.5}
+    assert rows[0]["mota"] > 50.0 and rows[1]["mota"] <= 0.0
+    # The overrides reach the tracker: with the useless threshold nothing is reported.
+    dirs = run_peers([sequence], tmp_path / "o", ["bytetrack"], detector, {"bytetrack": {
+        "track_activation_threshold": 1.01}})  # fmt: skip
+    assert read_mot_file(dirs["bytetrack"] / "lin01.txt", "result").frame.size == 0
+    with pytest.raises(ValueError, match="cannot tune trackers"):
+        tune_peers([sequence], root, ["deepsort"], detector)
