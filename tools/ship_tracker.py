@@ -85,6 +85,33 @@ what = (
 )
 stage1 = tc.get("init_detector")
 tuning = meta.get("runtime_tuning")
+if getattr(rt, "report_detections", False):
+    runtime_text = (
+        f"v1.2: the track-free pass's detections with score ≥ {rt.birth_score} (NMS IoU "
+        f"{rt.duplicate_iou}) are reported under the id of the track whose predicted box they "
+        f"match (Hungarian, IoU ≥ {rt.confirm_iou}; a second round with detections ≥ "
+        f"{rt.confirm_score}), a track without a match for {rt.miss_tolerance} frame(s) dies, "
+        f"unmatched detections are births (not over a matched one, IoU > {rt.birth_iou}); "
+        f"camera-motion compensation {'on' if rt.camera_motion else 'off'}; lost-track memory "
+        f"{rt.revive_frames} frames (revive by IoU ≥ {rt.revive_iou}"
+        + (f" or a centre within {rt.revive_distance} box sizes" if rt.revive_distance else "")
+        + (f", colour distance < {rt.revive_colour}" if rt.revive_colour else "")
+        + ")"
+    )
+else:
+    runtime_text = (
+        f"birth ≥ {rt.birth_score}, death after {rt.miss_tolerance} frames below "
+        f"{rt.death_score}"
+        + (
+            f" or without a confirming detection (detection check on: confirm score "
+            f"{rt.confirm_score}, IoU {rt.confirm_iou}, snap IoU {rt.snap_iou})"
+            if rt.detection_check
+            else ""
+        )
+        + f", output ≥ {rt.output_score}, duplicate IoU {rt.duplicate_iou}, birth IoU "
+        f"{rt.birth_iou}, camera-motion compensation {'on' if rt.camera_motion else 'off'}, "
+        f"lost-track memory {rt.revive_frames} frames (revive IoU {rt.revive_iou})"
+    )
 card = f"""# Model card: `{args.name}`
 
 - **What**: {what}, {params / 1e6:.2f} M parameters, input 256×144.
@@ -98,11 +125,7 @@ card = f"""# Model card: `{args.name}`
   --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}
   --max-minutes {tc["max_minutes"]}`; step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min
   on {meta["hardware"]} ({meta["device"]}), side by side with the other preset's training.
-- **Runtime**: birth ≥ {rt.birth_score}, death after {rt.miss_tolerance} frames below
-  {rt.death_score}{" or without a confirming detection (detection check on: confirm score " + str(rt.confirm_score) + ", IoU " + str(rt.confirm_iou) + ", snap IoU " + str(rt.snap_iou) + ")" if rt.detection_check else ""}, output ≥ {rt.output_score}, duplicate IoU
-  {rt.duplicate_iou}, birth IoU {rt.birth_iou}, camera-motion compensation
-  {"on" if getattr(rt, "camera_motion", False) else "off"}, lost-track memory {getattr(rt, "revive_frames", 0)} frames (revive IoU
-  {getattr(rt, "revive_iou", 0.1)}){"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
+- **Runtime**: {runtime_text}{"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
 {det_text}
 - **Test**: {args.test_desc}
 

@@ -273,19 +273,24 @@ def format_tables(summary: dict[str, Any]) -> str:
         f"Every row: {summary['steps']} stage-2 steps {detector}, trained on "
         f"`{summary['data_root']}/train`; scored on `{summary['test']}` "
         f"({n} sequence{'s' if n != 1 else ''}, {summary['frames']} frames) with TrackEval; "
-        f"{high}. Run-time thresholds: "
+        f"{high}. Run time: "
         + (
-            "birth {birth_score}, death {death_score}, output {output_score} for every row".format(
-                **summary["runtime"]
-            )
-            if summary.get("runtime")
+            f"the one stored in `{summary['runtime_from']}` for every row"
+            if summary.get("runtime_from")
             else "each row's defaults"
         )
         + (
-            f"; the birth score chosen per row from {summary['tune_births']} on the first "
-            f"{summary['tune_sequences']} sequences of `{summary['tune_val']}` (column birth)"
+            f", except the birth score, chosen per row from {summary['tune_births']} on the "
+            f"first {summary['tune_sequences']} sequences of `{summary['tune_val']}` (column "
+            "birth)"
             if summary.get("tune_val")
-            else ""
+            else (
+                " (birth {birth_score}, death {death_score}, output {output_score})".format(
+                    **summary["runtime"]
+                )
+                if summary.get("runtime")
+                else ""
+            )
         )
         + f". Command: `{summary['command']}`",
         "",
@@ -463,6 +468,7 @@ def run_ablation(
         "workers": workers,
         "command": command,
         "runtime": runtime,
+        "runtime_from": None if runtime_from is None else str(runtime_from),
         "tune_val": None if tune_val is None else str(tune_val),
         "tune_births": None if tune_val is None else list(tune_births),
         "tune_sequences": None if tune_val is None else tune_sequences,

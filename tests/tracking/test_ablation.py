@@ -126,7 +126,8 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
         assert [g["birth_score"] for g in grid] == [0.001, 0.9]
         best = max(grid, key=lambda g: g["mota"] + g["idf1"])
         assert row["birth_score"] == row["tuning"]["birth_score"] == best["birth_score"]
-    assert "chosen per row from [0.001, 0.9]" in docs.read_text()
+    assert "except the birth score, chosen per row from [0.001, 0.9]" in docs.read_text()
+    assert f"the one stored in `{tmp_path / 'tuned.pt'}` for every row" in docs.read_text()
     with pytest.raises(ValueError, match="tune_births"):
         run_ablation(**kwargs, tune_val=tiny_data / "test", tune_births=(1.5,))
     with pytest.raises(FileNotFoundError, match="--tune-val"):

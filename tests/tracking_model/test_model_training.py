@@ -108,3 +108,28 @@ def test_checked_decoding_equals_the_two_passes_it_replaces(preset) -> None:
     if config.sqr:
         torch.testing.assert_close(fused.dilution, with_tracks.dilution)
         assert float(free.dilution.abs().max()) == 0.0
+
+
+def test_shared_detections_keep_the_track_free_half_exact() -> None:
+    """decode_frame_checked(shared_detections=True): the detection rows are the track-free
+    pass; the track rows are decoded beside those rows (not the two-pass result)."""
+    from jitgym.tracking.model.model import TrackQueries
+
+    torch.manual_seed(1)
+    model = JitTrackModel(jittrack(tiny_model_config())).eval()
+    m = model.config.model
+    with torch.inference_mode():
+        enc = model.encode(torch.rand(1, 3, m.image_height, m.image_width))
+        tracks = TrackQueries(torch.randn(3, m.d_model), torch.rand(3, 4) * 0.3 + 0.1)
+        without = model.decode_frame(enc, 0)
+        with_tracks = model.decode_frame(enc, 0, tracks)
+        out, free = model.decode_frame_checked(enc, 0, tracks, shared_detections=True)
+    for name in ("logits", "boxes", "hidden", "query_content"):
+        torch.testing.assert_close(getattr(free, name), getattr(without, name), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.boxes[:, : out.num_det], free.boxes)  # the same rows
+    assert out.num_tracks == 3 and free.num_tracks == 0
+    torch.testing.assert_close(out.motion_bias, with_tracks.motion_bias)
+    track_rows = out.boxes[-1, out.num_det :]
+    assert track_rows.shape == (3, 4) and bool(torch.isfinite(track_rows).all())
+    # the track rows see other detection queries than in training, so they differ a little
+    assert not torch.allclose(out.hidden[out.num_det :], with_tracks.hidden[out.num_det :])

@@ -312,3 +312,16 @@ def test_report_detections_needs_the_detection_check() -> None:
         RuntimeConfig(report_detections=True)
     with pytest.raises(ValueError, match="revive_distance"):
         RuntimeConfig(revive_distance=-1.0)
+
+
+def test_shared_detections_needs_report_detections_and_tracks_alike(trained_tiny) -> None:
+    with pytest.raises(ValueError, match="shared_detections=True needs report_detections"):
+        RuntimeConfig(detection_check=True, shared_detections=True)
+    runtime = dataclasses.replace(REPORT, shared_detections=True)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    owner: dict[int, int] = {}
+    for t, (tracks, gt) in enumerate(run(tracker)):
+        assert len(tracks) == 3, f"frame {t}: {tracks}"
+        iou, _ = pairwise_iou(xyxy(np.stack([tr.box_xywh_px for tr in tracks])), xyxy(gt))
+        for track, obj in zip(tracks, iou.max(dim=1).indices.tolist(), strict=True):
+            assert owner.setdefault(obj, track.id) == track.id, f"frame {t}: id switch"

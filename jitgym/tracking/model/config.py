@@ -316,6 +316,12 @@ class RuntimeConfig:
     not reported and dies after ``miss_tolerance`` frames; an unmatched confident detection
     is a birth (or a revived lost id). ``death_score`` and ``output_score`` are not used.
     Off: tracks are reported with their own boxes and scores (MOTR)."""
+    shared_detections: bool = False
+    """With ``report_detections``: decode the track queries beside the track-free pass's
+    detection queries (blind to the tracks) instead of beside their own copy, one detection
+    set fewer per frame (:meth:`~.model.JitTrackModel.decode_frame_checked`). The reported
+    detections are unchanged; the track queries see detection queries that have not seen
+    them, which training never showed them."""
 
     def __post_init__(self) -> None:
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
@@ -343,6 +349,13 @@ class RuntimeConfig:
             raise ValueError(f"camera_motion={self.camera_motion!r} must be a bool")
         if not isinstance(self.report_detections, bool):
             raise ValueError(f"report_detections={self.report_detections!r} must be a bool")
+        if not isinstance(self.shared_detections, bool):
+            raise ValueError(f"shared_detections={self.shared_detections!r} must be a bool")
+        if self.shared_detections and not self.report_detections:
+            raise ValueError(
+                "shared_detections=True needs report_detections=True (the track pass's own "
+                "detection queries are then never read)"
+            )
         if self.report_detections and not self.detection_check:
             raise ValueError(
                 "report_detections=True needs detection_check=True (the detections it reports "

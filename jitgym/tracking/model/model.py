@@ -264,7 +264,11 @@ class JitTrackModel(nn.Module):
         )
 
     def decode_frame_checked(
-        self, enc: EncodedFrames, t: int, tracks: TrackQueries | None = None
+        self,
+        enc: EncodedFrames,
+        t: int,
+        tracks: TrackQueries | None = None,
+        shared_detections: bool = False,
     ) -> tuple[FrameOutput, FrameOutput]:
         """``(decode_frame(enc, t, tracks), decode_frame(enc, t, None))`` in one decoder pass.
 
@@ -273,8 +277,16 @@ class JitTrackModel(nn.Module):
         track-independent part, and run as one query set ``[det, track, det']`` whose
         self-attention mask keeps ``det'`` (the track-free copy) and the rest from seeing each
         other, so each half equals its own pass (up to float rounding) at one pass's overhead.
+
+        ``shared_detections``: decode ``[det', track]`` only, ``det'`` blind to the tracks
+        and the tracks seeing ``det'`` (the first output's detection rows are then ``det'``'s):
+        the track-free half is still exact, the track queries see detection queries that
+        have not seen them (in training they had), and the decoder runs one detection set
+        fewer. For a run time that reads detections from the track-free half only.
         """
         frame = self._frame_inputs(enc, t, tracks)
+        if shared_detections:
+            return self._decode_shared(frame)
         n_det, n_tr = frame.n_det, frame.num_tracks
         det_content, free_content, dilution = frame.det_content, frame.det_content, None
         if self.sqr is not None:
@@ -307,6 +319,35 @@ class JitTrackModel(nn.Module):
             part(slice(0, n_det + n_tr), frame.motion_bias, dilution),
             part(slice(n_det + n_tr, None), None, free_w),
         )
+
+    def _decode_shared(self, frame: _Frame) -> tuple[FrameOutput, FrameOutput]:
+        """The ``shared_detections`` decoding of :meth:`decode_frame_checked`."""
+        n_det, n_tr = frame.n_det, frame.num_tracks
+        free = frame.q_sem if self.sqr is not None else frame.det_content
+        content = torch.cat((free, frame.track_content), dim=1)
+        ref = torch.cat((frame.det_ref, frame.track_ref), dim=1)
+        is_track = torch.zeros(n_det + n_tr, dtype=torch.bool, device=content.device)
+        is_track[n_det:] = True
+        blocked = ~is_track[:, None] & is_track[None, :]  # detection rows, track columns
+        bias = blocked_to_bias(blocked, content.dtype)
+        logits, boxes, hidden = self.decoder(content, ref, frame.kv, bias, frame.heat_tokens)
+        zeros = None if self.sqr is None else free.new_zeros(n_det)
+
+        def part(rows: slice, motion_bias: Tensor | None) -> FrameOutput:
+            return FrameOutput(
+                logits=logits[:, 0, rows],
+                boxes=boxes[:, 0, rows],
+                hidden=hidden[0, rows],
+                query_content=content[0, rows],
+                num_det=n_det,
+                det_ref=frame.det_ref[0],
+                dn_boxes=None,
+                motion_bias=motion_bias,
+                dilution=zeros,
+                heatmap=frame.heat,
+            )
+
+        return part(slice(None), frame.motion_bias), part(slice(0, n_det), None)
 
     def _frame_inputs(self, enc: EncodedFrames, t: int, tracks: TrackQueries | None) -> _Frame:
         """What every decoding of frame ``t`` shares: memory projection, heatmap peaks as

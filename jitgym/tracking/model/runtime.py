@@ -221,7 +221,9 @@ class JitTrackTracker:
         # Births come from this pass's detection queries (MOTR) or from a track-free decoding
         # of the frame (the detection check), both decoded in one pass.
         if rc.detection_check:
-            out, src = self.model.decode_frame_checked(enc, 0, self._live.queries)
+            out, src = self.model.decode_frame_checked(
+                enc, 0, self._live.queries, shared_detections=rc.shared_detections
+            )
         else:
             out = src = self.model.decode_frame(enc, 0, self._live.queries)
         scores, boxes = _scores_boxes(out)
