@@ -30,7 +30,7 @@ from scipy.optimize import linear_sum_assignment
 from .box_ops import numpy_center_distance, numpy_iou_cxcywh
 from .camera_motion import CameraMotion, warp_boxes
 from .config import RuntimeConfig
-from .model import JitTrackModel, TrackQueries
+from .model import FrameOutput, JitTrackModel, TrackQueries
 from .track import Track
 
 
@@ -231,8 +231,10 @@ class JitTrackTracker:
         src_scores, src_boxes = (scores, boxes) if src is out else _scores_boxes(src)
         src_scores, src_boxes = src_scores[:n_det], src_boxes[:n_det]
         if rc.report_detections:
-            return self._update_by_detections(out, src, boxes[n_det:], src_scores, src_boxes,
-                                              width, height)  # fmt: skip
+            track_boxes = boxes[n_det:]
+            return self._update_by_detections(
+                out, src, track_boxes, src_scores, src_boxes, width, height
+            )
 
         track_boxes = boxes[n_det:]
         confirmed = np.ones(len(self._live.ids), dtype=bool)
@@ -290,8 +292,8 @@ class JitTrackTracker:
 
     def _update_by_detections(
         self,
-        out,
-        src,
+        out: FrameOutput,
+        src: FrameOutput,
         track_boxes: np.ndarray,
         det_scores: np.ndarray,
         det_boxes: np.ndarray,
@@ -318,7 +320,8 @@ class JitTrackTracker:
             if self._live.misses[m] < rc.miss_tolerance:
                 kept.append(m)
         taken = np.array([det_boxes[match[m]] for m in kept if m in match]).reshape(-1, 4)
-        unmatched = [q for q in high if q not in set(match.values())]
+        used = set(match.values())
+        unmatched = [q for q in high if q not in used]
         born = [q for q in unmatched if not _overlaps(det_boxes[q], taken, rc.birth_iou)]
         born = born[: max(rc.max_tracks - len(kept), 0)]
         self._remember_lost(kept)
