@@ -128,6 +128,30 @@ class _Frame:
         return self.track_content.shape[1]
 
 
+def _rows_output(
+    decoded: tuple[Tensor, Tensor, Tensor, Tensor],
+    rows: slice,
+    frame: _Frame,
+    motion_bias: Tensor | None,
+    dilution: Tensor | None,
+) -> FrameOutput:
+    """The :class:`FrameOutput` of query rows ``rows`` of one decoder call (``decoded`` =
+    logits (L, 1, Q), boxes (L, 1, Q, 4), hidden (1, Q, d), input content (1, Q, d))."""
+    logits, boxes, hidden, content = decoded
+    return FrameOutput(
+        logits=logits[:, 0, rows],
+        boxes=boxes[:, 0, rows],
+        hidden=hidden[0, rows],
+        query_content=content[0, rows],
+        num_det=frame.n_det,
+        det_ref=frame.det_ref[0],
+        dn_boxes=None,
+        motion_bias=motion_bias,
+        dilution=dilution,
+        heatmap=frame.heat,
+    )
+
+
 class JitTrackModel(nn.Module):
     """JitTrack / MOTR network; every paper component switched by ``config``."""
 
@@ -300,24 +324,11 @@ class JitTrackModel(nn.Module):
         self_bias = blocked_to_bias(blocked, content.dtype)
         logits, boxes, hidden = self.decoder(content, ref, frame.kv, self_bias, frame.heat_tokens)
 
-        def part(rows: slice, motion_bias: Tensor | None, w: Tensor | None) -> FrameOutput:
-            return FrameOutput(
-                logits=logits[:, 0, rows],
-                boxes=boxes[:, 0, rows],
-                hidden=hidden[0, rows],
-                query_content=content[0, rows],
-                num_det=n_det,
-                det_ref=frame.det_ref[0],
-                dn_boxes=None,
-                motion_bias=motion_bias,
-                dilution=w,
-                heatmap=frame.heat,
-            )
-
+        decoded = (logits, boxes, hidden, content)
         free_w = None if dilution is None else torch.zeros_like(dilution)
         return (
-            part(slice(0, n_det + n_tr), frame.motion_bias, dilution),
-            part(slice(n_det + n_tr, None), None, free_w),
+            _rows_output(decoded, slice(0, n_det + n_tr), frame, frame.motion_bias, dilution),
+            _rows_output(decoded, slice(n_det + n_tr, None), frame, None, free_w),
         )
 
     def _decode_shared(self, frame: _Frame) -> tuple[FrameOutput, FrameOutput]:
@@ -332,22 +343,11 @@ class JitTrackModel(nn.Module):
         bias = blocked_to_bias(blocked, content.dtype)
         logits, boxes, hidden = self.decoder(content, ref, frame.kv, bias, frame.heat_tokens)
         zeros = None if self.sqr is None else free.new_zeros(n_det)
-
-        def part(rows: slice, motion_bias: Tensor | None) -> FrameOutput:
-            return FrameOutput(
-                logits=logits[:, 0, rows],
-                boxes=boxes[:, 0, rows],
-                hidden=hidden[0, rows],
-                query_content=content[0, rows],
-                num_det=n_det,
-                det_ref=frame.det_ref[0],
-                dn_boxes=None,
-                motion_bias=motion_bias,
-                dilution=zeros,
-                heatmap=frame.heat,
-            )
-
-        return part(slice(None), frame.motion_bias), part(slice(0, n_det), None)
+        decoded = (logits, boxes, hidden, content)
+        return (
+            _rows_output(decoded, slice(None), frame, frame.motion_bias, zeros),
+            _rows_output(decoded, slice(0, n_det), frame, None, zeros),
+        )
 
     def _frame_inputs(self, enc: EncodedFrames, t: int, tracks: TrackQueries | None) -> _Frame:
         """What every decoding of frame ``t`` shares: memory projection, heatmap peaks as

@@ -250,8 +250,29 @@ class JitTrackTracker:
                 for m in kept]  # fmt: skip
         seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), src_boxes[born].reshape(-1, 4)))
 
+        self._advance(out, src, kept, born, ids, misses, seen_boxes, snap)
+
+        report_scores = np.concatenate((scores[n_det:][kept], src_scores[born]))
+        report_boxes = np.concatenate((track_boxes[kept], src_boxes[born])).reshape(-1, 4)
+        show = report_scores >= rc.output_score
+        return self._report(ids, report_scores, report_boxes, show, width, height)
+
+    def _advance(
+        self,
+        out: FrameOutput,
+        src: FrameOutput,
+        kept: list[int],
+        born: list[int],
+        ids: list[int],
+        misses: list[int],
+        seen_boxes: np.ndarray,
+        snap: dict[int, np.ndarray],
+    ) -> None:
+        """Next frame's live tracks: the ``kept`` track queries of ``out`` and the ``born``
+        detection queries of ``src`` updated by QIM (reference = predicted box, or the box in
+        ``snap`` for a kept live-track index), with their ids, misses and seen boxes."""
         device = out.logits.device
-        keep_t = torch.as_tensor([n_det + m for m in kept], dtype=torch.long, device=device)
+        keep_t = torch.as_tensor([out.num_det + m for m in kept], dtype=torch.long, device=device)
         born_t = torch.as_tensor(born, dtype=torch.long, device=device)
         queries = self.model.propagate_pair(out, keep_t, src, born_t)
         for k, m in enumerate(kept):
@@ -265,11 +286,6 @@ class JitTrackTracker:
             self._next_appearance(kept, misses, seen_boxes),
         )
         self.frame_index += 1
-
-        report_scores = np.concatenate((scores[n_det:][kept], src_scores[born]))
-        report_boxes = np.concatenate((track_boxes[kept], src_boxes[born])).reshape(-1, 4)
-        show = report_scores >= rc.output_score
-        return self._report(ids, report_scores, report_boxes, show, width, height)
 
     def _report(
         self,
@@ -327,27 +343,11 @@ class JitTrackTracker:
         self._remember_lost(kept)
         ids = [self._live.ids[m] for m in kept] + self._birth_ids(det_boxes[born])
         misses = [self._live.misses[m] for m in kept] + [0] * len(born)
-        next_ref = [det_boxes[match[m]] if m in match else track_boxes[m] for m in kept]
         seen = [det_boxes[match[m]] if m in match else self._live.seen_boxes[m] for m in kept]
         seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), det_boxes[born].reshape(-1, 4)))
 
-        device = out.logits.device
-        n_det = out.num_det
-        keep_t = torch.as_tensor([n_det + m for m in kept], dtype=torch.long, device=device)
-        born_t = torch.as_tensor(born, dtype=torch.long, device=device)
-        queries = self.model.propagate_pair(out, keep_t, src, born_t)
-        if kept:
-            queries.boxes[: len(kept)] = torch.as_tensor(
-                np.reshape(next_ref, (-1, 4)), dtype=queries.boxes.dtype, device=device
-            )
-        self._live = _LiveTracks(
-            queries,
-            ids,
-            misses,
-            seen_boxes.astype(np.float32),
-            self._next_appearance(kept, misses, seen_boxes),
-        )
-        self.frame_index += 1
+        snap = {m: det_boxes[match[m]] for m in kept if m in match}
+        self._advance(out, src, kept, born, ids, misses, seen_boxes, snap)
 
         shown = np.array([match.get(m, -1) for m in kept] + born, dtype=np.int64)
         d = np.maximum(shown, 0)  # unmatched live tracks are not reported
