@@ -380,6 +380,10 @@ class TrackResult:
     box_xywh: np.ndarray
     confidence: np.ndarray
 
+    def write(self, path: Path) -> None:
+        """Write the rows as a MOTChallenge result file (``write_mot_results``)."""
+        write_mot_results(path, self.frame, self.track_id, self.box_xywh, self.confidence)
+
 
 def run_tracker(
     name: str,
@@ -515,13 +519,7 @@ def tune_peers(
             with tempfile.TemporaryDirectory() as tmp:
                 for seq in sequences:
                     result = run_tracker(name, seq, detections[seq.name], **overrides)
-                    write_mot_results(
-                        Path(tmp) / f"{seq.name}.txt",
-                        result.frame,
-                        result.track_id,
-                        result.box_xywh,
-                        result.confidence,
-                    )
+                    result.write(Path(tmp) / f"{seq.name}.txt")
                 res = evaluate(gt_root, Path(tmp), names).combined
             rows.append(
                 {**overrides, "mota": res.mota, "idf1": res.idf1, "hota": res.hota,
@@ -574,11 +572,5 @@ def run_peers(
         )
         for name in tracker_names:
             result = run_tracker(name, sequence, detections, **(overrides or {}).get(name, {}))
-            write_mot_results(
-                result_dirs[name] / f"{sequence.name}.txt",
-                result.frame,
-                result.track_id,
-                result.box_xywh,
-                result.confidence,
-            )
+            result.write(result_dirs[name] / f"{sequence.name}.txt")
     return result_dirs
