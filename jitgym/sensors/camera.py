@@ -21,6 +21,7 @@ import pybullet as pb
 from jitgym.sim.frames import camera_rotation, rotation_angle_between
 from jitgym.sim.people import Person
 
+_SILHOUETTE_SAMPLES = 4 * 4 * 128 * 128  # supersampled raster budget of one silhouette
 _UNIT_CORNERS = np.array(
     [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
 )
@@ -214,7 +215,10 @@ class Camera:
             return None, 0
         # Rasterise 4× supersampled; a pixel belongs to the silhouette when at least half of it
         # is covered, which matches the renderer's pixel-centre rule to within sampling noise.
-        ss = 4
+        # Silhouettes over 128² pixels (a person at the lens, mostly outside the image) are
+        # sampled more coarsely, down to once per pixel, to keep the raster near 2^18 samples:
+        # their boundary pixels are a small share of their area.
+        ss = int(np.clip(np.sqrt(_SILHOUETTE_SAMPLES / (w * h)), 1, 4))
         canvas = np.zeros((h * ss, w * ss), dtype=np.uint8)
         shift = 2
         scale = ss << shift
@@ -225,8 +229,8 @@ class Camera:
         cv2.circle(
             canvas, (int(c[0]), int(c[1])), int(round(rad * scale)), 1, -1, cv2.LINE_8, shift
         )
-        coverage = canvas.reshape(h, ss, w, ss).mean(axis=(1, 3))
-        ys, xs = np.nonzero(coverage >= 0.5)
+        covered = canvas.reshape(h, ss, w, ss).sum(axis=(1, 3), dtype=np.uint16)
+        ys, xs = np.nonzero(2 * covered >= ss * ss)
         if len(xs) == 0:
             return None, 0
         box = np.array(

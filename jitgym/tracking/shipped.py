@@ -31,11 +31,18 @@ def shipped_checkpoint(name: str) -> Path:
 
 
 def load_tracker(name_or_path: str, threads: int | None = 2):
-    """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path."""
+    """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path.
+
+    Process-wide settings made here: torch's intra-op threads (``threads``; None leaves them)
+    and glibc's heap thresholds (:func:`~jitgym.tracking.model.allocator.keep_freed_memory`,
+    off with ``JITGYM_MALLOC_TUNING=0``), which take about a fifth off a tracker step.
+    """
     import torch
 
+    from jitgym.tracking.model.allocator import keep_freed_memory
     from jitgym.tracking.model.runtime import JitTrackTracker
 
+    keep_freed_memory()
     if threads is not None:
         torch.set_num_threads(threads)
     path = (

@@ -140,3 +140,17 @@ def test_clip_box():
 def test_bad_fov_raises(fov):
     with pytest.raises(ValueError, match="hfov_deg"):
         CameraConfig(hfov_deg=fov)
+
+
+def test_large_silhouette_is_sampled_coarsely_and_agrees_with_its_parts():
+    """A person at the lens covers far more than the image; its raster is sampled once per
+    pixel (not 4×4), and its box still matches the projected parts' extent."""
+    person = _person_at(1.2, 0.0, math.pi, t=0.0)
+    cam = Camera()
+    pose = cam.pose(np.array([0.0, 0.0, 1.0]), np.eye(3))
+    box, n = cam.silhouette(person, pose)
+    parts = cam.parts_box(person, pose)
+    assert box is not None and parts is not None
+    assert box[2] * box[3] > 128 * 128  # past the 4× sampling budget
+    assert np.all(np.abs(box - parts) <= 2.0), (box, parts)
+    assert 0.3 * box[2] * box[3] < n <= box[2] * box[3]

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .allocator import keep_freed_memory
 from .config import TrackerConfig, jittrack
 from .model import JitTrackModel, TrackQueries
 from .runtime import JitTrackTracker, _LiveTracks
@@ -62,6 +63,7 @@ def bench_tracker(
             f"need n_frames ≥ 1, warmup ≥ 0, threads ≥ 1, num_tracks ≥ 0; got {n_frames}, "
             f"{warmup}, {threads}, {num_tracks}"
         )
+    malloc_tuned = keep_freed_memory()  # as load_tracker does for every tracker in use
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -108,6 +110,7 @@ def bench_tracker(
             "frames": n_frames,
             "warmup": warmup,
             "threads": threads,
+            "malloc_tuned": malloc_tuned,
             "image_wh": list(cfg.model.image_wh),
             "live_tracks_end": tracker.num_live_tracks,
             "parameters": sum(p.numel() for p in model.parameters()),

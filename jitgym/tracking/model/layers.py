@@ -196,7 +196,15 @@ class CrossAttentionBias(nn.Module):
 
     The memory is a concatenation of row-major grids (``grid_shapes``, (rows, cols) each);
     ``D`` is computed separably per grid (rows + columns), which is what keeps this cheap.
+
+    The bias is floored at ``-BIAS_FLOOR``. Far tokens get logits around -1000; those that land
+    just above float32's underflow give softmax weights in the subnormal range (< 1.2e-38),
+    and subnormal arithmetic makes the softmax and the value matmul 4-6× slower on x86 CPUs.
+    A token at the floor weighs below e^-50 ≈ 2e-22 of one at 0, so the attention output is
+    unchanged to float32 precision.
     """
+
+    BIAS_FLOOR = 50.0
 
     def __init__(
         self,
@@ -237,6 +245,5 @@ class CrossAttentionBias(nn.Module):
             return guide
         coef = (-0.5 * torch.exp(-2.0 * self.log_scale))[None, :, None, None]  # -½ / k_h²
         dist = self.distance(ref_boxes)[:, None]  # (B, 1, Q, S)
-        if guide is None:
-            return coef * dist
-        return torch.addcmul(guide, coef, dist)
+        bias = coef * dist if guide is None else torch.addcmul(guide, coef, dist)
+        return bias.clamp_min(-self.BIAS_FLOOR)
