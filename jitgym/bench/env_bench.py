@@ -71,7 +71,7 @@ def soak(
     """``resets`` resets and ``steps`` steps in one env: RSS growth (MiB) and exceptions."""
     import jitgym  # noqa: F401
 
-    env = gym.make("jitgym/Follow-v0", scenario=scenario)
+    env = gym.make("jitgym/Follow-v0", scenario=scenario, perception="oracle")
     rng = np.random.default_rng(seed)
     errors: list[str] = []
     env.reset(seed=seed)

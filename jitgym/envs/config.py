@@ -65,7 +65,7 @@ class FollowConfig:
     """
 
     scenario: str = "occlusion"
-    perception: str = "oracle"
+    perception: str = "jittrack"
     perception_kwargs: tuple[tuple[str, object], ...] = ()
     camera_width: int = 256
     camera_height: int = 144

@@ -11,6 +11,7 @@ swaps; needs no rendered image) and, once their checkpoints are shipped, ``jittr
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -60,7 +61,24 @@ def make_backend(name: str, **kwargs) -> PerceptionBackend:
     _load_builtin()
     if name not in _REGISTRY:
         raise ValueError(f"unknown perception backend {name!r}; valid: {sorted(_REGISTRY)}")
-    return _REGISTRY[name](**kwargs)
+    factory = _REGISTRY[name]
+    accepted = _keyword_names(factory)
+    unknown = sorted(set(kwargs) - accepted) if accepted is not None else []
+    if unknown:
+        raise ValueError(
+            f"perception backend {name!r} takes no perception_kwargs {unknown}; it accepts "
+            f"{sorted(accepted)}"
+        )
+    return factory(**kwargs)
+
+
+def _keyword_names(fn: Callable[..., object]) -> set[str] | None:
+    """Keyword parameters of ``fn`` (None when it takes ``**kwargs``, i.e. anything)."""
+    params = inspect.signature(fn).parameters.values()
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return None
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return {p.name for p in params if p.kind in kinds and p.name != "self"}
 
 
 def _load_builtin() -> None:
@@ -74,9 +92,9 @@ def _load_builtin() -> None:
 
 
 def _tracker_factory(name: str) -> Callable[..., PerceptionBackend]:
-    def factory(**kwargs) -> PerceptionBackend:
+    def factory(threads: int | None = None) -> PerceptionBackend:
         from jitgym.perception.tracker_backend import TrackerBackend
 
-        return TrackerBackend(name, **kwargs)
+        return TrackerBackend(name, threads=threads)
 
     return factory

@@ -16,6 +16,7 @@ Scores are drawn in ``[0.75, 1.0]``. It never needs the rendered image, so RL tr
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,13 @@ class OracleBackend:
     needs_image = False
 
     def __init__(self, config: OracleConfig | None = None, **kwargs) -> None:
+        accepted = {f.name for f in dataclasses.fields(OracleConfig)}
+        unknown = sorted(set(kwargs) - accepted)
+        if unknown:
+            raise ValueError(
+                f"perception backend 'oracle' takes no perception_kwargs {unknown}; it accepts "
+                f"{sorted(accepted)}"
+            )
         self.config = config or OracleConfig(**kwargs)
         self.reset(0)
 

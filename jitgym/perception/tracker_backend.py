@@ -1,7 +1,7 @@
 """The frozen trained trackers as perception backends (``jittrack``, ``motr-baseline``).
 
 They run on the rendered onboard frame every step (``needs_image``); identities belong to the
-tracker instance and restart at every episode.
+tracker instance and restart at every episode. ``jittrack`` is the env's default perception.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ class TrackerBackend:
 
         self.name = name
         self.tracker = load_tracker(name, threads=threads)
+        self.tracker.model.requires_grad_(False)  # frozen: inference only, in eval mode
 
     def reset(self, seed: int) -> None:
         del seed  # the frozen tracker is deterministic

@@ -119,6 +119,14 @@ def add_eval_command(track_subparsers: argparse._SubParsersAction) -> None:
         metavar="LOW,HIGH",
         help="fixed bin edges, implies --shake-bins fixed (default edges per measure)",
     )
+    parser.add_argument(
+        "--min-height",
+        type=float,
+        default=0.0,
+        metavar="PX",
+        help="analysis: ignore GT people shorter than PX pixels, as MOTChallenge distractors "
+        "(default 0: score every box)",
+    )
     parser.set_defaults(func=_run_eval)
 
 
@@ -138,6 +146,7 @@ def _run_eval(args: argparse.Namespace) -> int:
             # Giving thresholds implies fixed bins.
             shake_bins="fixed" if args.shake_thresholds is not None else args.shake_bins,
             shake_thresholds=args.shake_thresholds,
+            min_height_px=args.min_height,
         )
         results = evaluate(args.gt, args.pred, args.sequences, config)
         figure = None

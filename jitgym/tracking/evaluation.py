@@ -37,7 +37,7 @@ import contextlib
 import io
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal
@@ -103,6 +103,11 @@ class EvaluationConfig:
             ``shake_thresholds``.
         shake_thresholds: (low_max, medium_max) bin edges for ``shake_bins="fixed"``; None
             means :data:`DEFAULT_SHAKE_THRESHOLDS` of ``shake_measure``.
+        min_height_px: ground-truth people shorter than this many pixels become distractors
+            (class 8) before scoring: they are not scored, and predictions matched to them are
+            dropped (TrackEval's MOTChallenge rule for ignored objects); 0 (the default) scores
+            every box. An analysis setting: the reported test numbers use 0. Needs
+            ``preprocess``.
     """
 
     iou_threshold: float = 0.5
@@ -110,8 +115,15 @@ class EvaluationConfig:
     shake_measure: ShakeMeasure = "rotation_deg"
     shake_bins: Literal["terciles", "fixed"] = "terciles"
     shake_thresholds: tuple[float, float] | None = None
+    min_height_px: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.min_height_px < 10_000:
+            raise ValueError(f"min_height_px must be in [0, 10000), got {self.min_height_px}")
+        if self.min_height_px > 0 and not self.preprocess:
+            raise ValueError(
+                "min_height_px needs preprocess=True (ignored people are TrackEval distractors)"
+            )
         if not 0.0 < self.iou_threshold <= 1.0:
             raise ValueError(f"iou_threshold must be in (0, 1], got {self.iou_threshold}")
         if self.shake_measure not in DEFAULT_SHAKE_THRESHOLDS:
@@ -417,6 +429,8 @@ def evaluate(
         pred_rows.check_frames_within(info.length)
         if config.preprocess:
             _check_classes(gt_rows, pred_rows)
+        if config.min_height_px > 0:
+            gt_rows = _ignore_short(gt_rows, config.min_height_px)
         rows[name] = (gt_rows, pred_rows)
         lengths[name] = info.length
         shake_path = seq_dir / "shake.txt"
@@ -492,6 +506,12 @@ def evaluate(
         jitter=jitter,
         config=config,
     )
+
+
+def _ignore_short(gt_rows: MotRows, min_height_px: float) -> MotRows:
+    """Pedestrian rows shorter than ``min_height_px`` relabelled as distractors (class 8)."""
+    short = (gt_rows.box_xywh[:, 3] < min_height_px) & (gt_rows.category == 1)
+    return replace(gt_rows, category=np.where(short, 8, gt_rows.category))
 
 
 def _sequence_names(gt_dir: Path, pred_dir: Path, sequences: Sequence[str] | None) -> list[str]:

@@ -16,14 +16,36 @@ from jitgym.envs.task import FollowTask, TruthStep
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_checkers_pass_for_every_registered_id(env_id):
-    env = gym.make(env_id)
+    env = gym.make(env_id, perception="oracle")
     gym_check_env(env.unwrapped, skip_render_check=True)
     sb3_check_env(env.unwrapped, warn=True)
     env.close()
 
 
+def test_default_perception_is_the_frozen_jittrack_tracker():
+    """Without a perception argument the env runs the shipped JitTrack checkpoint on the
+    rendered camera frame, and its observations come from that tracker's tracks."""
+    from jitgym.perception.tracker_backend import TrackerBackend
+
+    env = gym.make("jitgym/Follow-v0")
+    u = env.unwrapped
+    assert u.config.perception == "jittrack" and isinstance(u.backend, TrackerBackend)
+    assert not any(p.requires_grad for p in u.backend.tracker.model.parameters())
+    assert not u.backend.tracker.model.training
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    for _ in range(15):
+        obs, _, term, trunc, _ = env.step(np.zeros(4, dtype=np.float32))
+        assert env.observation_space.contains(obs)
+        assert not term and not trunc
+    assert u.backend.tracker.num_live_tracks > 0  # it found the people in view
+    env.close()
+
+
 def test_make_with_module_prefix_and_kwargs():
-    env = gym.make("jitgym:jitgym/Follow-v0", scenario="turning", follow_distance_m=5.0)
+    env = gym.make(
+        "jitgym:jitgym/Follow-v0", scenario="turning", follow_distance_m=5.0, perception="oracle"
+    )
     assert env.unwrapped.config.scenario == "turning"
     assert env.unwrapped.config.follow_distance_m == 5.0
     assert env.spec.max_episode_steps == 500
@@ -31,7 +53,7 @@ def test_make_with_module_prefix_and_kwargs():
 
 
 def rollout(seed, steps=200, env_id="jitgym/FollowOcclusion-v0"):
-    env = gym.make(env_id)
+    env = gym.make(env_id, perception="oracle")
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng(123)
     out = [(obs, 0.0, info)]
@@ -55,7 +77,7 @@ def test_same_seed_identical_different_seed_different():
 def test_env_pickles_and_runs_in_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    env = gym.make("jitgym/FollowStraight-v0")
+    env = gym.make("jitgym/FollowStraight-v0", perception="oracle")
     env.reset(seed=0)
     clone = pickle.loads(pickle.dumps(env.unwrapped))
     obs, _ = clone.reset(seed=0)
@@ -63,7 +85,9 @@ def test_env_pickles_and_runs_in_subproc_vec_env():
     clone.close()
     env.close()
     # Workers start fresh (forkserver): the "jitgym:" prefix imports the package there.
-    vec = SubprocVecEnv([lambda: gym.make("jitgym:jitgym/FollowStraight-v0")] * 2)
+    vec = SubprocVecEnv(
+        [lambda: gym.make("jitgym:jitgym/FollowStraight-v0", perception="oracle")] * 2
+    )
     vec.seed(3)
     obs = vec.reset()
     for _ in range(5):
@@ -76,7 +100,7 @@ def test_env_pickles_and_runs_in_subproc_vec_env():
     "scenario", ["straight", "turning", "aggressive", "occlusion", "cluttered", "crowd"]
 )
 def test_observations_finite_and_in_bounds_with_random_actions(scenario):
-    env = gym.make("jitgym/Follow-v0", scenario=scenario)
+    env = gym.make("jitgym/Follow-v0", scenario=scenario, perception="oracle")
     space = env.observation_space
     obs, _ = env.reset(seed=1)
     rng = np.random.default_rng(0)
@@ -93,7 +117,7 @@ def test_observations_finite_and_in_bounds_with_random_actions(scenario):
 
 
 def test_out_of_range_actions_are_clipped():
-    env = gym.make("jitgym/FollowStraight-v0")
+    env = gym.make("jitgym/FollowStraight-v0", perception="oracle")
     env.reset(seed=2)
     _, _, _, _, info = env.step(np.array([5.0, -7.0, 0.0, 0.0], dtype=np.float32))
     assert np.allclose(env.unwrapped._prev_action, [1.0, -1.0, 0.0, 0.0])
@@ -169,7 +193,7 @@ def test_bad_kwargs_raise_clear_errors(kwargs, match):
 
 
 def test_render_rgb_array_draws_the_lock():
-    env = gym.make("jitgym/FollowStraight-v0", render_mode="rgb_array")
+    env = gym.make("jitgym/FollowStraight-v0", render_mode="rgb_array", perception="oracle")
     env.reset(seed=0)
     env.step(np.zeros(4, dtype=np.float32))
     frame = env.render()
@@ -177,3 +201,10 @@ def test_render_rgb_array_draws_the_lock():
     blue = (frame[:, :, 2] > 200) & (frame[:, :, 0] < 80) & (frame[:, :, 1] > 120)
     assert blue.sum() > 20  # the locked box outline
     env.close()
+
+
+def test_perception_kwargs_the_backend_does_not_take_raise_a_clear_error():
+    with pytest.raises(ValueError, match=r"'jittrack' takes no perception_kwargs \['miss_rate'\]"):
+        gym.make("jitgym/Follow-v0", perception_kwargs={"miss_rate": 0.0})
+    with pytest.raises(ValueError, match=r"'oracle' takes no perception_kwargs \['threads'\]"):
+        gym.make("jitgym/Follow-v0", perception="oracle", perception_kwargs={"threads": 1})

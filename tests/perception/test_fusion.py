@@ -53,7 +53,7 @@ def test_box_range_fallback_recovers_distance():
 
 
 def _follow(env_id, steps, hide=None, seed=3):
-    env = gym.make(env_id, perception_kwargs=CLEAN)
+    env = gym.make(env_id, perception="oracle", perception_kwargs=CLEAN)
     u = env.unwrapped
     policy = load_policy("pursuit", env)
     obs, _ = env.reset(seed=seed)

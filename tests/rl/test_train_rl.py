@@ -46,7 +46,7 @@ def test_smoke_train_save_load_evaluate(tmp_path):
     import jitgym  # noqa: F401
     from policies import load_policy
 
-    env = gym.make("jitgym/FollowStraight-v0", max_episode_steps=30)
+    env = gym.make("jitgym/FollowStraight-v0", max_episode_steps=30, perception="oracle")
     policy = load_policy(str(folder), env)
     obs, _ = env.reset(seed=3)
     total = 0.0

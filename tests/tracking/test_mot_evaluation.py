@@ -115,6 +115,29 @@ def test_hand_built_swap_miss_and_false_positive(tmp_path):
     assert "swap" in format_results_table(results)
 
 
+def test_min_height_ignores_short_people_and_the_predictions_on_them(tmp_path):
+    """Pedestrian B made 10 px tall in the GT: with min_height 20 only A is scored, and the
+    tracks that lie on B are dropped instead of counted as false positives."""
+    gt_dir, pred_dir = write_swap_case(tmp_path)
+    gt_file = gt_dir / "swap" / "gt" / "gt.txt"
+    lines = [line.split(",") for line in gt_file.read_text().split()]
+    for cells in lines:
+        if cells[1] == "2":
+            cells[5] = "36.0"  # still matches B's 40 px predictions (IoU 0.9)
+    gt_file.write_text("\n".join(",".join(c) for c in lines) + "\n")
+    full = evaluate(gt_dir, pred_dir).combined
+    assert full.gt_boxes == 8 and full.false_positives == 1
+    s = evaluate(gt_dir, pred_dir, config=EvaluationConfig(min_height_px=37.0)).combined
+    # A alone: 4 boxes; tracker 1 on A in frames 1-2, tracker 2 on A in frame 3, missed in 4.
+    assert (s.gt_boxes, s.false_negatives, s.id_switches) == (4, 1, 1)
+    assert s.false_positives == 1  # the far box; the boxes on B are not counted
+    assert s.mota == pytest.approx(100 * (3 - 1 - 1) / 4)
+    with pytest.raises(ValueError, match="min_height_px needs preprocess"):
+        EvaluationConfig(min_height_px=10.0, preprocess=False)
+    with pytest.raises(ValueError, match="min_height_px must be in"):
+        EvaluationConfig(min_height_px=-1.0)
+
+
 @pytest.mark.parametrize("content", ["", "\n\n"])
 def test_empty_prediction_scores_all_misses(tmp_path, two_sequences, content):
     gt_dir, sequences = two_sequences
