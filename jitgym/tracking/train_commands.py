@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -86,8 +87,33 @@ def add_tune_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="tuned copy (default <checkpoint>.tuned.pt)")
     p.add_argument("--sequences", type=int, default=3, help="validation sequences to use")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--grid",
+        default=None,
+        metavar="JSON",
+        help="JSON object of RuntimeConfig field -> list of values to try, the other fields "
+        "as in the checkpoint (default: the v1.2 grid, DEFAULT_GRID)",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_tune)
+
+
+def _parse_grid(text: str | None) -> dict[str, list] | None:
+    """``--grid``: a JSON object of field → non-empty list of values (ValueError otherwise)."""
+    if text is None:
+        return None
+    try:
+        grid = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--grid must be a JSON object, got {text!r}: {error}") from error
+    if not isinstance(grid, dict) or not grid:
+        raise ValueError(f"--grid must be a non-empty JSON object of field -> list, got {text!r}")
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ValueError(
+                f"--grid field {key!r} needs a non-empty list of values, got {values!r}"
+            )
+    return grid
 
 
 def _tune(args: argparse.Namespace) -> int:
@@ -95,9 +121,14 @@ def _tune(args: argparse.Namespace) -> int:
 
     from jitgym.tracking.runtime_tuning import tune_checkpoint
 
-    path, best, rows = tune_checkpoint(
-        args.checkpoint, args.val, args.out, args.sequences, args.threads
-    )
+    try:
+        grid = _parse_grid(args.grid)
+        path, best, rows = tune_checkpoint(
+            args.checkpoint, args.val, args.out, args.sequences, args.threads, grid
+        )
+    except (ValueError, FileNotFoundError) as error:
+        print(f"jitgym track tune: error: {error}", file=sys.stderr)
+        return 2
     for row in rows:
         print(
             "  ".join(

@@ -177,3 +177,31 @@ def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
     chosen = max(rows, key=lambda r: r["mota"] + r["idf1"])
     assert best.birth_score == chosen["birth_score"]
     assert load_checkpoint(path).config.runtime == best
+
+
+def test_tune_command_takes_a_json_grid_and_rejects_bad_ones(tiny_data, tmp_path, capsys):
+    from jitgym.cli import main
+
+    torch.set_num_threads(1)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
+    make_dataset(
+        DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
+        workers=1,
+        progress=False,
+    )
+    out = tmp_path / "g.pt"
+    grid = '{"birth_score": [0.7, 0.8], "miss_tolerance": [1]}'
+    argv = ["track", "tune", "--checkpoint", str(ckpt), "--val", str(tiny_data / "val")]
+    argv += ["--threads", "1"]  # the tiny-tracker tests after this one train on one thread
+    assert main([*argv, "--out", str(out), "--grid", grid, "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3  # two grid rows, then the result
+    assert load_checkpoint(out).config.runtime.miss_tolerance == 1
+    for bad, match in [
+        ("[0.5]", "non-empty JSON object"),
+        ('{"birth_score": 0.5}', "needs a non-empty list"),
+        ('{"birth": [0.5]}', "unknown RuntimeConfig fields"),
+        ("{birth", "must be a JSON object"),
+    ]:
+        assert main([*argv, "--grid", bad]) == 2
+        assert match in capsys.readouterr().err
