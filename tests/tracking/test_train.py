@@ -152,6 +152,18 @@ def test_detector_pretraining_feeds_stage_two(tiny_data, tmp_path):
     assert load_checkpoint(train(run, progress=False)).meta["step"] == 1
 
 
+def _checkpoint_and_val_split(tiny_data, tmp_path):
+    """A tiny baseline checkpoint (trained on one thread) and a one-sequence val split."""
+    torch.set_num_threads(1)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
+    make_dataset(
+        DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
+        workers=1,
+        progress=False,
+    )
+    return ckpt
+
+
 def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
     from jitgym.tracking.model.config import RuntimeConfig
     from jitgym.tracking.runtime_tuning import runtime_grid, tune_checkpoint
@@ -162,13 +174,7 @@ def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
     with pytest.raises(ValueError, match="unknown RuntimeConfig fields"):
         runtime_grid(RuntimeConfig(), {"birth": (0.5,)})
 
-    torch.set_num_threads(1)
-    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
-    make_dataset(
-        DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
-        workers=1,
-        progress=False,
-    )
+    ckpt = _checkpoint_and_val_split(tiny_data, tmp_path)
     small = {"birth_score": (0.4, 0.7), "death_score": (0.3,), "output_score": (0.4,)}
     path, best, rows = tune_checkpoint(
         ckpt, tiny_data / "val", tmp_path / "t.pt", threads=1, grid=small
@@ -182,13 +188,7 @@ def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
 def test_tune_command_takes_a_json_grid_and_rejects_bad_ones(tiny_data, tmp_path, capsys):
     from jitgym.cli import main
 
-    torch.set_num_threads(1)
-    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
-    make_dataset(
-        DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
-        workers=1,
-        progress=False,
-    )
+    ckpt = _checkpoint_and_val_split(tiny_data, tmp_path)
     out = tmp_path / "g.pt"
     grid = '{"birth_score": [0.7, 0.8], "miss_tolerance": [1]}'
     argv = ["track", "tune", "--checkpoint", str(ckpt), "--val", str(tiny_data / "val")]
