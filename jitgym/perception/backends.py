@@ -57,12 +57,13 @@ def backend_names() -> list[str]:
 
 
 def make_backend(name: str, **kwargs) -> PerceptionBackend:
-    """Construct backend ``name`` with its keyword arguments."""
+    """Construct backend ``name`` with its keyword arguments. Names a backend does not take
+    (its ``accepted_kwargs`` when it has them, else its signature) raise ValueError."""
     _load_builtin()
     if name not in _REGISTRY:
         raise ValueError(f"unknown perception backend {name!r}; valid: {sorted(_REGISTRY)}")
     factory = _REGISTRY[name]
-    accepted = _keyword_names(factory)
+    accepted = getattr(factory, "accepted_kwargs", None) or _keyword_names(factory)
     unknown = sorted(set(kwargs) - accepted) if accepted is not None else []
     if unknown:
         raise ValueError(

@@ -57,15 +57,11 @@ class OracleConfig:
 
 class OracleBackend:
     needs_image = False
+    accepted_kwargs = frozenset({"config", *(f.name for f in dataclasses.fields(OracleConfig))})
+    """The ``perception_kwargs`` it takes (``config`` or :class:`OracleConfig`'s fields); checked by
+    :func:`~jitgym.perception.backends.make_backend`."""
 
     def __init__(self, config: OracleConfig | None = None, **kwargs) -> None:
-        accepted = {f.name for f in dataclasses.fields(OracleConfig)}
-        unknown = sorted(set(kwargs) - accepted)
-        if unknown:
-            raise ValueError(
-                f"perception backend 'oracle' takes no perception_kwargs {unknown}; it accepts "
-                f"{sorted(accepted)}"
-            )
         self.config = config or OracleConfig(**kwargs)
         self.reset(0)
 
