@@ -12,6 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
+import torch
+
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 
 parser = argparse.ArgumentParser(description=__doc__)
@@ -84,6 +86,16 @@ what = (
     else "MOTR baseline (JitTrack with every paper component off)"
 )
 stage1 = tc.get("init_detector")
+stage1_text = f"→ `{stage1}`"
+if stage1 and Path(stage1).is_file():
+    d_meta = torch.load(stage1, map_location="cpu", weights_only=True).get("meta", {})
+    pc = d_meta.get("pretrain_config", {})
+    stage1_text = (
+        f"`jitgym track pretrain --out {Path(stage1).parent} --steps {pc.get('steps')} "
+        f"--batch-size {pc.get('batch_size')} --threads {pc.get('threads')}` → `{stage1}` "
+        f"(backbone, encoder, heatmap head; step {d_meta.get('steps')} after "
+        f"{d_meta.get('elapsed_s', 0) / 60:.0f} min on {d_meta.get('hardware')})"
+    )
 tuning = meta.get("runtime_tuning")
 if getattr(rt, "report_detections", False):
     runtime_text = (
@@ -119,8 +131,7 @@ card = f"""# Model card: `{args.name}`
   with the runtime below).
 - **Data**: `jitgym dataset make --out data/jit --split train` (60 sequences × 200 frames, seed 0,
   jitter mixed); {meta["data"]["sequences"]} sequences read.
-- **Stage 1** (shared by both shipped trackers): `jitgym track pretrain --out runs/track/detector
-  --steps 3000 --batch-size 12 --threads 1` → `{stage1}` (backbone, encoder, heatmap head; 20 min).
+- **Stage 1** (shared by both shipped trackers): {stage1_text}.
 - **Stage 2**: `jitgym track train --preset {tc["preset"]} --out-dir {tc["out_dir"]}
   --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}
   --max-minutes {tc["max_minutes"]}`; step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min

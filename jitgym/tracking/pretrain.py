@@ -29,7 +29,7 @@ from tqdm import tqdm
 from jitgym.tracking.data.clips import ClipSamplerConfig, MotClipDataset
 from jitgym.tracking.data.motchallenge import read_motchallenge_split
 from jitgym.tracking.model.clip_forward import clip_images
-from jitgym.tracking.model.config import ModelConfig, TrackerConfig
+from jitgym.tracking.model.config import ModelConfig, TrackerConfig, model_config_from_dict
 from jitgym.tracking.model.heatmap import heatmap_loss
 from jitgym.tracking.model.model import JitTrackModel
 
@@ -83,7 +83,11 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
         raise ValueError(f"{path}: not a readable detector checkpoint ({exc})") from exc
     if not isinstance(blob, dict) or blob.get("format") != "jitgym-detector":
         raise ValueError(f"{path}: not a jitgym detector checkpoint (jitgym track pretrain)")
-    if blob["model_config"] != dataclasses.asdict(model.config.model):
+    try:
+        stored = model_config_from_dict(blob["model_config"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: bad model config in the detector header ({exc})") from exc
+    if stored != model.config.model:
         raise ValueError(
             f"{path}: trained for model config {blob['model_config']}, the model has "
             f"{dataclasses.asdict(model.config.model)}"

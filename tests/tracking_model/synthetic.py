@@ -3,6 +3,7 @@ tiny tracker trained on them (a few hundred CPU steps)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,7 @@ def tiny_model_config(**overrides: object) -> ModelConfig:
         dec_layers=2,
         num_det_queries=10,
         backbone_channels=(8, 16, 32),
+        backbone_blocks=(1, 1, 1),
     )
     kwargs.update(overrides)
     return ModelConfig(**kwargs)  # type: ignore[arg-type]
@@ -127,8 +129,13 @@ class TrainedTiny:
 def train_tiny_tracker(
     config: TrackerConfig | None = None, steps: int = 400, seed: int = 0, lr: float = 2e-3
 ) -> TrainedTiny:
-    """Train on random moving-rectangle clips; seeded, leaves global RNG state untouched."""
-    config = config or motr_baseline(tiny_model_config())
+    """Train on random moving-rectangle clips; seeded, leaves global RNG state untouched.
+
+    The default is the v1 recipe (no track-free detection loss), on which the run-time tests
+    were written; the v2 loss has its own tests."""
+    if config is None:
+        base = motr_baseline(tiny_model_config())
+        config = dataclasses.replace(base, loss=dataclasses.replace(base.loss, free_det_weight=0.0))
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     with torch.random.fork_rng(devices=[]):

@@ -9,6 +9,7 @@ import pytest
 
 from jitgym.tracking.model.config import (
     DenoisingConfig,
+    LossConfig,
     ModelConfig,
     RuntimeConfig,
     TrackerConfig,
@@ -18,6 +19,7 @@ from jitgym.tracking.model.config import (
     motr_baseline,
     preset,
 )
+from jitgym.tracking.model.model import JitTrackModel
 
 
 def switches(cfg: TrackerConfig) -> tuple[bool, bool, str, bool]:
@@ -62,6 +64,9 @@ def test_ablation_rows_add_one_component_each() -> None:
         (lambda: RuntimeConfig(birth_score=0.5, death_score=0.6), "must not exceed"),
         (lambda: RuntimeConfig(miss_tolerance=0), "miss_tolerance"),
         (lambda: DenoisingConfig(epsilon=-0.1), "epsilon"),
+        (lambda: ModelConfig(backbone_blocks=(1, 1)), r"backbone_blocks=\(1, 1\) must hold 3"),
+        (lambda: ModelConfig(backbone_blocks=(1, -1, 1)), r"backbone_blocks\[1\]"),
+        (lambda: LossConfig(free_det_weight=-1.0), "free_det_weight"),
     ],
 )
 def test_invalid_values_raise_clear_errors(factory, match: str) -> None:
@@ -85,3 +90,18 @@ def test_configs_are_frozen() -> None:
         jittrack().sqr = False  # type: ignore[misc]
     with pytest.raises(ValueError, match="unknown tracker preset"):
         preset("bytetrack")
+
+
+def test_configs_stored_before_a_field_existed_load_with_the_value_they_were_trained_under() -> (
+    None
+):
+    plain = jittrack().to_dict()
+    del plain["model"]["backbone_blocks"], plain["loss"]["free_det_weight"]
+    old = TrackerConfig.from_dict(plain)
+    assert old.model.backbone_blocks == (1, 1, 1) and old.loss.free_det_weight == 0.0
+    assert jittrack().model.backbone_blocks == (2, 3, 1)
+    assert jittrack().loss.free_det_weight == 1.0
+    # The residual blocks exist as configured (the stride-2 stage has none).
+    for blocks in ((1, 1, 1), (2, 3, 0)):
+        bb = JitTrackModel(jittrack(ModelConfig(backbone_blocks=blocks))).backbone
+        assert (len(bb.stage4) - 1, len(bb.stage8) - 1, len(bb.stage16) - 1) == blocks

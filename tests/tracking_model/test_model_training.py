@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
-from jitgym.tracking.model.clip_forward import forward_clip
+from jitgym.tracking.model.clip_forward import clip_images, clip_targets, forward_clip
 from jitgym.tracking.model.config import ablation_rows, jittrack, motr_baseline
-from jitgym.tracking.model.losses import LOSS_NAMES
+from jitgym.tracking.model.losses import LOSS_NAMES, ClipCriterion
 from jitgym.tracking.model.model import JitTrackModel
 
 from .synthetic import moving_clip, tiny_model_config
@@ -67,6 +69,36 @@ def test_baseline_has_no_paper_components_and_eval_loss_is_deterministic() -> No
         b = forward_clip(model, clip)
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert float(a["loss_nuc"]) == 0.0 and float(a["loss_dn"]) == 0.0
+
+
+def test_track_free_detection_loss_trains_the_detection_pass_on_every_object() -> None:
+    config = motr_baseline(tiny_model_config())
+    model = JitTrackModel(config).eval()
+    clip = moving_clip(start=(0, 0), velocity=(2, 1), length=3)
+    off = dataclasses.replace(config, loss=dataclasses.replace(config.loss, free_det_weight=0.0))
+    with torch.no_grad():
+        on_loss = forward_clip(model, clip)
+        off_loss = forward_clip(model, clip, ClipCriterion(off))
+        one = forward_clip(model, clip[:1])
+    # A one-frame clip has no tracks, so no second decoding; the others have one per frame.
+    assert float(one["loss_free"]) == 0.0 and float(on_loss["loss_free"]) > 0.0
+    assert torch.allclose(
+        on_loss["loss"] - off_loss["loss"],
+        config.loss.free_det_weight * on_loss["loss_free"],
+        rtol=1e-5,
+        atol=1e-6,
+    )
+    # The free decoding matches every object of the frame to a detection query, tracked or not.
+    criterion = ClipCriterion(config)
+    targets = clip_targets(clip, config, torch.device("cpu"))
+    with torch.no_grad():
+        enc = model.encode(clip_images(clip, config, torch.device("cpu")))
+        free = model.decode_frame(enc, 1, None)
+        fl = criterion.frame_loss(free, targets[1], torch.zeros(0, dtype=torch.long), None, True)
+    assert fl.free and sorted(fl.match.gt.tolist()) == list(range(len(targets[1].ids)))
+    assert all(float(fl.sums[k]) == 0.0 for k in ("loss_cls", "loss_heatmap", "loss_nuc"))
+    with pytest.raises(ValueError, match="takes no track or denoising queries"):
+        criterion.frame_loss(free, targets[1], torch.tensor([1]), None, True)
 
 
 def test_clip_images_of_another_size_are_resized() -> None:

@@ -44,17 +44,30 @@ class ResidualBlock(nn.Module):
 
 
 class Backbone(nn.Module):
-    """Four stride-2 stages. Input (B, 3, H, W) RGB in [0, 1]; output the stride-4 map
+    """Four stride-2 stages, each a downsampling convolution followed by ``blocks`` residual
+    blocks (none after the stride-2 one). Input (B, 3, H, W) RGB in [0, 1]; output the stride-4 map
     (B, c2, H/4, W/4), the stride-8 map (B, c3, H/8, W/8) and the stride-16 map
     (B, d_model, H/16, W/16)."""
 
-    def __init__(self, channels: tuple[int, int, int], d_model: int) -> None:
+    def __init__(
+        self,
+        channels: tuple[int, int, int],
+        d_model: int,
+        blocks: tuple[int, int, int] = (1, 1, 1),
+    ) -> None:
         super().__init__()
         c1, c2, c3 = channels
+        n4, n8, n16 = blocks
+
+        def stage(c_in: int, c_out: int, n_blocks: int) -> nn.Sequential:
+            return nn.Sequential(
+                ConvNormAct(c_in, c_out, stride=2), *(ResidualBlock(c_out) for _ in range(n_blocks))
+            )
+
         self.stage2 = ConvNormAct(3, c1, stride=2)
-        self.stage4 = nn.Sequential(ConvNormAct(c1, c2, stride=2), ResidualBlock(c2))
-        self.stage8 = nn.Sequential(ConvNormAct(c2, c3, stride=2), ResidualBlock(c3))
-        self.stage16 = nn.Sequential(ConvNormAct(c3, d_model, stride=2), ResidualBlock(d_model))
+        self.stage4 = stage(c1, c2, n4)
+        self.stage8 = stage(c2, c3, n8)
+        self.stage16 = stage(c3, d_model, n16)
         mean = torch.tensor(_PIXEL_MEAN).view(1, 3, 1, 1)
         std = torch.tensor(_PIXEL_STD).view(1, 3, 1, 1)
         self.register_buffer("pixel_mean", mean, persistent=False)

@@ -119,6 +119,11 @@ def forward_clip(
         out = model.decode_frame(enc, t, tracks, dn)
         fl = criterion.frame_loss(out, tgt, track_ids, dn)
         frame_losses.append(fl)
+        if config.loss.free_det_weight > 0 and tracks.num > 0:
+            # The run time's detection pass: the same frame without track queries, its
+            # detection queries matched to every object (LossConfig.free_det_weight).
+            free = model.decode_frame(enc, t, None)
+            frame_losses.append(criterion.frame_loss(free, tgt, track_ids[:0], None, free=True))
         if t == len(targets) - 1:
             break
         match = fl.match

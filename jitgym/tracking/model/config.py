@@ -61,6 +61,10 @@ class ModelConfig:
     """Model input height in pixels; a multiple of 16."""
     backbone_channels: tuple[int, int, int] = (16, 32, 64)
     """Output channels of the stride-2, stride-4 and stride-8 CNN stages (stride 16 is d_model)."""
+    backbone_blocks: tuple[int, int, int] = (2, 3, 1)
+    """Residual blocks after the stride-4, stride-8 and stride-16 downsampling convolutions.
+    v1 checkpoints (sessions 1-5) have (1, 1, 1): a header without this key loads as that
+    (:data:`LEGACY_DEFAULTS`)."""
     d_model: int = 96
     """Transformer width (query and token dimension)."""
     num_heads: int = 4
@@ -103,6 +107,13 @@ class ModelConfig:
             )
         for i, ch in enumerate(self.backbone_channels):
             _check_int(f"backbone_channels[{i}]", ch, 4, 1024)
+        if len(self.backbone_blocks) != 3:
+            raise ValueError(
+                f"backbone_blocks={self.backbone_blocks!r} must hold 3 ints "
+                "(residual blocks at stride 4, 8 and 16)"
+            )
+        for i, n in enumerate(self.backbone_blocks):
+            _check_int(f"backbone_blocks[{i}]", n, 0, 16)
         _check_int("d_model", self.d_model, 8, 1024)
         _check_int("num_heads", self.num_heads, 1, 64)
         if self.d_model % self.num_heads:
@@ -197,6 +208,15 @@ class LossConfig:
     track that drifted off its object scores low and dies at run time instead of living on with
     a confident score (MOTR's hard target 1). 0 gives the hard target. Detection queries keep
     the hard target."""
+    free_det_weight: float = 1.0
+    """Weight of the track-free detection loss (recipe v2, not in the paper or MOTR): every
+    clip frame that has track queries is decoded a second time without them, and that pass's
+    detection queries are matched (Hungarian) to *all* the frame's objects and trained with the
+    same focal / L1 / GIoU terms (drift-weighted with ``drift_loss``). The v1.2 run time
+    reports the track-free pass's detections in every frame, while MOTR's loss trains that
+    pass only on a clip's first frame (tracked objects are background for detection queries
+    when tracks are present). 0 turns it off (v1 checkpoints were trained without it:
+    :data:`LEGACY_DEFAULTS`)."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -448,9 +468,24 @@ def _to_plain(value: Any) -> Any:
     return value
 
 
+LEGACY_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ModelConfig": {"backbone_blocks": (1, 1, 1)},
+    "LossConfig": {"free_det_weight": 0.0},
+}
+"""Fields added after checkpoints were shipped, with the value those checkpoints were trained
+under: a stored config without the key gets this value, not the new default."""
+
+
+def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
+    """A :class:`ModelConfig` from a stored dict (checkpoint or detector header); keys added
+    since the dict was written take their :data:`LEGACY_DEFAULTS` value."""
+    return _sub_from_dict(ModelConfig, data, "model")
+
+
 def _sub_from_dict(cls: type, data: Any, prefix: str) -> Any:
     if not isinstance(data, dict):
         raise ValueError(f"{prefix} must be a dict of {cls.__name__} fields, got {data!r}")
+    data = {**LEGACY_DEFAULTS.get(cls.__name__, {}), **data}
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - known)
     if unknown:

@@ -37,7 +37,9 @@ from .mar import nuclear_norm_loss
 from .matcher import hungarian_match
 from .model import FrameOutput
 
-LOSS_NAMES = ("loss_cls", "loss_bbox", "loss_giou", "loss_heatmap", "loss_dn", "loss_nuc")
+LOSS_NAMES = (
+    "loss_cls", "loss_bbox", "loss_giou", "loss_heatmap", "loss_dn", "loss_nuc", "loss_free",
+)  # fmt: skip
 """Keys of the component losses in the dict :meth:`ClipCriterion.combine` returns (plus
 ``"loss"``, the weighted total, and diagnostics ``num_objects``, ``num_matched``)."""
 
@@ -122,6 +124,9 @@ class FrameLoss:
     num_dn: int
     has_tracks: bool
     match: FrameMatch = field(repr=False)
+    free: bool = False
+    """A track-free decoding's detection loss (``LossConfig.free_det_weight``): its class,
+    L1 and GIoU sums go to ``loss_free`` only."""
 
 
 class ClipCriterion:
@@ -146,12 +151,18 @@ class ClipCriterion:
         targets: FrameTargets,
         track_ids: Tensor,
         dn: DenoisingQueries | None = None,
+        free: bool = False,
     ) -> FrameLoss:
         """Losses of one frame.
 
         out: the frame's :class:`FrameOutput`; targets: its ground truth; track_ids (M,) object
         id of each track query (-1 for a false track); dn: the frame's denoising queries.
+        free: ``out`` is a second, track-free decoding of a frame whose main decoding is scored
+        separately; only its detection terms are computed (no heatmap, denoising or
+        nuclear-norm term, which the main decoding carries).
         """
+        if free and (track_ids.numel() or dn is not None or out.num_tracks):
+            raise ValueError("a free (track-free) frame loss takes no track or denoising queries")
         lc = self.config.loss
         device = out.logits.device
         n_det = out.num_det
@@ -211,12 +222,20 @@ class ClipCriterion:
                 used = torch.zeros(n_det, dtype=torch.bool, device=device)
                 used[det_q] = True
                 match = FrameMatch(q, g, iou, torch.nonzero(~used).flatten())
+        if match is None:  # unreachable: ModelConfig requires dec_layers >= 1
+            raise RuntimeError("frame output has no decoder layers")
+        if free:
+            sums["loss_free"] = (
+                lc.cls_weight * sums.pop("loss_cls")
+                + lc.l1_weight * sums.pop("loss_bbox")
+                + lc.giou_weight * sums.pop("loss_giou")
+            )
+            sums.update(loss_cls=zero, loss_bbox=zero, loss_giou=zero)
+            return FrameLoss(sums, int(gt_boxes.shape[0]), 0, False, match, free=True)
         sums["loss_heatmap"] = heatmap_loss(out.heatmap, gt_boxes)
         has_tracks = out.motion_bias is not None and out.motion_bias.shape[0] > 0
         if has_tracks:
             sums["loss_nuc"] = nuclear_norm_loss(out.motion_bias)
-        if match is None:  # unreachable: ModelConfig requires dec_layers >= 1
-            raise RuntimeError("frame output has no decoder layers")
         return FrameLoss(
             sums, int(gt_boxes.shape[0]), dn.num_queries if dn else 0, has_tracks, match
         )
@@ -226,9 +245,13 @@ class ClipCriterion:
         if not frames:
             raise ValueError("combine needs at least one frame loss")
         lc = self.config.loss
-        n_obj = max(sum(f.num_objects for f in frames), 1)
-        n_dn = max(sum(f.num_dn for f in frames), 1)
-        n_track_frames = max(sum(f.has_tracks for f in frames), 1)
+        main = [f for f in frames if not f.free]
+        if not main:
+            raise ValueError("combine needs the main decoding of at least one frame")
+        n_obj = max(sum(f.num_objects for f in main), 1)
+        n_free = max(sum(f.num_objects for f in frames if f.free), 1)
+        n_dn = max(sum(f.num_dn for f in main), 1)
+        n_track_frames = max(sum(f.has_tracks for f in main), 1)
         total = {name: sum(f.sums[name] for f in frames) for name in LOSS_NAMES}
         out = {
             "loss_cls": total["loss_cls"] / n_obj,
@@ -237,6 +260,7 @@ class ClipCriterion:
             "loss_heatmap": total["loss_heatmap"] / n_obj,
             "loss_dn": total["loss_dn"] / n_dn,
             "loss_nuc": total["loss_nuc"] / n_track_frames,
+            "loss_free": total["loss_free"] / n_free,
         }
         out["loss"] = (
             lc.cls_weight * out["loss_cls"]
@@ -245,8 +269,9 @@ class ClipCriterion:
             + lc.heatmap_weight * out["loss_heatmap"]
             + lc.dn_weight * out["loss_dn"]
             + lc.nuc_weight * out["loss_nuc"]
+            + lc.free_det_weight * out["loss_free"]
         )
         ref = out["loss"]
-        out["num_objects"] = ref.new_tensor(float(sum(f.num_objects for f in frames)))
-        out["num_matched"] = ref.new_tensor(float(sum(f.match.query.numel() for f in frames)))
+        out["num_objects"] = ref.new_tensor(float(sum(f.num_objects for f in main)))
+        out["num_matched"] = ref.new_tensor(float(sum(f.match.query.numel() for f in main)))
         return out

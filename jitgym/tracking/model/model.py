@@ -163,7 +163,7 @@ class JitTrackModel(nn.Module):
         self.d_model = d
         self.token_hw = (m.image_height // 16, m.image_width // 16)
         self.heat_hw = (m.image_height // 8, m.image_width // 8)
-        self.backbone = Backbone(m.backbone_channels, d)
+        self.backbone = Backbone(m.backbone_channels, d, m.backbone_blocks)
         self.encoder = Encoder(m.enc_layers, d, m.num_heads, m.ffn_dim, m.dropout)
         heat_dim = max(d // 2, 16)
         self.center_head = CenterHead(
