@@ -137,6 +137,17 @@ def test_detector_pretraining_feeds_stage_two(tiny_data, tmp_path):
     other = JitTrackModel(motr_baseline(ModelConfig(d_model=64)))
     with pytest.raises(ValueError, match="trained for model config"):
         load_detector(other, path)
+    # A detector saved before ModelConfig.backbone_blocks existed (v1) fits the v1 backbone only.
+    legacy = {**blob, "model_config": dict(blob["model_config"])}
+    del legacy["model_config"]["backbone_blocks"]
+    legacy_path = tmp_path / "legacy.pt"
+    torch.save(legacy, legacy_path)
+    with pytest.raises(ValueError, match="trained for model config"):
+        load_detector(JitTrackModel(motr_baseline()), legacy_path)
+    v1 = JitTrackModel(motr_baseline(ModelConfig(backbone_blocks=(1, 1, 1))))
+    legacy["state_dict"] = detector_state(v1)
+    torch.save(legacy, legacy_path)
+    load_detector(v1, legacy_path)
     foreign = tmp_path / "foreign.pt"
     torch.save({"weights": torch.zeros(2)}, foreign)
     with pytest.raises(ValueError, match="not a jitgym detector checkpoint"):
