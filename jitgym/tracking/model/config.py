@@ -51,6 +51,13 @@ def _check_int(name: str, value: int, low: int, high: int) -> None:
     _check_range(name, value, low, high)
 
 
+def _check_int_triple(name: str, value: Any, low: int, high: int, what: str) -> None:
+    if len(value) != 3:
+        raise ValueError(f"{name}={value!r} must hold 3 ints ({what})")
+    for i, item in enumerate(value):
+        _check_int(f"{name}[{i}]", item, low, high)
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Network sizes. The defaults run at about 10-15 ms per 256×144 frame on 2 CPU threads."""
@@ -100,20 +107,16 @@ class ModelConfig:
             _check_int(name, value, 32, 4096)
             if value % 16:
                 raise ValueError(f"{name}={value} must be a multiple of 16 (the encoder stride)")
-        if len(self.backbone_channels) != 3:
-            raise ValueError(
-                f"backbone_channels={self.backbone_channels!r} must hold 3 ints "
-                "(stride-2, stride-4, stride-8 stages)"
-            )
-        for i, ch in enumerate(self.backbone_channels):
-            _check_int(f"backbone_channels[{i}]", ch, 4, 1024)
-        if len(self.backbone_blocks) != 3:
-            raise ValueError(
-                f"backbone_blocks={self.backbone_blocks!r} must hold 3 ints "
-                "(residual blocks at stride 4, 8 and 16)"
-            )
-        for i, n in enumerate(self.backbone_blocks):
-            _check_int(f"backbone_blocks[{i}]", n, 0, 16)
+        _check_int_triple(
+            "backbone_channels",
+            self.backbone_channels,
+            4,
+            1024,
+            "stride-2, stride-4, stride-8 stages",
+        )
+        _check_int_triple(
+            "backbone_blocks", self.backbone_blocks, 0, 16, "residual blocks at stride 4, 8 and 16"
+        )
         _check_int("d_model", self.d_model, 8, 1024)
         _check_int("num_heads", self.num_heads, 1, 64)
         if self.d_model % self.num_heads:
