@@ -73,7 +73,11 @@ def test_baseline_has_no_paper_components_and_eval_loss_is_deterministic() -> No
 
 def test_track_free_detection_loss_trains_the_detection_pass_on_every_object() -> None:
     config = motr_baseline(tiny_model_config())
-    model = JitTrackModel(config).eval()
+    # Seeded: an untrained model keeps a track into the next frame only if a box happens to
+    # overlap its object (eval-mode QIM), and without tracks there is no second decoding.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = JitTrackModel(config).eval()
     clip = moving_clip(start=(0, 0), velocity=(2, 1), length=3)
     off = dataclasses.replace(config, loss=dataclasses.replace(config.loss, free_det_weight=0.0))
     with torch.no_grad():
