@@ -99,10 +99,17 @@ if stage1 and Path(stage1).is_file():
 tuning = meta.get("runtime_tuning")
 if getattr(rt, "report_detections", False):
     runtime_text = (
-        f"v1.2: the track-free pass's detections with score ≥ {rt.birth_score} (NMS IoU "
-        f"{rt.duplicate_iou}) are reported under the id of the track whose predicted box they "
-        f"match (Hungarian, IoU ≥ {rt.confirm_iou}; a second round with detections ≥ "
-        f"{rt.confirm_score}), a track without a match for {rt.miss_tolerance} frame(s) dies, "
+        f"{'v1.3' if rt.seen_weight else 'v1.2'}: the track-free pass's detections with "
+        f"score ≥ {rt.birth_score} (NMS IoU {rt.duplicate_iou}) are reported under the id of "
+        f"the track whose predicted box they match (Hungarian, IoU ≥ {rt.confirm_iou}"
+        + (
+            f" on {1 - rt.seen_weight:g} × the IoU with the predicted box + {rt.seen_weight:g} × "
+            "the IoU with the track's last matched box moved by the camera motion"
+            if rt.seen_weight
+            else ""
+        )
+        + f"; a second round with detections ≥ {rt.confirm_score}), a track without a match "
+        f"for {rt.miss_tolerance} frame(s) dies, "
         f"unmatched detections are births (not over a matched one, IoU > {rt.birth_iou}); "
         f"camera-motion compensation {'on' if rt.camera_motion else 'off'}; lost-track memory "
         f"{rt.revive_frames} frames (revive by IoU ≥ {rt.revive_iou}"

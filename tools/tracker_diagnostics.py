@@ -8,7 +8,10 @@ docs/tracker.md).
 track-free pass's detections above several scores and to the reported tracks; prints recall
 and precision of each. ``returns``: for every ground-truth person matched in a frame after
 frames without a match (a return), whether the reported id is the one it had before, a
-new id, or another person's (a swap), by gap length.
+new id, or another person's (a swap), by gap length. ``handovers``: every id matched to one
+person in a frame and to another in the next; how far apart the two people were (centre
+distance in the first one's heights), whether the new holder had a match the frame before and
+whether the old holder has one after (the numbers behind the v1.3 run time).
 """
 
 import argparse
@@ -39,9 +42,14 @@ def matched(gt_xywh: np.ndarray, pred_xywh: np.ndarray, min_iou: float = 0.5) ->
     return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if overlap[r, c] >= min_iou}
 
 
+def _centre(row: np.ndarray) -> np.ndarray:
+    """Box centre (x, y) of a MOTChallenge ground-truth row."""
+    return row[2:4] + row[4:6] / 2
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("what", choices=("recall", "returns"))
+    parser.add_argument("what", choices=("recall", "returns", "handovers"))
     parser.add_argument("--tracker", default="jittrack", help="shipped name or checkpoint")
     parser.add_argument("--split", type=Path, default=Path("data/jit_high/val"))
     parser.add_argument("--sequences", type=int, default=3)
@@ -63,11 +71,14 @@ def main() -> None:
     model.decode_frame_checked = keep_track_free_pass  # the instance attribute shadows it
     counts = {"gt": 0, "tracks": [0, 0], **{s: [0, 0] for s in SCORES}}
     returns = {k: [0, 0, 0] for k in ("1-3", "4-15", ">15")}  # same id, new id, another's
+    handovers: list[tuple[float, bool, bool]] = []  # distance, new holder matched, old matched
     for seq in sorted(p for p in args.split.iterdir() if p.is_dir())[: args.sequences]:
         gt = np.loadtxt(seq / "gt/gt.txt", delimiter=",", ndmin=2)
         tracker.reset()
         last: dict[int, tuple[int, int]] = {}  # person → (frame, id) of their last match
         seen: set[int] = set()
+        holder: dict[int, int] = {}  # id → person it was matched to in the previous frame
+        prev_ids: dict[int, int] = {}
         for n, rgb in enumerate(frames_from_sequence(seq), start=1):
             tracks = tracker.update(rgb)
             g = gt[gt[:, 0] == n]
@@ -92,6 +103,18 @@ def main() -> None:
                     returns[key][kind] += 1
                 last[person] = (n, tid)
             seen.update(ids.values())
+            for person, tid in ids.items():
+                was = holder.get(tid)
+                if was is None or was == person:
+                    continue
+                before = gt[gt[:, 0] == n - 1]
+                a, b = before[before[:, 1] == was], before[before[:, 1] == person]
+                dist = np.nan
+                if len(a) and len(b):
+                    dist = float(np.linalg.norm(_centre(a[0]) - _centre(b[0])) / a[0, 5])
+                handovers.append((dist, person in prev_ids, was in ids))
+            holder = {tid: person for person, tid in ids.items()}
+            prev_ids = ids
     total = counts["gt"]
     if args.what == "recall":
         for score in SCORES:
@@ -101,6 +124,14 @@ def main() -> None:
             )
         tp, n_pred = counts["tracks"]
         print(f"reported tracks: recall {tp / total:.3f} precision {tp / max(n_pred, 1):.3f}")
+    elif args.what == "handovers":
+        h = np.array(handovers, dtype=np.float64).reshape(-1, 3)
+        print(
+            f"handovers: {len(h)} of {counts['tracks'][0]} matched boxes; people's centres "
+            f"{np.nanmedian(h[:, 0]):.2f} (median) / {np.nanpercentile(h[:, 0], 90):.2f} (90th "
+            f"percentile) heights apart; new holder matched the frame before: "
+            f"{h[:, 1].mean():.0%}; old holder matched after: {h[:, 2].mean():.0%}"
+        )
     else:
         for key, (same, new, other) in returns.items():
             print(f"returns after {key} frames: {same} same id, {new} new id, {other} another's")

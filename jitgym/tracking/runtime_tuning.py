@@ -33,11 +33,13 @@ DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "miss_tolerance": (1, 2),
     "revive_distance": (0.0, 3.0),
     "revive_colour": (0.0, 0.4),
+    "seen_weight": (0.0, 0.5),
 }
 """Values tried per field (the rest stay as in the checkpoint); combinations with death >
-birth are skipped. The v1.2 run time: detections reported under the track queries' ids
+birth are skipped. The v1.3 run time: detections reported under the track queries' ids
 (``report_detections``), camera-motion compensation and a 30-frame lost-track memory on;
-24 combinations of birth score, miss tolerance and the revival cues."""
+48 combinations of birth score, miss tolerance, the revival cues and whether matching also
+reads each track's last matched box (``seen_weight``, new in v1.3)."""
 
 
 def runtime_grid(

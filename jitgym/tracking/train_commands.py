@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -92,7 +93,7 @@ def add_tune_command(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="JSON",
         help="JSON object of RuntimeConfig field -> list of values to try, the other fields "
-        "as in the checkpoint (default: the v1.2 grid, DEFAULT_GRID)",
+        "as in the checkpoint (default: the v1.3 grid, DEFAULT_GRID)",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_tune)
@@ -117,8 +118,6 @@ def _parse_grid(text: str | None) -> dict[str, list] | None:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from jitgym.tracking.runtime_tuning import tune_checkpoint
 
     try:
@@ -149,10 +148,43 @@ def add_run_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder: <seq>.txt (+ <seq>.mp4)")
     p.add_argument("--no-video", action="store_true", help="write only the MOT rows")
     p.add_argument(
+        "--runtime-from",
+        metavar="TRACKER",
+        help="use the run time (birth / death / matching settings) stored in this shipped name "
+        "or checkpoint instead of the tracker's own, e.g. a new training under the shipped "
+        "run time",
+    )
+    p.add_argument(
+        "--runtime",
+        metavar="JSON",
+        help="JSON object of RuntimeConfig fields to change, e.g. '{\"camera_motion\": false}'",
+    )
+    p.add_argument(
         "--threads", type=int, default=2, help="torch threads (1 when other jobs share the CPU)"
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
+
+
+def _runtime_changes(text: str | None) -> dict:
+    """``--runtime``: a JSON object of known RuntimeConfig fields (ValueError otherwise)."""
+    from jitgym.tracking.model.config import RuntimeConfig
+
+    if text is None:
+        return {}
+    try:
+        changes = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--runtime must be a JSON object, got {text!r}: {error}") from error
+    if not isinstance(changes, dict):
+        raise ValueError(f"--runtime must be a JSON object of field -> value, got {text!r}")
+    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
+    bad = sorted(set(changes) - known)
+    if bad:
+        raise ValueError(
+            f"--runtime: unknown RuntimeConfig fields {bad}; accepted: {sorted(known)}"
+        )
+    return changes
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -163,7 +195,15 @@ def _run(args: argparse.Namespace) -> int:
         run_tracker,
     )
 
-    tracker = load_tracker(args.tracker, threads=args.threads)
+    try:
+        changes = _runtime_changes(args.runtime)
+        tracker = load_tracker(args.tracker, threads=args.threads)
+        if args.runtime_from is not None:
+            tracker.runtime = load_tracker(args.runtime_from, threads=None).runtime
+        tracker.runtime = dataclasses.replace(tracker.runtime, **changes)  # validated here
+    except (ValueError, FileNotFoundError) as error:  # CheckpointError is a ValueError
+        print(f"jitgym track run: error: {error}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     t0 = time.perf_counter()
     frames = 0
@@ -198,6 +238,7 @@ def _run(args: argparse.Namespace) -> int:
     dt = time.perf_counter() - t0
     result = {
         "tracker": args.tracker,
+        "runtime": dataclasses.asdict(tracker.runtime),
         "sequences": names,
         "frames": frames,
         "ms_per_frame": round(1e3 * dt / max(frames, 1), 2),

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -87,6 +88,37 @@ def test_track_run_writes_mot_rows_and_video(tiny_data, tmp_path, capsys):
     assert result["frames"] == 10
     assert (tmp_path / "out" / "jit-train-000.txt").exists()
     assert (tmp_path / "out" / "jit-train-000.mp4").stat().st_size > 0
+
+
+def test_track_run_takes_another_checkpoints_runtime_and_changes(tiny_data, tmp_path, capsys):
+    from jitgym.tracking.model.checkpoint import save_checkpoint
+
+    torch.set_num_threads(1)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
+    loaded = load_checkpoint(ckpt)
+    donor_runtime = dataclasses.replace(
+        loaded.config.runtime, detection_check=True, report_detections=True, seen_weight=0.5
+    )
+    model = loaded.model
+    model.config = model.config.replace(runtime=donor_runtime)
+    donor = save_checkpoint(tmp_path / "donor.pt", model)
+    seq = tiny_data / "train" / "jit-train-000"
+    base = ["track", "run", "--seq", str(seq), "--tracker", str(ckpt), "--no-video", "--json"]
+    out = ["--out", str(tmp_path / "out")]
+    change = ["--runtime", '{"birth_score": 0.9, "camera_motion": true}']
+    assert main(base + out + ["--runtime-from", str(donor)] + change) == 0
+    used = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runtime"]
+    assert used == {
+        **dataclasses.asdict(donor_runtime),
+        "birth_score": 0.9,
+        "camera_motion": True,
+    }
+    assert main(base + out + ["--runtime", '{"birth": 0.5}']) == 2
+    assert "unknown RuntimeConfig fields ['birth']; accepted:" in capsys.readouterr().err
+    assert main(base + out + ["--runtime", '{"seen_weight": 2}']) == 2
+    assert "seen_weight=2 is outside the accepted range [0.0, 1.0]" in capsys.readouterr().err
+    assert main(base + out + ["--runtime", "[1]"]) == 2
+    assert "--runtime must be a JSON object" in capsys.readouterr().err
 
 
 def test_bad_train_config():

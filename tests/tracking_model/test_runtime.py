@@ -325,3 +325,44 @@ def test_shared_detections_needs_report_detections_and_tracks_alike(trained_tiny
         iou, _ = pairwise_iou(xyxy(np.stack([tr.box_xywh_px for tr in tracks])), xyxy(gt))
         for track, obj in zip(tracks, iou.max(dim=1).indices.tolist(), strict=True):
             assert owner.setdefault(obj, track.id) == track.id, f"frame {t}: id switch"
+
+
+def test_seen_weight_blends_the_predicted_and_the_last_matched_box() -> None:
+    from jitgym.tracking.model.runtime import _match_iou
+
+    # Two tracks whose predicted boxes have slid onto each other's person, while their last
+    # matched boxes are still on their own: the blend decides who gets which detection.
+    dets = np.array([[0.2, 0.5, 0.1, 0.2], [0.4, 0.5, 0.1, 0.2]])
+    predicted = dets[::-1].copy()  # IoU 1 with the other detection, 0 with their own
+    seen = dets + [0.01, 0.0, 0.0, 0.0]  # IoU 0.82 with their own detection (9/11)
+    assert _match_iou(predicted, dets, 0.3) == [(0, 1), (1, 0)]
+    assert _match_iou(predicted, dets, 0.3, seen, 1.0) == [(0, 0), (1, 1)]
+    # w = 0.5: own 0.5 * 9/11 = 0.41 against the swap's 0.5 * 1 = 0.5 → the swap still wins.
+    assert _match_iou(predicted, dets, 0.3, seen, 0.5) == [(0, 1), (1, 0)]
+    # w = 0.7: 0.7 * 9/11 = 0.57 beats 0.3 → own boxes; a gate of 0.6 refuses both pairs.
+    assert _match_iou(predicted, dets, 0.3, seen, 0.7) == [(0, 0), (1, 1)]
+    assert _match_iou(predicted, dets, 0.6, seen, 0.7) == []
+    with pytest.raises(ValueError, match=r"seen_weight=1.5 is outside the accepted range"):
+        RuntimeConfig(seen_weight=1.5)
+    with pytest.raises(ValueError, match=r"seen_weight=0.5 needs report_detections=True"):
+        RuntimeConfig(detection_check=True, seen_weight=0.5)
+
+
+@pytest.mark.parametrize("seen_weight", [0.0, 1.0], ids=["predicted-box", "last-matched-box"])
+def test_seen_weight_matches_detections_on_the_tracks_last_boxes(trained_tiny, seen_weight) -> None:
+    """Swapping two tracks' remembered boxes swaps their ids only when the matching reads
+    them (seen_weight 1); on the predicted boxes (0) every id stays on its object."""
+    tracker = JitTrackTracker(
+        trained_tiny.model, dataclasses.replace(REPORT, seen_weight=seen_weight)
+    )
+    image, _, _ = render(OFFSETS[0])
+    rgb = rgb_uint8(image)
+    first = {t.id: t.box_xywh_px for t in tracker.update(rgb)}
+    assert sorted(first) == [1, 2, 3]
+    a, b = tracker._live.ids.index(1), tracker._live.ids.index(2)
+    tracker._live.seen_boxes[[a, b]] = tracker._live.seen_boxes[[b, a]]
+    second = {t.id: t.box_xywh_px for t in tracker.update(rgb)}
+    assert sorted(second) == [1, 2, 3]
+    swapped = {1: 2, 2: 1, 3: 3} if seen_weight == 1.0 else {1: 1, 2: 2, 3: 3}
+    for tid, box in second.items():
+        np.testing.assert_allclose(box, first[swapped[tid]], atol=1.0)

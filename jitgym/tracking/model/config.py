@@ -339,6 +339,12 @@ class RuntimeConfig:
     not reported and dies after ``miss_tolerance`` frames; an unmatched confident detection
     is a birth (or a revived lost id). ``death_score`` and ``output_score`` are not used.
     Off: tracks are reported with their own boxes and scores (MOTR)."""
+    seen_weight: float = 0.0
+    """With ``report_detections``: the IoU that matches a track to a detection is
+    ``(1 - w) IoU(track query's predicted box) + w IoU(track's last matched box)``, the last
+    matched box moved with the camera motion when ``camera_motion`` (a track query's own box can
+    slide onto a neighbour; the camera-compensated last box is a motion model of
+    tracking-by-detection). 0: the predicted box only."""
     shared_detections: bool = False
     """With ``report_detections``: decode the track queries beside the track-free pass's
     detection queries (blind to the tracks) instead of beside their own copy, one detection
@@ -364,6 +370,7 @@ class RuntimeConfig:
         _check_range("confirm_score", self.confirm_score, 0.0, 1.0)
         _check_range("confirm_iou", self.confirm_iou, 0.0, 1.0)
         _check_range("snap_iou", self.snap_iou, 0.0, 1.0)
+        _check_range("seen_weight", self.seen_weight, 0.0, 1.0)
         _check_int("revive_frames", self.revive_frames, 0, 10_000)
         _check_range("revive_iou", self.revive_iou, 0.0, 1.0, closed=False)
         _check_range("revive_distance", self.revive_distance, 0.0, 100.0)
@@ -378,6 +385,11 @@ class RuntimeConfig:
             raise ValueError(
                 "shared_detections=True needs report_detections=True (the track pass's own "
                 "detection queries are then never read)"
+            )
+        if self.seen_weight > 0 and not self.report_detections:
+            raise ValueError(
+                f"seen_weight={self.seen_weight} needs report_detections=True (it weights the "
+                "matching of tracks to the reported detections)"
             )
         if self.report_detections and not self.detection_check:
             raise ValueError(

@@ -105,12 +105,19 @@ def _suppress(order: np.ndarray, boxes: np.ndarray, max_iou: float) -> np.ndarra
     return np.asarray(kept, dtype=np.int64)
 
 
-def _match_iou(a: np.ndarray, b: np.ndarray, min_iou: float) -> list[tuple[int, int]]:
+def _match_iou(
+    a: np.ndarray, b: np.ndarray, min_iou: float, a_seen: np.ndarray | None = None, w: float = 0.0
+) -> list[tuple[int, int]]:
     """One-to-one pairs (i, j) of boxes a (M, 4) and b (N, 4) maximising IoU (Hungarian),
-    those with IoU ≥ ``min_iou``."""
+    those with IoU ≥ ``min_iou``. With ``a_seen`` (M, 4) and weight ``w`` the IoU is the blend
+    ``(1 - w) IoU(a, b) + w IoU(a_seen, b)``."""
     if len(a) == 0 or len(b) == 0:
         return []
     overlap = numpy_iou_cxcywh(a.reshape(-1, 4), b.reshape(-1, 4))
+    if a_seen is not None and w > 0:
+        overlap = (1.0 - w) * overlap + w * numpy_iou_cxcywh(
+            a_seen.reshape(-1, 4), b.reshape(-1, 4)
+        )
     rows, cols = linear_sum_assignment(-overlap)
     return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if overlap[r, c] >= min_iou]
 
@@ -328,7 +335,14 @@ class JitTrackTracker:
         match: dict[int, int] = {}  # live-track index → detection index
         for pool in (high, low):
             free = [m for m in range(n_live) if m not in match]
-            for r, c in _match_iou(track_boxes[free], det_boxes[pool], rc.confirm_iou):
+            pairs = _match_iou(
+                track_boxes[free],
+                det_boxes[pool],
+                rc.confirm_iou,
+                self._live.seen_boxes[free],
+                rc.seen_weight,
+            )
+            for r, c in pairs:
                 match[free[r]] = int(pool[c])
         kept = []
         for m in range(n_live):
