@@ -99,16 +99,26 @@ def add_tune_command(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_tune)
 
 
+def _json_object(flag: str, text: str, expected: str = "a JSON object of field -> value") -> dict:
+    """The JSON object ``text`` given to ``flag`` (ValueError naming the flag and ``expected``
+    otherwise)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{flag} must be a JSON object, got {text!r}: {error}") from error
+    if not isinstance(value, dict):
+        raise ValueError(f"{flag} must be {expected}, got {text!r}")
+    return value
+
+
 def _parse_grid(text: str | None) -> dict[str, list] | None:
     """``--grid``: a JSON object of field → non-empty list of values (ValueError otherwise)."""
     if text is None:
         return None
-    try:
-        grid = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise ValueError(f"--grid must be a JSON object, got {text!r}: {error}") from error
-    if not isinstance(grid, dict) or not grid:
-        raise ValueError(f"--grid must be a non-empty JSON object of field -> list, got {text!r}")
+    expected = "a non-empty JSON object of field -> list"
+    grid = _json_object("--grid", text, expected)
+    if not grid:
+        raise ValueError(f"--grid must be {expected}, got {text!r}")
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
             raise ValueError(
@@ -172,12 +182,7 @@ def _runtime_changes(text: str | None) -> dict:
 
     if text is None:
         return {}
-    try:
-        changes = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise ValueError(f"--runtime must be a JSON object, got {text!r}: {error}") from error
-    if not isinstance(changes, dict):
-        raise ValueError(f"--runtime must be a JSON object of field -> value, got {text!r}")
+    changes = _json_object("--runtime", text)
     known = {f.name for f in dataclasses.fields(RuntimeConfig)}
     bad = sorted(set(changes) - known)
     if bad:
