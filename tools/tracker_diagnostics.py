@@ -77,8 +77,7 @@ def main() -> None:
         tracker.reset()
         last: dict[int, tuple[int, int]] = {}  # person → (frame, id) of their last match
         seen: set[int] = set()
-        holder: dict[int, int] = {}  # id → person it was matched to in the previous frame
-        prev_ids: dict[int, int] = {}
+        prev_ids: dict[int, int] = {}  # person → id matched in the previous frame
         for n, rgb in enumerate(frames_from_sequence(seq), start=1):
             tracks = tracker.update(rgb)
             g = gt[gt[:, 0] == n]
@@ -103,6 +102,7 @@ def main() -> None:
                     returns[key][kind] += 1
                 last[person] = (n, tid)
             seen.update(ids.values())
+            holder = {tid: person for person, tid in prev_ids.items()}
             for person, tid in ids.items():
                 was = holder.get(tid)
                 if was is None or was == person:
@@ -113,7 +113,6 @@ def main() -> None:
                 if len(a) and len(b):
                     dist = float(np.linalg.norm(_centre(a[0]) - _centre(b[0])) / a[0, 5])
                 handovers.append((dist, person in prev_ids, was in ids))
-            holder = {tid: person for person, tid in ids.items()}
             prev_ids = ids
     total = counts["gt"]
     if args.what == "recall":
