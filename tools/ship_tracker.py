@@ -15,16 +15,26 @@ from pathlib import Path
 import torch
 
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+from jitgym.tracking.model.config import REVIVAL_FEATURES
 
 parser = argparse.ArgumentParser(description=__doc__)
 parser.add_argument("checkpoint", type=Path)
 parser.add_argument("name", choices=["jittrack", "motr-baseline"])
 parser.add_argument("--eval", type=Path, required=True, help="jitgym track eval --json output")
 parser.add_argument("--detection", type=Path, help="detection_quality JSON")
+parser.add_argument(
+    "--detection-split",
+    default="the validation split",
+    help="the frames --detection was measured on, as the card should name them",
+)
 parser.add_argument("--status", default="", help="one paragraph: how good it is")
 parser.add_argument("--test-desc", required=True, help="what the test set was, with commands")
 parser.add_argument(
     "--runtime-note", default="", help="how the runtime was chosen, if not by tune alone"
+)
+parser.add_argument(
+    "--stage1-text",
+    help="the stage-1 line of the card, where the detector checkpoint is not on this machine",
 )
 args = parser.parse_args()
 
@@ -77,7 +87,7 @@ if args.detection is not None:
     )
     det_text = (
         "\n- **Single-frame detection** (`jitgym.tracking.detection_eval.detection_quality`, "
-        "every 20th frame of the validation split, no track queries, IoU 0.5):\n\n"
+        f"every 20th frame of {args.detection_split}, no track queries, IoU 0.5):\n\n"
         "| output | score ≥ | precision | recall |\n| --- | --- | --- | --- |\n" + det_text + "\n"
     )
 what = (
@@ -86,8 +96,8 @@ what = (
     else "MOTR baseline (JitTrack with every paper component off)"
 )
 stage1 = tc.get("init_detector")
-stage1_text = f"→ `{stage1}`"
-if stage1 and Path(stage1).is_file():
+stage1_text = args.stage1_text or f"→ `{stage1}`"
+if stage1 and Path(stage1).is_file() and not args.stage1_text:
     d_meta = torch.load(stage1, map_location="cpu", weights_only=True).get("meta", {})
     pc = d_meta.get("pretrain_config", {})
     stage1_text = (
@@ -97,9 +107,12 @@ if stage1 and Path(stage1).is_file():
         f"{d_meta.get('elapsed_s', 0) / 60:.0f} min on {d_meta.get('hardware')})"
     )
 tuning = meta.get("runtime_tuning")
+tuned_from = f" from index {tuning['first']}" if tuning and tuning.get("first") else ""
+fit = meta.get("association_fit") or {"sequences": "?", "val": "?"}
+version = "v1.4" if rt.revive_weights else "v1.3" if rt.seen_weight else "v1.2"
 if getattr(rt, "report_detections", False):
     runtime_text = (
-        f"{'v1.3' if rt.seen_weight else 'v1.2'}: the track-free pass's detections with "
+        f"{version}: the track-free pass's detections with "
         f"score ≥ {rt.birth_score} (NMS IoU {rt.duplicate_iou}) are reported under the id of "
         f"the track whose predicted box they match (Hungarian, IoU ≥ {rt.confirm_iou}"
         + (
@@ -112,9 +125,19 @@ if getattr(rt, "report_detections", False):
         f"for {rt.miss_tolerance} frame(s) dies, "
         f"unmatched detections are births (not over a matched one, IoU > {rt.birth_iou}); "
         f"camera-motion compensation {'on' if rt.camera_motion else 'off'}; lost-track memory "
-        f"{rt.revive_frames} frames (revive by IoU ≥ {rt.revive_iou}"
-        + (f" or a centre within {rt.revive_distance} box sizes" if rt.revive_distance else "")
-        + (f", colour distance < {rt.revive_colour}" if rt.revive_colour else "")
+        f"{rt.revive_frames} frames ("
+        + (
+            "revive where the learned revival score, fitted by `jitgym track fit-association` on "
+            f"{fit['sequences']} validation sequences of `{fit['val']}`, exceeds log-odds "
+            f"{rt.revive_threshold:g}; weights "
+            + ", ".join(
+                f"{n} {w:+.3f}" for n, w in zip(REVIVAL_FEATURES, rt.revive_weights, strict=True)
+            )
+            if rt.revive_weights
+            else f"revive by IoU ≥ {rt.revive_iou}"
+            + (f" or a centre within {rt.revive_distance} box sizes" if rt.revive_distance else "")
+            + (f", colour distance < {rt.revive_colour}" if rt.revive_colour else "")
+        )
         + ")"
     )
 else:
@@ -143,7 +166,7 @@ card = f"""# Model card: `{args.name}`
   --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}
   --max-minutes {tc["max_minutes"]}`; step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min
   on {meta["hardware"]} ({meta["device"]}), side by side with the other preset's training.
-- **Runtime**: {runtime_text}{"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}` (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
+- **Runtime**: {runtime_text}{"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}`{tuned_from} (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
 {det_text}
 - **Test**: {args.test_desc}
 

@@ -80,10 +80,19 @@ def tune_runtime(
     val_root: str | Path,
     grid: dict[str, Sequence[float]] | None = None,
     max_sequences: int | None = None,
+    first: int = 0,
 ) -> tuple[RuntimeConfig, list[dict]]:
-    """Grid-search the runtime on ``val_root``; returns the best (by MOTA + IDF1) and all rows."""
+    """Grid-search the runtime on ``max_sequences`` sequences of ``val_root`` from the
+    ``first`` (0-based, in name order); returns the best (by MOTA + IDF1) and all rows."""
     val_root = Path(val_root)
-    dirs = find_motchallenge_sequences(val_root)[:max_sequences]
+    found = find_motchallenge_sequences(val_root)
+    if not isinstance(first, int) or not 0 <= first < len(found):
+        raise ValueError(
+            f"first={first!r} must be an int in [0, {len(found) - 1}] ({val_root} holds "
+            f"{len(found)} sequences)"
+        )
+    end = None if max_sequences is None else first + max_sequences
+    dirs = found[first:end]
     rows = []
     best: tuple[float, RuntimeConfig] | None = None
     for runtime in runtime_grid(tracker.runtime, grid):
@@ -105,6 +114,7 @@ def tune_checkpoint(
     max_sequences: int | None = 3,
     threads: int = 2,
     grid: dict[str, Sequence[float]] | None = None,
+    first: int = 0,
 ) -> tuple[Path, RuntimeConfig, list[dict]]:
     """Tune ``checkpoint``'s runtime on ``val_root`` and save a copy with it (default
     ``<checkpoint stem>.tuned.pt``); the tuning grid goes into the copy's meta."""
@@ -116,13 +126,18 @@ def tune_checkpoint(
     checkpoint = Path(checkpoint)
     loaded = load_checkpoint(checkpoint)
     tracker = JitTrackTracker(loaded.model)
-    best, rows = tune_runtime(tracker, val_root, grid, max_sequences)
+    best, rows = tune_runtime(tracker, val_root, grid, max_sequences, first)
     model = loaded.model
     model.config = model.config.replace(runtime=best)
     target = Path(out) if out is not None else checkpoint.with_suffix(".tuned.pt")
     meta = {
         **loaded.meta,
-        "runtime_tuning": {"val": str(val_root), "sequences": max_sequences, "grid": rows},
+        "runtime_tuning": {
+            "val": str(val_root),
+            "first": first,
+            "sequences": max_sequences,
+            "grid": rows,
+        },
     }
     save_checkpoint(target, model, meta=meta)
     return target, best, rows

@@ -87,6 +87,13 @@ def add_tune_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--val", default="data/jit_high/val", help="validation split folder")
     p.add_argument("--out", help="tuned copy (default <checkpoint>.tuned.pt)")
     p.add_argument("--sequences", type=int, default=3, help="validation sequences to use")
+    p.add_argument(
+        "--first",
+        type=int,
+        default=0,
+        help="index of the first of them (0-based, sequences in name order), e.g. to tune on "
+        "sequences a fit-association run did not read",
+    )
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
         "--grid",
@@ -133,7 +140,7 @@ def _tune(args: argparse.Namespace) -> int:
     try:
         grid = _parse_grid(args.grid)
         path, best, rows = tune_checkpoint(
-            args.checkpoint, args.val, args.out, args.sequences, args.threads, grid
+            args.checkpoint, args.val, args.out, args.sequences, args.threads, grid, args.first
         )
     except (ValueError, FileNotFoundError) as error:
         print(f"jitgym track tune: error: {error}", file=sys.stderr)
@@ -146,6 +153,58 @@ def _tune(args: argparse.Namespace) -> int:
         )
     result = {"checkpoint": str(path), "runtime": dataclasses.asdict(best)}
     print(json.dumps(result) if args.json else f"best: {result['runtime']} -> {path}")
+    return 0
+
+
+def add_fit_association_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "fit-association",
+        help="fit the learned matching and revival scores (which detection or birth is which "
+        "track's person) on a validation split",
+    )
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        required=True,
+        help="a checkpoint whose run time reports detections and keeps lost tracks; repeat to "
+        "fit one score on the pairs of several",
+    )
+    p.add_argument("--val", default="data/jit_highv/val", help="validation split folder")
+    p.add_argument("--sequences", type=int, default=10, help="validation sequences to use")
+    p.add_argument("--out-dir", required=True, help="writes <stem>.assoc.pt, association.json")
+    p.add_argument(
+        "--kinds", default="match,revival", help="comma-separated scores to fit (match, revival)"
+    )
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_fit_association)
+
+
+def _fit_association(args: argparse.Namespace) -> int:
+    from jitgym.tracking.association_fit import fit_association
+
+    try:
+        if args.sequences < 1:
+            raise ValueError(f"--sequences must be >= 1, got {args.sequences}")
+        kinds = [k for k in args.kinds.split(",") if k]
+        summary = fit_association(
+            args.checkpoint, args.val, args.out_dir, args.sequences, args.threads, kinds
+        )
+    except (ValueError, FileNotFoundError) as error:
+        print(f"jitgym track fit-association: error: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for kind, info in summary["kinds"].items():
+        print(f"{kind}: {info['pairs']} pairs, threshold {info['threshold']}")
+        for name, w in zip(info["features"], info["weights"], strict=True):
+            print(f"  {name:>26s} {w:+.3f}")
+        for row in info["thresholds"]:
+            print("  " + "  ".join(f"{k}={v}" for k, v in row.items()))
+        for c in info["per_checkpoint"]:
+            print(f"  {c['checkpoint']}: as run {c['as_run']}, fitted {c['fitted']}")
+    print("wrote " + ", ".join(summary["out"]))
     return 0
 
 
@@ -253,4 +312,10 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_SUBCOMMANDS = (add_pretrain_command, add_train_command, add_tune_command, add_run_command)
+TRAIN_SUBCOMMANDS = (
+    add_pretrain_command,
+    add_train_command,
+    add_tune_command,
+    add_fit_association_command,
+    add_run_command,
+)

@@ -109,7 +109,7 @@ def test_track_run_takes_another_checkpoints_runtime_and_changes(tiny_data, tmp_
     assert main(base + out + ["--runtime-from", str(donor)] + change) == 0
     used = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runtime"]
     assert used == {
-        **dataclasses.asdict(donor_runtime),
+        **json.loads(json.dumps(dataclasses.asdict(donor_runtime))),  # tuples read back as lists
         "birth_score": 0.9,
         "camera_motion": True,
     }
@@ -248,3 +248,34 @@ def test_tune_command_takes_a_json_grid_and_rejects_bad_ones(tiny_data, tmp_path
     ]:
         assert main([*argv, "--grid", bad]) == 2
         assert match in capsys.readouterr().err
+
+
+def test_fit_association_and_tune_first_check_their_input(tiny_data, tmp_path, capsys):
+    """fit-association needs a run time that reports detections and keeps lost tracks; it
+    fits nothing when no pair has both a same- and a different-person example; tune --first
+    must name an existing sequence."""
+    from jitgym.tracking.model.checkpoint import save_checkpoint
+
+    torch.set_num_threads(1)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
+    split = str(tiny_data / "train")
+    fit = ["track", "fit-association", "--val", split, "--out-dir", str(tmp_path / "fit")]
+    assert main(fit + ["--checkpoint", str(ckpt)]) == 2
+    err = capsys.readouterr().err
+    assert "must report detections and keep lost tracks" in err and "revive_frames=0" in err
+    loaded = load_checkpoint(ckpt)
+    model = loaded.model
+    model.config = model.config.replace(
+        runtime=dataclasses.replace(
+            loaded.config.runtime, detection_check=True, report_detections=True, revive_frames=5
+        )
+    )
+    ready = save_checkpoint(tmp_path / "ready.pt", model)
+    assert main(fit + ["--checkpoint", str(ready), "--kinds", "match,colour"]) == 2
+    assert "unknown association kinds ['colour']" in capsys.readouterr().err
+    # Two training steps detect nobody: there are no pairs to fit on.
+    assert main(fit + ["--checkpoint", str(ready)]) == 2
+    assert "needs both same-person and different-person pairs" in capsys.readouterr().err
+    tune = ["track", "tune", "--checkpoint", str(ready), "--val", split, "--first", "3"]
+    assert main(tune + ["--grid", '{"birth_score": [0.5]}']) == 2
+    assert "first=3 must be an int in [0, 0]" in capsys.readouterr().err

@@ -355,6 +355,12 @@ def test_seen_weight_matches_detections_on_the_tracks_last_boxes(trained_tiny, s
     tracker = JitTrackTracker(
         trained_tiny.model, dataclasses.replace(REPORT, seen_weight=seen_weight)
     )
+    assert_ids_after_swapping_seen_boxes(tracker, swapped=seen_weight == 1.0)
+
+
+def assert_ids_after_swapping_seen_boxes(tracker: JitTrackTracker, swapped: bool) -> None:
+    """Track the tiny scene, swap tracks 1 and 2's last matched boxes, track it again: ids 1
+    and 2 trade objects if ``swapped``, else every id stays on its object."""
     image, _, _ = render(OFFSETS[0])
     rgb = rgb_uint8(image)
     first = {t.id: t.box_xywh_px for t in tracker.update(rgb)}
@@ -363,6 +369,6 @@ def test_seen_weight_matches_detections_on_the_tracks_last_boxes(trained_tiny, s
     tracker._live.seen_boxes[[a, b]] = tracker._live.seen_boxes[[b, a]]
     second = {t.id: t.box_xywh_px for t in tracker.update(rgb)}
     assert sorted(second) == [1, 2, 3]
-    swapped = {1: 2, 2: 1, 3: 3} if seen_weight == 1.0 else {1: 1, 2: 2, 3: 3}
+    owner = {1: 2, 2: 1, 3: 3} if swapped else {1: 1, 2: 2, 3: 3}
     for tid, box in second.items():
-        np.testing.assert_allclose(box, first[swapped[tid]], atol=1.0)
+        np.testing.assert_allclose(box, first[owner[tid]], atol=1.0)

@@ -45,6 +45,25 @@ def _check_range(name: str, value: float, low: float, high: float, *, closed: bo
         raise ValueError(f"{name}={value!r} is outside the accepted range {bracket}")
 
 
+def _check_weights(config: Any, name: str, features: tuple[str, ...]) -> None:
+    """Field ``name`` of ``config`` must be empty or one finite number per feature; stored
+    as a tuple of floats."""
+    weights = getattr(config, name)
+    if (
+        not isinstance(weights, (list, tuple))
+        or len(weights) not in (0, len(features))
+        or not all(
+            isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
+            for w in weights
+        )
+    ):
+        raise ValueError(
+            f"{name}={weights!r} must be empty or hold {len(features)} finite numbers, one "
+            f"per feature {features}"
+        )
+    object.__setattr__(config, name, tuple(float(w) for w in weights))
+
+
 def _check_int(name: str, value: int, low: int, high: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{name}={value!r} must be an int in [{low}, {high}]")
@@ -267,6 +286,42 @@ class QIMConfig:
         _check_range("false_track_prob", self.false_track_prob, 0.0, 1.0)
 
 
+REVIVAL_FEATURES: tuple[str, ...] = (
+    "distance",
+    "log1p_distance",
+    "iou",
+    "colour",
+    "abs_log_height_ratio",
+    "age",
+    "age_x_log1p_distance",
+    "bias",
+)
+"""Features of a (birth, remembered lost track) pair read by a learned revival score
+(:attr:`RuntimeConfig.revive_weights`; computed by :func:`~.association.revival_features`): the
+centre distance in box sizes (``sqrt(w h)`` of the larger box), its ``log1p``, the IoU, the
+colour distance of the upper / lower box parts (0.5 where unknown), ``|log(h_birth / h_lost)|``,
+the frames since the track was lost (0: lost this frame), that age times ``log1p(distance)``
+(a gate that widens with time), and 1."""
+
+
+MATCH_FEATURES: tuple[str, ...] = (
+    "iou_predicted",
+    "iou_seen",
+    "log1p_distance_predicted",
+    "log1p_distance_seen",
+    "abs_log_height_ratio",
+    "colour",
+    "score",
+    "bias",
+)
+"""Features of a (live track, detection) pair read by a learned matching score
+(:attr:`RuntimeConfig.match_weights`; computed by :func:`~.association.match_features`): the
+IoU of the detection with the track query's predicted box and with the track's last matched
+box (moved with the camera motion), ``log1p`` of the centre distances to both in box sizes,
+``|log(h_detection / h_last)|``, the colour distance of the detection's upper / lower part to
+the track's running mean (0.5 where unknown), the detection's score, and 1."""
+
+
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Track birth / death at inference (MOTR ``RuntimeTrackerBase`` and output filter)."""
@@ -345,6 +400,26 @@ class RuntimeConfig:
     matched box moved with the camera motion when ``camera_motion`` (a track query's own box can
     slide onto a neighbour; the camera-compensated last box is a motion model of
     tracking-by-detection). 0: the predicted box only."""
+    revive_weights: tuple[float, ...] = ()
+    """A learned revival score instead of the hand gates (``revive_iou``, ``revive_distance``,
+    ``revive_colour`` are then not read; ``revive_frames`` still bounds the memory): the
+    weights of :data:`REVIVAL_FEATURES` in a logistic score ``s = w · f(birth, lost track)``
+    (the log-odds that a birth is the person the lost track held), fitted on a validation split
+    by ``jitgym track fit-revival``. A birth takes a lost id back where ``s >
+    revive_threshold``, one to one maximising ``s`` (Hungarian). Empty: the hand gates."""
+    revive_threshold: float = 0.0
+    """Log-odds above which a learned revival score (``revive_weights``) revives an id
+    (0: even odds)."""
+    match_weights: tuple[float, ...] = ()
+    """With ``report_detections``: a learned matching score instead of the IoU blend
+    (``seen_weight`` and ``confirm_iou`` are then not read): the weights of
+    :data:`MATCH_FEATURES` in a logistic score (the log-odds that a detection is the person a
+    live track holds), fitted on a validation split by ``jitgym track fit-association``. In
+    both rounds tracks and detections are matched one to one maximising the score (Hungarian),
+    the pairs with a score > ``match_threshold``. Empty: the IoU blend."""
+    match_threshold: float = 0.0
+    """Log-odds above which a learned matching score (``match_weights``) pairs a track with a
+    detection."""
     shared_detections: bool = False
     """With ``report_detections``: decode the track queries beside the track-free pass's
     detection queries (blind to the tracks) instead of beside their own copy, one detection
@@ -390,6 +465,22 @@ class RuntimeConfig:
             raise ValueError(
                 f"seen_weight={self.seen_weight} needs report_detections=True (it weights the "
                 "matching of tracks to the reported detections)"
+            )
+        for name, features in (
+            ("revive_weights", REVIVAL_FEATURES),
+            ("match_weights", MATCH_FEATURES),
+        ):
+            _check_weights(self, name, features)
+        _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
+        _check_range("match_threshold", self.match_threshold, -50.0, 50.0)
+        if self.match_weights and not self.report_detections:
+            raise ValueError(
+                "match_weights needs report_detections=True (it scores the matching of tracks "
+                "to the reported detections)"
+            )
+        if self.revive_weights and self.revive_frames == 0:
+            raise ValueError(
+                "revive_weights needs revive_frames > 0 (the lost-track memory it scores)"
             )
         if self.report_detections and not self.detection_check:
             raise ValueError(

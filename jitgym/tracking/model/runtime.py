@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
+from .association import association_scores, match_features, revival_features
 from .box_ops import numpy_center_distance, numpy_iou_cxcywh
 from .camera_motion import CameraMotion, warp_boxes
 from .config import RuntimeConfig
@@ -151,6 +152,25 @@ class JitTrackTracker:
         self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
         self.frame_index = 0
         """Frames processed since the last reset."""
+        self.match_log: list[dict] | None = None
+        """Set to a list to record, for every matching round with tracks and detections,
+        ``{"frame", "track_ids" (M,), "boxes" (D, 4 cxcywh), "features" (M, D, F)}`` (the pairs
+        a learned matching decides between)."""
+        self.revival_log: list[dict] | None = None
+        """Set to a list to record, for every frame with births and remembered lost tracks,
+        ``{"frame", "born" (N, 4 cxcywh), "lost_ids" (M,), "features" (N, M, F)}`` (the
+        pairs a revival decides between; :mod:`jitgym.tracking.association_fit` fits on them)."""
+
+    @property
+    def _reads_colour(self) -> bool:
+        """Whether track colours are kept (a revival or matching rule, or a log, reads them)."""
+        rc = self.runtime
+        return (
+            rc.revive_colour > 0
+            or bool(rc.revive_weights or rc.match_weights)
+            or self.revival_log is not None
+            or self.match_log is not None
+        )
 
     @classmethod
     def from_checkpoint(
@@ -335,13 +355,16 @@ class JitTrackTracker:
         match: dict[int, int] = {}  # live-track index → detection index
         for pool in (high, low):
             free = [m for m in range(n_live) if m not in match]
-            pairs = _match_iou(
-                track_boxes[free],
-                det_boxes[pool],
-                rc.confirm_iou,
-                self._live.seen_boxes[free],
-                rc.seen_weight,
-            )
+            if rc.match_weights or self.match_log is not None:
+                pairs = self._match_learned(track_boxes, det_scores, det_boxes, free, pool)
+            if not rc.match_weights:
+                pairs = _match_iou(
+                    track_boxes[free],
+                    det_boxes[pool],
+                    rc.confirm_iou,
+                    self._live.seen_boxes[free],
+                    rc.seen_weight,
+                )
             for r, c in pairs:
                 match[free[r]] = int(pool[c])
         kept = []
@@ -367,6 +390,46 @@ class JitTrackTracker:
         d = np.maximum(shown, 0)  # unmatched live tracks are not reported
         return self._report(ids, det_scores[d], det_boxes[d], shown >= 0, width, height)
 
+    def _match_learned(
+        self,
+        track_boxes: np.ndarray,
+        det_scores: np.ndarray,
+        det_boxes: np.ndarray,
+        free: list[int],
+        pool: np.ndarray,
+    ) -> list[tuple[int, int]]:
+        """One-to-one pairs (row of ``free``, row of ``pool``) maximising the learned matching
+        score (those above ``match_threshold``); records the pairs in :attr:`match_log`."""
+        rc = self.runtime
+        if not free or len(pool) == 0:
+            return []
+        colour = _colour_distance(
+            box_colours(self._rgb, det_boxes[pool]), self._live.appearance[free]
+        )
+        features = match_features(
+            track_boxes[free],
+            self._live.seen_boxes[free],
+            det_boxes[pool],
+            det_scores[pool],
+            colour.T,
+            self._aspect,
+        )
+        if self.match_log is not None:
+            self.match_log.append(
+                {
+                    "frame": self.frame_index + 1,
+                    "track_ids": [self._live.ids[m] for m in free],
+                    "boxes": det_boxes[pool].copy(),
+                    "features": features,
+                }
+            )
+        if not rc.match_weights:
+            return []
+        score = association_scores(features, rc.match_weights)
+        ok = score > rc.match_threshold
+        rows, cols = linear_sum_assignment(np.where(ok, -score, 1e6))
+        return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
+
     def _next_appearance(
         self, kept: list[int], misses: list[int], seen_boxes: np.ndarray
     ) -> np.ndarray:
@@ -377,7 +440,7 @@ class JitTrackTracker:
             self._live.appearance[kept].reshape(-1, 6),
             np.full((len(misses) - len(kept), 6), np.nan, dtype=np.float32),
         ))  # fmt: skip
-        if self.runtime.revive_colour <= 0:
+        if not self._reads_colour:
             return app
         fresh = np.flatnonzero(np.asarray(misses) == 0)
         new = box_colours(self._rgb, seen_boxes[fresh])
@@ -439,17 +502,37 @@ class JitTrackTracker:
         ids = [0] * len(born_boxes)
         if len(born_boxes) and self._lost_ids:
             born_boxes = born_boxes.reshape(-1, 4)
-            overlap = numpy_iou_cxcywh(born_boxes, self._lost_boxes)
-            ok = overlap >= rc.revive_iou
-            cost = -overlap
-            if rc.revive_distance > 0:
-                dist = numpy_center_distance(born_boxes, self._lost_boxes, self._aspect)
-                ok |= dist < rc.revive_distance
-                cost = dist - overlap
-            if rc.revive_colour > 0:
+            colour = None
+            if self._reads_colour:
                 colour = _colour_distance(box_colours(self._rgb, born_boxes), self._lost_appearance)
-                ok &= colour < rc.revive_colour
-                cost = cost + colour
+            if rc.revive_weights or self.revival_log is not None:
+                features = revival_features(
+                    born_boxes, self._lost_boxes, self._lost_ages, colour, self._aspect
+                )
+            if self.revival_log is not None:
+                self.revival_log.append(
+                    {
+                        "frame": self.frame_index + 1,
+                        "born": born_boxes.copy(),
+                        "lost_ids": list(self._lost_ids),
+                        "features": features,
+                    }
+                )
+            if rc.revive_weights:
+                score = association_scores(features, rc.revive_weights)
+                ok = score > rc.revive_threshold
+                cost = -score
+            else:
+                overlap = numpy_iou_cxcywh(born_boxes, self._lost_boxes)
+                ok = overlap >= rc.revive_iou
+                cost = -overlap
+                if rc.revive_distance > 0:
+                    dist = numpy_center_distance(born_boxes, self._lost_boxes, self._aspect)
+                    ok |= dist < rc.revive_distance
+                    cost = dist - overlap
+                if rc.revive_colour > 0:
+                    ok &= colour < rc.revive_colour
+                    cost = cost + colour
             rows, cols = linear_sum_assignment(np.where(ok, cost, 1e6))
             revived = [(r, c) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
             for r, c in revived:

@@ -1,0 +1,348 @@
+"""Fit the learned association scores (run time v1.4) on a validation split.
+
+A tracker that reports detections (``RuntimeConfig.report_detections``) makes two pairing
+decisions per frame: which live track takes which detection (*matching*)
+and which birth takes which remembered lost id back (*revival*). This module runs a checkpoint
+over validation sequences under its own run time, records every pair it decided between
+(:attr:`JitTrackTracker.match_log`, :attr:`JitTrackTracker.revival_log`), labels each pair from
+the ground truth (boxes matched to ground-truth people one to one at IoU ≥ 0.5 per frame; a
+track or lost track is the person its last reported box matched), and fits a logistic
+regression of "same person" on the pair's features
+(:data:`~jitgym.tracking.model.config.MATCH_FEATURES`,
+:data:`~jitgym.tracking.model.config.REVIVAL_FEATURES`). The stored threshold is the one with
+most correct minus wrong pairings when the pairs of a frame are matched one to one (Hungarian)
+as the run time does; ``jitgym track tune`` can refine it. The test split is never read.
+
+``jitgym track fit-association --checkpoint A.pt --checkpoint B.pt --val data/jit_highv/val
+--sequences 10 --out-dir runs/assoc`` pools the pairs of every checkpoint (so that they ship
+with one run time) and writes ``<out-dir>/<stem>.assoc.pt`` for each, plus
+``association.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from jitgym.tracking.data.motchallenge import (
+    find_motchallenge_sequences,
+    read_motchallenge_sequence,
+)
+from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
+from jitgym.tracking.model.config import MATCH_FEATURES, REVIVAL_FEATURES, RuntimeConfig
+from jitgym.tracking.model.runtime import JitTrackTracker
+from jitgym.tracking.shipped import frames_from_sequence
+
+MATCH_IOU = 0.5
+"""IoU at which a box is a ground-truth person (the evaluation's threshold)."""
+
+
+KINDS = {"match": MATCH_FEATURES, "revival": REVIVAL_FEATURES}
+"""The two learned scores and their features."""
+
+
+@dataclass(frozen=True)
+class AssociationPairs:
+    """Every pair of some pairing decisions, one row each (K rows).
+
+    features: (K, F); same: (K,) bool, both sides are one ground-truth person; known: (K,)
+    bool, both sides matched a ground-truth person (the rest are not fitted on); group: (K,)
+    int, the decision the pair belongs to (pairs of one group are matched one to one); a / b:
+    (K,) int, the pair's two sides within the group (track and detection, or birth and lost
+    track).
+    """
+
+    features: np.ndarray
+    same: np.ndarray
+    known: np.ndarray
+    group: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.same.shape[0])
+
+    @staticmethod
+    def concatenate(parts: Sequence[AssociationPairs], n_features: int) -> AssociationPairs:
+        """One set from several (of ``n_features`` features), their groups kept apart."""
+        fields = {f.name: [] for f in dataclasses.fields(AssociationPairs)}
+        offset = 0
+        for part in parts:
+            for name in fields:
+                value = getattr(part, name)
+                fields[name].append(value + offset if name == "group" else value)
+            offset += int(part.group.max()) + 1 if len(part) else 0
+        return AssociationPairs(
+            **{
+                k: np.concatenate(v) if v else np.zeros((0, n_features) if k == "features" else 0)
+                for k, v in fields.items()
+            }
+        )
+
+
+def _match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
+    """Ground-truth id (N,) of each box (one to one, IoU ≥ :data:`MATCH_IOU`), -1 for none."""
+    out = np.full(len(boxes_xywh), -1, dtype=np.int64)
+    if len(boxes_xywh) == 0 or len(gt_xywh) == 0:
+        return out
+
+    def cxcywh(b: np.ndarray) -> np.ndarray:
+        b = np.reshape(b, (-1, 4)).astype(np.float64)
+        return np.c_[b[:, :2] + 0.5 * b[:, 2:], b[:, 2:]]
+
+    overlap = numpy_iou_cxcywh(cxcywh(boxes_xywh), cxcywh(gt_xywh))
+    rows, cols = linear_sum_assignment(-overlap)
+    for r, c in zip(rows, cols, strict=True):
+        if overlap[r, c] >= MATCH_IOU:
+            out[r] = gt_ids[c]
+    return out
+
+
+def _xywh(cxcywh_norm: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    b = np.reshape(cxcywh_norm, (-1, 4)).astype(np.float64) * scale
+    return np.c_[b[:, :2] - 0.5 * b[:, 2:], b[:, 2:]]
+
+
+def collect_pairs(tracker: JitTrackTracker, seq_dir: Path) -> dict[str, AssociationPairs]:
+    """Run ``tracker`` (its own run time) over one sequence and label the pairs of its matching
+    and revival decisions: ``{"match": ..., "revival": ...}``."""
+    seq = read_motchallenge_sequence(seq_dir)
+    scale = np.array([seq.width, seq.height, seq.width, seq.height], dtype=np.float64)
+    tracker.reset()
+    tracker.match_log, tracker.revival_log = [], []
+    person_of: dict[tuple[int, int], int] = {}  # (track id, frame) -> ground-truth id
+    last_seen: dict[int, list[int]] = {}  # track id -> frames it was reported in
+    try:
+        for t, rgb in enumerate(frames_from_sequence(seq_dir), start=1):
+            tracks = tracker.update(rgb)
+            boxes = np.array([tr.box_xywh_px for tr in tracks]).reshape(-1, 4)
+            people = _match_people(boxes, seq.boxes[t], seq.ids[t])
+            for tr, g in zip(tracks, people, strict=True):
+                person_of[(tr.id, t)] = int(g)
+                last_seen.setdefault(tr.id, []).append(t)
+        logs = {"match": tracker.match_log, "revival": tracker.revival_log}
+    finally:
+        tracker.match_log = tracker.revival_log = None
+
+    def person_before(tid: int, t: int) -> int:
+        before = [f for f in last_seen.get(tid, []) if f < t]
+        return person_of[(tid, before[-1])] if before else -1
+
+    out = {}
+    for kind, log in logs.items():
+        rows: dict[str, list] = {k: [] for k in ("features", "same", "known", "group", "a", "b")}
+        for g, entry in enumerate(log):
+            t = entry["frame"]
+            if kind == "match":  # features (tracks, detections)
+                side_a = [person_before(tid, t) for tid in entry["track_ids"]]
+                side_b = _match_people(_xywh(entry["boxes"], scale), seq.boxes[t], seq.ids[t])
+            else:  # features (births, lost tracks)
+                side_a = _match_people(_xywh(entry["born"], scale), seq.boxes[t], seq.ids[t])
+                side_b = [person_before(tid, t) for tid in entry["lost_ids"]]
+            feats = entry["features"]
+            for i in range(feats.shape[0]):
+                for j in range(feats.shape[1]):
+                    pa, pb = side_a[i], side_b[j]
+                    rows["features"].append(feats[i, j])
+                    rows["same"].append(pa >= 0 and pa == pb)
+                    rows["known"].append(pa >= 0 and pb >= 0)
+                    rows["group"].append(g)
+                    rows["a"].append(i)
+                    rows["b"].append(j)
+        out[kind] = AssociationPairs(
+            features=np.array(rows["features"], dtype=np.float64).reshape(-1, len(KINDS[kind])),
+            same=np.array(rows["same"], dtype=bool),
+            known=np.array(rows["known"], dtype=bool),
+            group=np.array(rows["group"], dtype=np.int64),
+            a=np.array(rows["a"], dtype=np.int64),
+            b=np.array(rows["b"], dtype=np.int64),
+        )
+    return out
+
+
+def fit_weights(pairs: AssociationPairs, l2: float = 1e-3) -> np.ndarray:
+    """Logistic-regression weights (F,) of ``same`` on the features of the ``known`` pairs
+    (L-BFGS on the mean log-loss + ``l2`` ‖w‖²; the last feature is the bias, not penalised)."""
+    import torch
+
+    x = torch.as_tensor(pairs.features[pairs.known], dtype=torch.float64)
+    y = torch.as_tensor(pairs.same[pairs.known], dtype=torch.float64)
+    if len(y) == 0 or y.min() == y.max():
+        raise ValueError(
+            f"fitting an association score needs both same-person and different-person pairs "
+            f"with known people; got {int(y.sum())} same and {int(len(y) - y.sum())} different"
+        )
+    w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
+    penalised = torch.ones(x.shape[1], dtype=torch.float64)
+    penalised[-1] = 0.0
+    opt = torch.optim.LBFGS([w], max_iter=500, line_search_fn="strong_wolfe")
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(x @ w, y)
+        loss = loss + l2 * (penalised * w * w).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    return w.detach().numpy()
+
+
+def pairing_counts(pairs: AssociationPairs, scores: np.ndarray, threshold: float) -> dict[str, int]:
+    """Pairings the run time would make with ``scores`` (K,) and ``threshold`` (one to one per
+    group, maximising the score): correct (same person), wrong (different people) and unknown
+    (a side matched no person)."""
+    counts = {"correct": 0, "wrong": 0, "unknown": 0}
+    order = np.argsort(pairs.group, kind="stable")
+    bounds = np.flatnonzero(np.diff(pairs.group[order])) + 1
+    for idx in np.split(order, bounds):
+        if idx.size == 0:
+            continue
+        a, b = pairs.a[idx], pairs.b[idx]
+        score = np.full((a.max() + 1, b.max() + 1), -np.inf)
+        score[a, b] = scores[idx]
+        ok = score > threshold
+        rows, cols = linear_sum_assignment(np.where(ok, -score, 1e6))
+        where = {(i, j): k for k, i, j in zip(idx, a, b, strict=True)}
+        for r, c in zip(rows, cols, strict=True):
+            if not ok[r, c]:
+                continue
+            k = where[(r, c)]
+            key = "unknown" if not pairs.known[k] else "correct" if pairs.same[k] else "wrong"
+            counts[key] += 1
+    return counts
+
+
+def choose_threshold(
+    pairs: AssociationPairs, scores: np.ndarray, candidates: Iterable[float]
+) -> tuple[float, list[dict]]:
+    """The candidate threshold with most correct minus wrong pairings, and every row."""
+    rows = [{"threshold": float(c), **pairing_counts(pairs, scores, c)} for c in candidates]
+    if not rows:
+        raise ValueError("choose_threshold needs at least one candidate threshold")
+    best = max(rows, key=lambda r: (r["correct"] - r["wrong"], -r["wrong"]))
+    return best["threshold"], rows
+
+
+THRESHOLDS = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
+"""Thresholds (log-odds) :func:`fit_association` chooses from."""
+
+
+def hand_rule_scores(kind: str, pairs: AssociationPairs, runtime: RuntimeConfig) -> np.ndarray:
+    """Scores (K,) with which :func:`pairing_counts` at threshold 0 makes the hand rule's
+    pairings of ``runtime`` for ``kind``: the matching's IoU blend gated at ``confirm_iou``
+    (the run time drops below-gate pairs after its Hungarian, this before it: they differ
+    where a gated pair displaces another), or the revival's gates on IoU, distance and colour
+    with cost distance − IoU + colour (the same decisions)."""
+    names = KINDS[kind]
+    f = {name: pairs.features[:, k] for k, name in enumerate(names)}
+    if kind == "match":
+        w = runtime.seen_weight
+        blend = (1 - w) * f["iou_predicted"] + w * f["iou_seen"]
+        return np.where(blend >= runtime.confirm_iou, 1.0 + blend, -np.inf)
+    ok = f["iou"] >= runtime.revive_iou
+    cost = -f["iou"]
+    if runtime.revive_distance > 0:
+        ok |= f["distance"] < runtime.revive_distance
+        cost = f["distance"] - f["iou"]
+    if runtime.revive_colour > 0:
+        ok &= f["colour"] < runtime.revive_colour
+        cost = cost + f["colour"]
+    return np.where(ok, 1e3 - cost, -np.inf)
+
+
+def fit_association(
+    checkpoints: Sequence[str | Path],
+    val_root: str | Path,
+    out_dir: str | Path,
+    max_sequences: int | None = 10,
+    threads: int = 1,
+    kinds: Sequence[str] = ("match", "revival"),
+) -> dict:
+    """Collect the pairs of every checkpoint (under its own run time) on ``val_root``, fit one
+    score per kind on all of them, and save ``<out_dir>/<stem>.assoc.pt`` per checkpoint with
+    the scores in its run time. Returns the summary written to
+    ``<out_dir>/association.json``."""
+    import torch
+
+    from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+
+    if not checkpoints:
+        raise ValueError("fit_association needs at least one checkpoint")
+    bad = sorted(set(kinds) - set(KINDS)) or ([] if kinds else ["(none)"])
+    if bad:
+        raise ValueError(f"unknown association kinds {bad}; accepted: {sorted(KINDS)}")
+    torch.set_num_threads(threads)
+    val_root = Path(val_root)
+    dirs = find_motchallenge_sequences(val_root)[:max_sequences]
+    loaded = [load_checkpoint(Path(c)) for c in checkpoints]
+    for ckpt, item in zip(checkpoints, loaded, strict=True):
+        rt = item.model.config.runtime
+        if not rt.report_detections or rt.revive_frames == 0:
+            raise ValueError(
+                f"{ckpt}: its run time must report detections and keep lost tracks "
+                f"(report_detections=True, revive_frames > 0), got report_detections="
+                f"{rt.report_detections}, revive_frames={rt.revive_frames}"
+            )
+    mine: list[dict[str, AssociationPairs]] = []
+    for item in loaded:
+        tracker = JitTrackTracker(item.model)
+        per_seq = [collect_pairs(tracker, d) for d in dirs]
+        mine.append(
+            {k: AssociationPairs.concatenate([p[k] for p in per_seq], len(KINDS[k])) for k in KINDS}
+        )
+    summary: dict = {"val": str(val_root), "sequences": [d.name for d in dirs], "kinds": {}}
+    fitted: dict[str, tuple[np.ndarray, float]] = {}
+    for kind in kinds:
+        pairs = AssociationPairs.concatenate([m[kind] for m in mine], len(KINDS[kind]))
+        weights = fit_weights(pairs)
+        threshold, rows = choose_threshold(pairs, pairs.features @ weights, THRESHOLDS)
+        fitted[kind] = (weights, threshold)
+        summary["kinds"][kind] = {
+            "features": list(KINDS[kind]),
+            "weights": [float(w) for w in weights],
+            "threshold": threshold,
+            "pairs": len(pairs),
+            "known_pairs": int(pairs.known.sum()),
+            "same_pairs": int(pairs.same.sum()),
+            "thresholds": rows,
+            "per_checkpoint": [
+                {
+                    "checkpoint": str(c),
+                    "as_run": pairing_counts(
+                        m[kind], hand_rule_scores(kind, m[kind], item.model.config.runtime), 0.0
+                    ),
+                    "fitted": pairing_counts(m[kind], m[kind].features @ weights, threshold),
+                }
+                for c, item, m in zip(checkpoints, loaded, mine, strict=True)
+            ],
+        }
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary["out"] = []
+    for ckpt, item in zip(checkpoints, loaded, strict=True):
+        model = item.model
+        change = {}
+        for kind, (weights, threshold) in fitted.items():
+            change[f"{'revive' if kind == 'revival' else 'match'}_weights"] = tuple(weights)
+            change[f"{'revive' if kind == 'revival' else 'match'}_threshold"] = threshold
+        model.config = model.config.replace(
+            runtime=dataclasses.replace(model.config.runtime, **change)
+        )
+        target = out_dir / f"{Path(ckpt).stem}.assoc.pt"
+        fit_meta = {
+            "val": str(val_root),
+            "sequences": len(dirs),
+            "kinds": sorted(fitted),
+            "checkpoints": [str(c) for c in checkpoints],
+        }
+        save_checkpoint(target, model, meta={**item.meta, "association_fit": fit_meta})
+        summary["out"].append(str(target))
+    (out_dir / "association.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    return summary

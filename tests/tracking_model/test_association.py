@@ -1,0 +1,249 @@
+"""The learned association scores (run time v1.4): features, the rules in the tracker, the fit."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from jitgym.tracking.association_fit import (
+    AssociationPairs,
+    collect_pairs,
+    fit_weights,
+    hand_rule_scores,
+    pairing_counts,
+)
+from jitgym.tracking.data.motchallenge import mot_image_path, write_motchallenge_sequence
+from jitgym.tracking.data.sequence import MotSequence
+from jitgym.tracking.model.association import (
+    UNKNOWN_COLOUR,
+    association_scores,
+    match_features,
+    revival_features,
+)
+from jitgym.tracking.model.config import MATCH_FEATURES, REVIVAL_FEATURES, RuntimeConfig
+from jitgym.tracking.model.runtime import JitTrackTracker
+
+from .synthetic import HEIGHT, WIDTH, render, rgb_uint8
+from .test_runtime import OFFSETS, REPORT, assert_ids_after_swapping_seen_boxes
+
+F = {name: k for k, name in enumerate(REVIVAL_FEATURES)}
+FM = {name: k for k, name in enumerate(MATCH_FEATURES)}
+
+
+def weights(names: dict[str, int] = F, **named: float) -> tuple[float, ...]:
+    w = [0.0] * len(names)
+    for name, value in named.items():
+        w[names[name]] = value
+    return tuple(w)
+
+
+def test_features_match_hand_geometry() -> None:
+    # Image 200 x 100 (aspect 2). Birth: 10 x 20 px at centre (50, 50); lost track: 10 x 40 px
+    # at centre (80, 50), lost 4 frames ago. Box size = sqrt(10 * 40) = 20 px (the larger box),
+    # centre distance 30 px = 1.5 sizes; the boxes do not overlap; heights 20 / 40.
+    born = np.array([[50 / 200, 50 / 100, 10 / 200, 20 / 100]])
+    lost = np.array(
+        [[80 / 200, 50 / 100, 10 / 200, 40 / 100], [50 / 200, 50 / 100, 10 / 200, 20 / 100]]
+    )
+    f = revival_features(born, lost, np.array([4, 0]), np.array([[np.nan, 0.2]]), aspect=2.0)
+    assert f.shape == (1, 2, len(REVIVAL_FEATURES))
+    expected = {
+        "distance": 1.5,
+        "log1p_distance": math.log(2.5),
+        "iou": 0.0,
+        "colour": UNKNOWN_COLOUR,  # NaN: unknown
+        "abs_log_height_ratio": math.log(2.0),
+        "age": 4.0,
+        "age_x_log1p_distance": 4.0 * math.log(2.5),
+        "bias": 1.0,
+    }
+    for name, value in expected.items():
+        assert f[0, 0, F[name]] == pytest.approx(value), name
+    # The same box lost this frame: distance 0, IoU 1, equal heights, age 0.
+    same = f[0, 1]
+    assert same[F["distance"]] == 0 and same[F["iou"]] == pytest.approx(1.0)
+    assert same[F["abs_log_height_ratio"]] == 0 and same[F["age"]] == 0
+    assert same[F["colour"]] == pytest.approx(0.2)
+    w = weights(distance=-2.0, bias=1.0)
+    np.testing.assert_allclose(association_scores(f, w), [[1.0 - 3.0, 1.0]])
+    with pytest.raises(ValueError, match="ages must have shape"):
+        revival_features(born, lost, np.array([1]), None, 1.0)
+
+
+def test_revive_weights_are_checked() -> None:
+    ok = RuntimeConfig(revive_frames=30, revive_weights=[1] * len(REVIVAL_FEATURES))
+    assert ok.revive_weights == (1.0,) * len(REVIVAL_FEATURES)  # stored as a tuple of floats
+    with pytest.raises(ValueError, match=r"revive_weights=\(1.0, 2.0\) must be empty or hold 8"):
+        RuntimeConfig(revive_frames=30, revive_weights=(1.0, 2.0))
+    with pytest.raises(ValueError, match="must be empty or hold 8 finite numbers"):
+        RuntimeConfig(revive_frames=30, revive_weights=(math.nan,) * 8)
+    with pytest.raises(ValueError, match="must be empty or hold 8 finite numbers"):
+        RuntimeConfig(revive_frames=30, revive_weights=0.5)
+    with pytest.raises(ValueError, match="revive_weights needs revive_frames > 0"):
+        RuntimeConfig(revive_weights=(0.0,) * 8)
+    with pytest.raises(ValueError, match="revive_threshold=99 is outside"):
+        RuntimeConfig(revive_threshold=99)
+
+
+def _gap_and_return(tracker: JitTrackTracker) -> tuple[dict, dict]:
+    """The scene, two empty frames (every track dies), the scene 12 px to the right."""
+    first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(render(OFFSETS[0])[0]))}
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    for _ in range(2):
+        tracker.update(empty)
+    assert tracker.num_live_tracks == 0
+    moved = rgb_uint8(render((OFFSETS[0][0] + 12, OFFSETS[0][1]))[0])
+    return first, {t.id: t.box_xywh_px for t in tracker.update(moved)}
+
+
+@pytest.mark.parametrize("bias", [3.0, 0.2], ids=["wide-gate", "narrow-gate"])
+def test_learned_score_revives_within_its_gate(trained_tiny, bias) -> None:
+    """Score = bias − 2 · distance: each person came back 12 px on, under one box size from
+    where they were, so bias 3 revives all three (each its own id: the Hungarian takes the
+    nearest) and bias 0.2 (distance < 0.1) none."""
+    runtime = dataclasses.replace(REPORT, revive_weights=weights(distance=-2.0, bias=bias))
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    first, back = _gap_and_return(tracker)
+    assert sorted(first) == [1, 2, 3] and len(back) == 3
+    if bias == 0.2:
+        assert sorted(back) == [4, 5, 6]
+    else:
+        assert sorted(back) == [1, 2, 3]
+        for tid, box in back.items():
+            np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
+
+
+def test_revival_log_records_every_pair(trained_tiny) -> None:
+    tracker = JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, revive_distance=3.0))
+    tracker.revival_log = []
+    _gap_and_return(tracker)
+    (entry,) = tracker.revival_log  # births met remembered tracks in one frame only
+    assert entry["frame"] == 4 and sorted(entry["lost_ids"]) == [1, 2, 3]
+    assert entry["features"].shape == (3, 3, len(REVIVAL_FEATURES))
+    assert entry["born"].shape == (3, 4)
+    ages = entry["features"][..., F["age"]]
+    assert np.all(ages == ages[0, 0]) and ages[0, 0] >= 1  # all lost in the same frame
+
+
+def _write_gap_sequence(root, name: str = "gap-000") -> None:
+    """A MOTChallenge sequence of the tiny scene: 2 frames, 2 empty, 2 frames 12 px on."""
+    offsets = [OFFSETS[0], OFFSETS[0], None, None] + [(OFFSETS[0][0] + 12, OFFSETS[0][1])] * 2
+    frame, ids, boxes = [], [], []
+    seq_dir = root / name
+    for t, off in enumerate(offsets, start=1):
+        if off is None:
+            rgb = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+        else:
+            image, gt, gid = render(off)
+            rgb = rgb_uint8(image)
+            frame += [t] * len(gid)
+            ids += gid.tolist()
+            boxes += gt.tolist()
+        path = mot_image_path(seq_dir, t)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(path), rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 100])
+    seq = MotSequence.from_flat(
+        name=name,
+        frame_rate=10.0,
+        length=len(offsets),
+        width=WIDTH,
+        height=HEIGHT,
+        image_paths=(),
+        frame=np.array(frame),
+        track_id=np.array(ids),
+        box_xywh=np.array(boxes, dtype=np.float32),
+        visibility=np.ones(len(frame)),
+        category=np.ones(len(frame), dtype=np.int64),
+    )
+    write_motchallenge_sequence(seq, seq_dir)
+
+
+def test_collected_pairs_are_labelled_by_ground_truth_and_fit(trained_tiny, tmp_path) -> None:
+    _write_gap_sequence(tmp_path)
+    runtime = dataclasses.replace(REPORT, revive_distance=3.0)
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    collected = collect_pairs(tracker, tmp_path / "gap-000")
+    assert tracker.revival_log is None and tracker.match_log is None  # restored
+    # Revival: one frame (5) with 3 births × 3 lost tracks; each person pairs with itself once.
+    pairs = collected["revival"]
+    assert len(pairs) == 9 and pairs.known.all()
+    assert int(pairs.same.sum()) == 3
+    same_rows, other_rows = pairs.features[pairs.same], pairs.features[~pairs.same]
+    assert same_rows[:, F["distance"]].max() < other_rows[:, F["distance"]].min()
+    w = fit_weights(pairs)
+    scores = pairs.features @ w
+    assert scores[pairs.same].min() > scores[~pairs.same].max()
+    assert pairing_counts(pairs, scores, 0.0) == {"correct": 3, "wrong": 0, "unknown": 0}
+    assert pairing_counts(pairs, hand_rule_scores("revival", pairs, runtime), 0.0) == {
+        "correct": 3,
+        "wrong": 0,
+        "unknown": 0,
+    }
+    # Matching: frames 2 and 6 match 3 tracks to 3 detections of the same people.
+    match = collected["match"]
+    assert sorted(set(match.group.tolist())) == [0, 1] and len(match) == 18
+    assert match.known.all() and int(match.same.sum()) == 6
+    hand = pairing_counts(match, hand_rule_scores("match", match, runtime), 0.0)
+    assert hand == {"correct": 6, "wrong": 0, "unknown": 0}
+    with pytest.raises(ValueError, match="needs both same-person and different-person pairs"):
+        fit_weights(dataclasses.replace(pairs, same=np.zeros(9, bool)))
+
+
+def test_match_features_match_hand_geometry() -> None:
+    # Aspect 1. Track: predicted box (0.5, 0.5, 0.1, 0.2), last box 0.1 to the left; the
+    # detection sits on the predicted box with height 0.1 (half) and score 0.8.
+    predicted = np.array([[0.5, 0.5, 0.1, 0.2]])
+    seen = np.array([[0.4, 0.5, 0.1, 0.2]])
+    det = np.array([[0.5, 0.5, 0.1, 0.1]])
+    f = match_features(predicted, seen, det, np.array([0.8]), None, aspect=1.0)[0, 0]
+    size = math.sqrt(0.1 * 0.2)  # of the larger box
+    assert f[FM["iou_predicted"]] == pytest.approx(0.5)  # the detection is half the box
+    assert f[FM["iou_seen"]] == pytest.approx(0.0)  # 0.1 apart, 0.1 wide: touching
+    assert f[FM["log1p_distance_predicted"]] == pytest.approx(0.0)
+    assert f[FM["log1p_distance_seen"]] == pytest.approx(math.log1p(0.1 / size))
+    assert f[FM["abs_log_height_ratio"]] == pytest.approx(math.log(2.0))
+    assert f[FM["colour"]] == UNKNOWN_COLOUR and f[FM["score"]] == pytest.approx(0.8)
+    assert f[FM["bias"]] == 1.0
+    with pytest.raises(ValueError, match="seen must match predicted"):
+        match_features(predicted, seen[:0], det, np.array([0.8]), None, 1.0)
+
+
+@pytest.mark.parametrize("on", ["predicted", "seen"])
+def test_learned_matching_follows_its_weights(trained_tiny, on) -> None:
+    """Swapping two tracks' remembered boxes swaps their ids only when the learned score reads
+    the remembered box (as ``seen_weight`` 1 does for the IoU blend)."""
+    w = weights(FM, **{f"iou_{on}": 8.0, "bias": -2.0})
+    tracker = JitTrackTracker(
+        trained_tiny.model, dataclasses.replace(REPORT, seen_weight=0.0, match_weights=w)
+    )
+    assert_ids_after_swapping_seen_boxes(tracker, swapped=on == "seen")
+    with pytest.raises(ValueError, match="match_weights needs report_detections=True"):
+        RuntimeConfig(match_weights=w)
+
+
+def test_pairing_counts_match_one_to_one_by_hand() -> None:
+    # Group 0: births 0, 1 x lost 0, 1. Scores prefer (0, 1) and (1, 0) jointly (4 + 3 > 5 + 1).
+    # (0, 1) is the same person, (1, 0) is not; group 1: one pair with an unmatched side.
+    pairs = AssociationPairs(
+        features=np.zeros((5, len(REVIVAL_FEATURES))),
+        same=np.array([False, True, False, False, False]),
+        known=np.array([True, True, True, True, False]),
+        group=np.array([0, 0, 0, 0, 1]),
+        a=np.array([0, 0, 1, 1, 0]),
+        b=np.array([0, 1, 0, 1, 0]),
+    )
+    scores = np.array([5.0, 4.0, 3.0, 1.0, 2.0])
+    assert pairing_counts(pairs, scores, 0.0) == {"correct": 1, "wrong": 1, "unknown": 1}
+    # Threshold 3.5: only (0, 0) and (0, 1) pass; (0, 0) wins (5 > 4) and is wrong.
+    assert pairing_counts(pairs, scores, 3.5) == {"correct": 0, "wrong": 1, "unknown": 0}
+    both = AssociationPairs.concatenate([pairs, pairs], len(REVIVAL_FEATURES))
+    assert len(both) == 10 and sorted(set(both.group.tolist())) == [0, 1, 2, 3]
+    assert pairing_counts(both, np.r_[scores, scores], 0.0) == {
+        "correct": 2,
+        "wrong": 2,
+        "unknown": 2,
+    }
