@@ -21,31 +21,17 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
+from jitgym.tracking.association_fit import match_people
 from jitgym.tracking.data.motchallenge import read_mot_file, write_mot_results
-from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
-
-
-def frame_matches(pred_xywh: np.ndarray, gt_xywh: np.ndarray, min_iou: float = 0.5) -> dict:
-    """Prediction row → ground-truth row of a one-to-one IoU matching (IoU ≥ ``min_iou``)."""
-    if len(pred_xywh) == 0 or len(gt_xywh) == 0:
-        return {}
-
-    def centre(b: np.ndarray) -> np.ndarray:
-        return np.concatenate((b[:, :2] + b[:, 2:] / 2, b[:, 2:]), axis=1)
-
-    overlap = numpy_iou_cxcywh(centre(pred_xywh), centre(gt_xywh))
-    rows, cols = linear_sum_assignment(-overlap)
-    return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if overlap[r, c] >= min_iou}
 
 
 def per_frame(gt, pred):
     """(frame, prediction rows, {prediction row: ground-truth id}) for every frame."""
     for t in range(1, int(max(gt.frame.max(initial=0), pred.frame.max(initial=0))) + 1):
         pi, gi = np.flatnonzero(pred.frame == t), np.flatnonzero(gt.frame == t)
-        hit = frame_matches(pred.box_xywh[pi], gt.box_xywh[gi])
-        yield t, pi, {int(pi[r]): int(gt.track_id[gi[c]]) for r, c in hit.items()}
+        people = match_people(pred.box_xywh[pi], gt.box_xywh[gi], gt.track_id[gi])
+        yield t, pi, {int(r): int(g) for r, g in zip(pi, people, strict=True) if g >= 0}
 
 
 def oracle(gt, pred, out: Path) -> None:

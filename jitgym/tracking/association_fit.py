@@ -86,7 +86,7 @@ class AssociationPairs:
         )
 
 
-def _match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
+def match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
     """Ground-truth id (N,) of each box (one to one, IoU ≥ :data:`MATCH_IOU`), -1 for none."""
     out = np.full(len(boxes_xywh), -1, dtype=np.int64)
     if len(boxes_xywh) == 0 or len(gt_xywh) == 0:
@@ -122,7 +122,7 @@ def collect_pairs(tracker: JitTrackTracker, seq_dir: Path) -> dict[str, Associat
         for t, rgb in enumerate(frames_from_sequence(seq_dir), start=1):
             tracks = tracker.update(rgb)
             boxes = np.array([tr.box_xywh_px for tr in tracks]).reshape(-1, 4)
-            people = _match_people(boxes, seq.boxes[t], seq.ids[t])
+            people = match_people(boxes, seq.boxes[t], seq.ids[t])
             for tr, g in zip(tracks, people, strict=True):
                 person_of[(tr.id, t)] = int(g)
                 last_seen.setdefault(tr.id, []).append(t)
@@ -141,9 +141,9 @@ def collect_pairs(tracker: JitTrackTracker, seq_dir: Path) -> dict[str, Associat
             t = entry["frame"]
             if kind == "match":  # features (tracks, detections)
                 side_a = [person_before(tid, t) for tid in entry["track_ids"]]
-                side_b = _match_people(_xywh(entry["boxes"], scale), seq.boxes[t], seq.ids[t])
+                side_b = match_people(_xywh(entry["boxes"], scale), seq.boxes[t], seq.ids[t])
             else:  # features (births, lost tracks)
-                side_a = _match_people(_xywh(entry["born"], scale), seq.boxes[t], seq.ids[t])
+                side_a = match_people(_xywh(entry["born"], scale), seq.boxes[t], seq.ids[t])
                 side_b = [person_before(tid, t) for tid in entry["lost_ids"]]
             feats = entry["features"]
             for i in range(feats.shape[0]):
