@@ -45,6 +45,8 @@ MATCH_IOU = 0.5
 
 KINDS = {"match": MATCH_FEATURES, "revival": REVIVAL_FEATURES}
 """The two learned scores and their features."""
+FIELD_PREFIX = {"match": "match", "revival": "revive"}
+"""Each kind's ``RuntimeConfig`` fields: ``<prefix>_weights``, ``<prefix>_threshold``."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,13 @@ class AssociationPairs:
         return int(self.same.shape[0])
 
     @staticmethod
+    def empty(n_features: int) -> AssociationPairs:
+        """No pairs (of ``n_features`` features)."""
+        ints = np.zeros(0, dtype=np.int64)
+        flags = np.zeros(0, dtype=bool)
+        return AssociationPairs(np.zeros((0, n_features)), flags, flags, ints, ints, ints)
+
+    @staticmethod
     def concatenate(parts: Sequence[AssociationPairs], n_features: int) -> AssociationPairs:
         """One set from several (of ``n_features`` features), their groups kept apart."""
         fields = {f.name: [] for f in dataclasses.fields(AssociationPairs)}
@@ -78,12 +87,9 @@ class AssociationPairs:
                 value = getattr(part, name)
                 fields[name].append(value + offset if name == "group" else value)
             offset += int(part.group.max()) + 1 if len(part) else 0
-        return AssociationPairs(
-            **{
-                k: np.concatenate(v) if v else np.zeros((0, n_features) if k == "features" else 0)
-                for k, v in fields.items()
-            }
-        )
+        if not parts:
+            return AssociationPairs.empty(n_features)
+        return AssociationPairs(**{k: np.concatenate(v) for k, v in fields.items()})
 
 
 def match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
@@ -109,13 +115,17 @@ def _xywh(cxcywh_norm: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return np.c_[b[:, :2] - 0.5 * b[:, 2:], b[:, 2:]]
 
 
-def collect_pairs(tracker: JitTrackTracker, seq_dir: Path) -> dict[str, AssociationPairs]:
-    """Run ``tracker`` (its own run time) over one sequence and label the pairs of its matching
-    and revival decisions: ``{"match": ..., "revival": ...}``."""
+def collect_pairs(
+    tracker: JitTrackTracker, seq_dir: Path, kinds: Iterable[str] = tuple(KINDS)
+) -> dict[str, AssociationPairs]:
+    """Run ``tracker`` (its own run time) over one sequence and label the pairs of the
+    decisions of each of ``kinds``: ``{"match": ..., "revival": ...}``."""
+    kinds = list(kinds)
     seq = read_motchallenge_sequence(seq_dir)
     scale = np.array([seq.width, seq.height, seq.width, seq.height], dtype=np.float64)
     tracker.reset()
-    tracker.match_log, tracker.revival_log = [], []
+    tracker.match_log = [] if "match" in kinds else None
+    tracker.revival_log = [] if "revival" in kinds else None
     person_of: dict[tuple[int, int], int] = {}  # (track id, frame) -> ground-truth id
     last_seen: dict[int, list[int]] = {}  # track id -> frames it was reported in
     try:
@@ -135,9 +145,9 @@ def collect_pairs(tracker: JitTrackTracker, seq_dir: Path) -> dict[str, Associat
         return person_of[(tid, before[-1])] if before else -1
 
     out = {}
-    for kind, log in logs.items():
-        rows: dict[str, list] = {k: [] for k in ("features", "same", "known", "group", "a", "b")}
-        for g, entry in enumerate(log):
+    for kind in kinds:
+        parts = []
+        for g, entry in enumerate(logs[kind]):
             t = entry["frame"]
             if kind == "match":  # features (tracks, detections)
                 side_a = [person_before(tid, t) for tid in entry["track_ids"]]
@@ -146,22 +156,28 @@ def collect_pairs(tracker: JitTrackTracker, seq_dir: Path) -> dict[str, Associat
                 side_a = match_people(_xywh(entry["born"], scale), seq.boxes[t], seq.ids[t])
                 side_b = [person_before(tid, t) for tid in entry["lost_ids"]]
             feats = entry["features"]
-            for i in range(feats.shape[0]):
-                for j in range(feats.shape[1]):
-                    pa, pb = side_a[i], side_b[j]
-                    rows["features"].append(feats[i, j])
-                    rows["same"].append(pa >= 0 and pa == pb)
-                    rows["known"].append(pa >= 0 and pb >= 0)
-                    rows["group"].append(g)
-                    rows["a"].append(i)
-                    rows["b"].append(j)
-        out[kind] = AssociationPairs(
-            features=np.array(rows["features"], dtype=np.float64).reshape(-1, len(KINDS[kind])),
-            same=np.array(rows["same"], dtype=bool),
-            known=np.array(rows["known"], dtype=bool),
-            group=np.array(rows["group"], dtype=np.int64),
-            a=np.array(rows["a"], dtype=np.int64),
-            b=np.array(rows["b"], dtype=np.int64),
+            pa, pb = np.meshgrid(np.asarray(side_a), np.asarray(side_b), indexing="ij")
+            a, b = np.indices(feats.shape[:2])
+            parts.append(
+                AssociationPairs(
+                    features=feats.reshape(-1, feats.shape[-1]).astype(np.float64),
+                    same=((pa >= 0) & (pa == pb)).ravel(),
+                    known=((pa >= 0) & (pb >= 0)).ravel(),
+                    group=np.full(pa.size, g, dtype=np.int64),
+                    a=a.ravel().astype(np.int64),
+                    b=b.ravel().astype(np.int64),
+                )
+            )
+        # Groups are already numbered across the log: concatenate without renumbering.
+        out[kind] = (
+            AssociationPairs(
+                **{
+                    f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                    for f in dataclasses.fields(AssociationPairs)
+                }
+            )
+            if parts
+            else AssociationPairs.empty(len(KINDS[kind]))
         )
     return out
 
@@ -293,9 +309,9 @@ def fit_association(
     mine: list[dict[str, AssociationPairs]] = []
     for item in loaded:
         tracker = JitTrackTracker(item.model)
-        per_seq = [collect_pairs(tracker, d) for d in dirs]
+        per_seq = [collect_pairs(tracker, d, kinds) for d in dirs]
         mine.append(
-            {k: AssociationPairs.concatenate([p[k] for p in per_seq], len(KINDS[k])) for k in KINDS}
+            {k: AssociationPairs.concatenate([p[k] for p in per_seq], len(KINDS[k])) for k in kinds}
         )
     summary: dict = {"val": str(val_root), "sequences": [d.name for d in dirs], "kinds": {}}
     fitted: dict[str, tuple[np.ndarray, float]] = {}
@@ -330,8 +346,8 @@ def fit_association(
         model = item.model
         change = {}
         for kind, (weights, threshold) in fitted.items():
-            change[f"{'revive' if kind == 'revival' else 'match'}_weights"] = tuple(weights)
-            change[f"{'revive' if kind == 'revival' else 'match'}_threshold"] = threshold
+            change[f"{FIELD_PREFIX[kind]}_weights"] = tuple(weights)
+            change[f"{FIELD_PREFIX[kind]}_threshold"] = threshold
         model.config = model.config.replace(
             runtime=dataclasses.replace(model.config.runtime, **change)
         )
