@@ -15,7 +15,6 @@ from pathlib import Path
 import torch
 
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
-from jitgym.tracking.model.config import REVIVAL_FEATURES
 
 parser = argparse.ArgumentParser(description=__doc__)
 parser.add_argument("checkpoint", type=Path)
@@ -109,17 +108,37 @@ if stage1 and Path(stage1).is_file() and not args.stage1_text:
 tuning = meta.get("runtime_tuning")
 tuned_from = f" from index {tuning['first']}" if tuning and tuning.get("first") else ""
 fit = meta.get("association_fit") or {"sequences": "?", "val": "?"}
-version = "v1.4" if rt.revive_weights else "v1.3" if rt.seen_weight else "v1.2"
+app_fit = meta.get("appearance_fit")
+reads_new = set(rt.revive_feature_names) | set(rt.match_feature_names)
+v15 = bool(app_fit) or rt.velocity_gain > 0 or "embedding_distance" in reads_new
+version = "v1.5" if v15 else "v1.4" if rt.revive_weights else "v1.3" if rt.seen_weight else "v1.2"
+
+
+def weight_list(names, weights) -> str:
+    return ", ".join(f"{n} {w:+.3f}" for n, w in zip(names, weights, strict=True))
+
+
+match_text = (
+    f"the learned matching score (log-odds > {rt.match_threshold:g}; weights "
+    f"{weight_list(rt.match_feature_names, rt.match_weights)})"
+    if rt.match_weights
+    else None
+)
 if getattr(rt, "report_detections", False):
     runtime_text = (
         f"{version}: the track-free pass's detections with "
         f"score ≥ {rt.birth_score} (NMS IoU {rt.duplicate_iou}) are reported under the id of "
-        f"the track whose predicted box they match (Hungarian, IoU ≥ {rt.confirm_iou}"
         + (
-            f" on {1 - rt.seen_weight:g} × the IoU with the predicted box + {rt.seen_weight:g} × "
-            "the IoU with the track's last matched box moved by the camera motion"
-            if rt.seen_weight
-            else ""
+            f"the track they match (Hungarian on {match_text}"
+            if match_text
+            else f"the track whose predicted box they match (Hungarian, IoU ≥ {rt.confirm_iou}"
+            + (
+                f" on {1 - rt.seen_weight:g} × the IoU with the predicted box + "
+                f"{rt.seen_weight:g} × the IoU with the track's last matched box moved by the "
+                "camera motion"
+                if rt.seen_weight
+                else ""
+            )
         )
         + f"; a second round with detections ≥ {rt.confirm_score}), a track without a match "
         f"for {rt.miss_tolerance} frame(s) dies, "
@@ -130,15 +149,23 @@ if getattr(rt, "report_detections", False):
             "revive where the learned revival score, fitted by `jitgym track fit-association` on "
             f"{fit['sequences']} validation sequences of `{fit['val']}`, exceeds log-odds "
             f"{rt.revive_threshold:g}; weights "
-            + ", ".join(
-                f"{n} {w:+.3f}" for n, w in zip(REVIVAL_FEATURES, rt.revive_weights, strict=True)
-            )
+            + weight_list(rt.revive_feature_names, rt.revive_weights)
             if rt.revive_weights
             else f"revive by IoU ≥ {rt.revive_iou}"
             + (f" or a centre within {rt.revive_distance} box sizes" if rt.revive_distance else "")
             + (f", colour distance < {rt.revive_colour}" if rt.revive_colour else "")
         )
         + ")"
+        + (
+            f"; track image velocities (gain {rt.velocity_gain:g}) move the last matched boxes"
+            if rt.velocity_gain
+            else ""
+        )
+        + (
+            f"; appearance embeddings kept per track (momentum {rt.embedding_momentum:g})"
+            if app_fit
+            else ""
+        )
     )
 else:
     runtime_text = (
@@ -154,6 +181,20 @@ else:
         f"{rt.birth_iou}, camera-motion compensation {'on' if rt.camera_motion else 'off'}, "
         f"lost-track memory {rt.revive_frames} frames (revive IoU {rt.revive_iou})"
     )
+app_text = ""
+if app_fit:
+    ver = app_fit["verification"]
+    app_text = (
+        f"\n- **Stage 3** (appearance head, every other weight frozen): `jitgym track "
+        f"fit-appearance --data {app_fit['data']} --frame-step {app_fit['frame_step']} --dim "
+        f"{app_fit['dim']} --steps {app_fit['steps']} --seed {app_fit['seed']}`; "
+        f"{app_fit['samples']} detections of {app_fit['sequences']} training sequences, "
+        f"{app_fit['minutes']:.1f} min on {app_fit['threads']} threads. On "
+        f"{ver['sequences']} sequences of `{ver['val']}` ({ver['pairs']} pairs of detections "
+        f"≤ 30 frames apart and ≤ 3 box sizes), same-person ROC AUC "
+        f"{ver['auc_embedding']:.3f} for the embedding against {ver['auc_colour']:.3f} for the "
+        "v1.4 colour distance."
+    )
 card = f"""# Model card: `{args.name}`
 
 - **What**: {what}, {params / 1e6:.2f} M parameters, input 256×144.
@@ -165,7 +206,7 @@ card = f"""# Model card: `{args.name}`
 - **Stage 2**: `jitgym track train --preset {tc["preset"]} --out-dir {tc["out_dir"]}
   --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}
   --max-minutes {tc["max_minutes"]}`; step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min
-  on {meta["hardware"]} ({meta["device"]}), side by side with the other preset's training.
+  on {meta["hardware"]} ({meta["device"]}), side by side with the other preset's training.{app_text}
 - **Runtime**: {runtime_text}{"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}`{tuned_from} (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
 {det_text}
 - **Test**: {args.test_desc}

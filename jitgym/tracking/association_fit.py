@@ -8,10 +8,12 @@ over validation sequences under its own run time, records every pair it decided 
 the ground truth (boxes matched to ground-truth people one to one at IoU ≥ 0.5 per frame; a
 track or lost track is the person its last reported box matched), and fits a logistic
 regression of "same person" on the pair's features
-(:data:`~jitgym.tracking.model.config.MATCH_FEATURES`,
-:data:`~jitgym.tracking.model.config.REVIVAL_FEATURES`). The stored threshold is the one with
-most correct minus wrong pairings when the pairs of a frame are matched one to one (Hungarian)
-as the run time does; ``jitgym track tune`` can refine it. The test split is never read.
+(by default every feature of :data:`~jitgym.tracking.model.config.MATCH_FEATURE_CATALOGUE` /
+:data:`~jitgym.tracking.model.config.REVIVAL_FEATURE_CATALOGUE`; the velocity features need the
+run time's ``velocity_gain``, which ``runtime_changes`` can set, the embedding distance a
+checkpoint with an appearance head). The stored threshold is the one with most correct minus
+wrong pairings when the pairs of a frame are matched one to one (Hungarian) as the run time
+does; ``jitgym track tune`` can refine it. The test split is never read.
 
 ``jitgym track fit-association --checkpoint A.pt --checkpoint B.pt --val data/jit_highv/val
 --sequences 10 --out-dir runs/assoc`` pools the pairs of every checkpoint (so that they ship
@@ -34,8 +36,13 @@ from jitgym.tracking.data.motchallenge import (
     find_motchallenge_sequences,
     read_motchallenge_sequence,
 )
+from jitgym.tracking.model.association import select_features
 from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
-from jitgym.tracking.model.config import MATCH_FEATURES, REVIVAL_FEATURES, RuntimeConfig
+from jitgym.tracking.model.config import (
+    MATCH_FEATURE_CATALOGUE,
+    REVIVAL_FEATURE_CATALOGUE,
+    RuntimeConfig,
+)
 from jitgym.tracking.model.runtime import JitTrackTracker
 from jitgym.tracking.shipped import frames_from_sequence
 
@@ -43,8 +50,8 @@ MATCH_IOU = 0.5
 """IoU at which a box is a ground-truth person (the evaluation's threshold)."""
 
 
-KINDS = {"match": MATCH_FEATURES, "revival": REVIVAL_FEATURES}
-"""The two learned scores and their features."""
+KINDS = {"match": MATCH_FEATURE_CATALOGUE, "revival": REVIVAL_FEATURE_CATALOGUE}
+"""The two learned scores and every feature their logs record (the columns of the pairs)."""
 FIELD_PREFIX = {"match": "match", "revival": "revive"}
 """Each kind's ``RuntimeConfig`` fields: ``<prefix>_weights``, ``<prefix>_threshold``."""
 
@@ -90,6 +97,11 @@ class AssociationPairs:
         if not parts:
             return AssociationPairs.empty(n_features)
         return AssociationPairs(**{k: np.concatenate(v) for k, v in fields.items()})
+
+
+def all_features(kind: str) -> tuple[str, ...]:
+    """Every feature of ``kind``'s catalogue, the bias last (the default fitted set)."""
+    return tuple(n for n in KINDS[kind] if n != "bias") + ("bias",)
 
 
 def match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
@@ -273,6 +285,21 @@ def hand_rule_scores(kind: str, pairs: AssociationPairs, runtime: RuntimeConfig)
     return np.where(ok, 1e3 - cost, -np.inf)
 
 
+def as_run_scores(
+    kind: str, pairs: AssociationPairs, runtime: RuntimeConfig
+) -> tuple[np.ndarray, float]:
+    """Scores (K,) and threshold with which :func:`pairing_counts` makes ``runtime``'s own
+    pairings for ``kind``: its learned score where it has weights, else its hand rule
+    (:func:`hand_rule_scores`)."""
+    prefix = FIELD_PREFIX[kind]
+    weights = getattr(runtime, f"{prefix}_weights")
+    if not weights:
+        return hand_rule_scores(kind, pairs, runtime), 0.0
+    names = getattr(runtime, f"{prefix}_feature_names")
+    chosen = select_features(pairs.features, names, KINDS[kind])
+    return chosen @ np.asarray(weights), getattr(runtime, f"{prefix}_threshold")
+
+
 def fit_association(
     checkpoints: Sequence[str | Path],
     val_root: str | Path,
@@ -280,11 +307,14 @@ def fit_association(
     max_sequences: int | None = 10,
     threads: int = 1,
     kinds: Sequence[str] = ("match", "revival"),
+    runtime_changes: dict | None = None,
+    feature_names: dict[str, Sequence[str]] | None = None,
 ) -> dict:
-    """Collect the pairs of every checkpoint (under its own run time) on ``val_root``, fit one
-    score per kind on all of them, and save ``<out_dir>/<stem>.assoc.pt`` per checkpoint with
-    the scores in its run time. Returns the summary written to
-    ``<out_dir>/association.json``."""
+    """Collect the pairs of every checkpoint (under its own run time, with ``runtime_changes``
+    applied, e.g. ``{"velocity_gain": 0.3}``) on ``val_root``, fit one score per kind on all of
+    them over ``feature_names[kind]`` (default: :func:`all_features`), and save
+    ``<out_dir>/<stem>.assoc.pt`` per checkpoint with the changes and the scores in its run
+    time. Returns the summary written to ``<out_dir>/association.json``."""
     import torch
 
     from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
@@ -298,8 +328,20 @@ def fit_association(
     val_root = Path(val_root)
     dirs = find_motchallenge_sequences(val_root)[:max_sequences]
     loaded = [load_checkpoint(Path(c)) for c in checkpoints]
+    names = {k: tuple((feature_names or {}).get(k, all_features(k))) for k in kinds}
+    for kind, chosen in names.items():
+        bad = sorted(set(chosen) - set(KINDS[kind]))
+        if bad or not chosen or chosen[-1] != "bias" or len(set(chosen)) != len(chosen):
+            raise ValueError(
+                f"{kind} features {list(chosen)} must be distinct names of {KINDS[kind]}, the "
+                f"last one 'bias' (unknown: {bad})"
+            )
     for ckpt, item in zip(checkpoints, loaded, strict=True):
-        rt = item.model.config.runtime
+        model = item.model
+        model.config = model.config.replace(
+            runtime=dataclasses.replace(model.config.runtime, **(runtime_changes or {}))
+        )
+        rt = model.config.runtime
         if not rt.report_detections or rt.revive_frames == 0:
             raise ValueError(
                 f"{ckpt}: its run time must report detections and keep lost tracks "
@@ -313,15 +355,23 @@ def fit_association(
         mine.append(
             {k: AssociationPairs.concatenate([p[k] for p in per_seq], len(KINDS[k])) for k in kinds}
         )
-    summary: dict = {"val": str(val_root), "sequences": [d.name for d in dirs], "kinds": {}}
+    summary: dict = {
+        "val": str(val_root),
+        "sequences": [d.name for d in dirs],
+        "runtime_changes": dict(runtime_changes or {}),
+        "kinds": {},
+    }
     fitted: dict[str, tuple[np.ndarray, float]] = {}
     for kind in kinds:
         pairs = AssociationPairs.concatenate([m[kind] for m in mine], len(KINDS[kind]))
+        pairs = dataclasses.replace(
+            pairs, features=select_features(pairs.features, names[kind], KINDS[kind])
+        )
         weights = fit_weights(pairs)
         threshold, rows = choose_threshold(pairs, pairs.features @ weights, THRESHOLDS)
         fitted[kind] = (weights, threshold)
         summary["kinds"][kind] = {
-            "features": list(KINDS[kind]),
+            "features": list(names[kind]),
             "weights": [float(w) for w in weights],
             "threshold": threshold,
             "pairs": len(pairs),
@@ -332,9 +382,13 @@ def fit_association(
                 {
                     "checkpoint": str(c),
                     "as_run": pairing_counts(
-                        m[kind], hand_rule_scores(kind, m[kind], item.model.config.runtime), 0.0
+                        m[kind], *as_run_scores(kind, m[kind], item.model.config.runtime)
                     ),
-                    "fitted": pairing_counts(m[kind], m[kind].features @ weights, threshold),
+                    "fitted": pairing_counts(
+                        m[kind],
+                        select_features(m[kind].features, names[kind], KINDS[kind]) @ weights,
+                        threshold,
+                    ),
                 }
                 for c, item, m in zip(checkpoints, loaded, mine, strict=True)
             ],
@@ -348,6 +402,7 @@ def fit_association(
         for kind, (weights, threshold) in fitted.items():
             change[f"{FIELD_PREFIX[kind]}_weights"] = tuple(weights)
             change[f"{FIELD_PREFIX[kind]}_threshold"] = threshold
+            change[f"{FIELD_PREFIX[kind]}_feature_names"] = names[kind]
         model.config = model.config.replace(
             runtime=dataclasses.replace(model.config.runtime, **change)
         )
@@ -357,6 +412,7 @@ def fit_association(
             "sequences": len(dirs),
             "kinds": sorted(fitted),
             "checkpoints": [str(c) for c in checkpoints],
+            "runtime_changes": dict(runtime_changes or {}),
         }
         save_checkpoint(target, model, meta={**item.meta, "association_fit": fit_meta})
         summary["out"].append(str(target))

@@ -175,6 +175,19 @@ def add_fit_association_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--kinds", default="match,revival", help="comma-separated scores to fit (match, revival)"
     )
+    p.add_argument(
+        "--runtime",
+        metavar="JSON",
+        help="JSON object of RuntimeConfig fields to change before the pairs are collected "
+        "(kept in the written checkpoints), e.g. '{\"velocity_gain\": 0.3}' for the velocity "
+        "features",
+    )
+    for kind, flag in (("revival", "--revive-features"), ("match", "--match-features")):
+        p.add_argument(
+            flag,
+            metavar="NAMES",
+            help=f"comma-separated {kind} features to fit, the last one bias (default: all)",
+        )
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_fit_association)
@@ -187,8 +200,20 @@ def _fit_association(args: argparse.Namespace) -> int:
         if args.sequences < 1:
             raise ValueError(f"--sequences must be >= 1, got {args.sequences}")
         kinds = [k for k in args.kinds.split(",") if k]
+        names = {
+            kind: [n for n in text.split(",") if n]
+            for kind, text in (("revival", args.revive_features), ("match", args.match_features))
+            if text is not None
+        }
         summary = fit_association(
-            args.checkpoint, args.val, args.out_dir, args.sequences, args.threads, kinds
+            args.checkpoint,
+            args.val,
+            args.out_dir,
+            args.sequences,
+            args.threads,
+            kinds,
+            runtime_changes=_runtime_changes(args.runtime),
+            feature_names=names,
         )
     except (ValueError, FileNotFoundError) as error:
         print(f"jitgym track fit-association: error: {error}", file=sys.stderr)
@@ -205,6 +230,65 @@ def _fit_association(args: argparse.Namespace) -> int:
         for c in info["per_checkpoint"]:
             print(f"  {c['checkpoint']}: as run {c['as_run']}, fitted {c['fitted']}")
     print("wrote " + ", ".join(summary["out"]))
+    return 0
+
+
+def add_fit_appearance_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "fit-appearance",
+        help="fit the appearance (re-ID) head of trained trackers on their frozen decoder states",
+    )
+    p.add_argument(
+        "--checkpoint", action="append", required=True, help="a trained checkpoint; repeatable"
+    )
+    p.add_argument("--data", default="data/jit/train", help="split the head is fitted on")
+    p.add_argument("--val", default="data/jit_highv/val", help="split the head is measured on")
+    p.add_argument("--out-dir", required=True, help="writes <stem>.app.pt, appearance.json")
+    p.add_argument("--sequences", type=int, default=None, help="training sequences (all)")
+    p.add_argument("--val-sequences", type=int, default=10)
+    p.add_argument("--frame-step", type=int, default=2, help="use every n-th frame")
+    p.add_argument("--dim", type=int, default=32, help="embedding size")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_fit_appearance)
+
+
+def _fit_appearance(args: argparse.Namespace) -> int:
+    from jitgym.tracking.appearance_fit import fit_appearance
+
+    try:
+        for name in ("sequences", "val_sequences"):
+            value = getattr(args, name)
+            if value is not None and value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+        summary = fit_appearance(
+            args.checkpoint,
+            args.data,
+            args.val,
+            args.out_dir,
+            max_sequences=args.sequences,
+            val_sequences=args.val_sequences,
+            frame_step=args.frame_step,
+            dim=args.dim,
+            steps=args.steps,
+            threads=args.threads,
+            seed=args.seed,
+        )
+    except (ValueError, FileNotFoundError) as error:
+        print(f"jitgym track fit-appearance: error: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for c in summary["checkpoints"]:
+        v = c["verification"]
+        print(
+            f"{c['checkpoint']}: {c['samples']} samples, loss {c['loss_first_100']:.3f} -> "
+            f"{c['loss_last_100']:.3f}; verification AUC embedding {v['auc_embedding']:.3f}, "
+            f"colour {v['auc_colour']:.3f} ({v['pairs']} pairs) -> {c['out']}"
+        )
     return 0
 
 
@@ -317,5 +401,6 @@ TRAIN_SUBCOMMANDS = (
     add_train_command,
     add_tune_command,
     add_fit_association_command,
+    add_fit_appearance_command,
     add_run_command,
 )

@@ -279,3 +279,28 @@ def test_fit_association_and_tune_first_check_their_input(tiny_data, tmp_path, c
     tune = ["track", "tune", "--checkpoint", str(ready), "--val", split, "--first", "3"]
     assert main(tune + ["--grid", '{"birth_score": [0.5]}']) == 2
     assert "first=3 must be an int in [0, 0]" in capsys.readouterr().err
+    # Feature names and run-time changes are checked before any sequence is read.
+    bad_names = ["--revive-features", "iou,nope,bias"]
+    assert main(fit + ["--checkpoint", str(ready), "--kinds", "revival"] + bad_names) == 2
+    assert "revival features ['iou', 'nope', 'bias'] must be distinct names" in (
+        capsys.readouterr().err
+    )
+    assert main(fit + ["--checkpoint", str(ready), "--runtime", '{"velocity_gain": 2}']) == 2
+    assert "velocity_gain=2 is outside" in capsys.readouterr().err
+
+
+def test_fit_appearance_checks_its_input(tiny_data, tmp_path, capsys):
+    """fit-appearance names what is wrong: no checkpoint file, a bad count, a checkpoint whose
+    detector finds nobody to fit on."""
+    torch.set_num_threads(1)
+    split = str(tiny_data / "train")
+    fit = ["track", "fit-appearance", "--data", split, "--val", split]
+    fit += ["--out-dir", str(tmp_path / "app"), "--threads", "1"]
+    assert main(fit + ["--checkpoint", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt: no such file" in capsys.readouterr().err
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
+    assert main(fit + ["--checkpoint", str(ckpt), "--val-sequences", "0"]) == 2
+    assert "--val-sequences must be >= 1, got 0" in capsys.readouterr().err
+    # Two training steps detect nobody: no detection matches a person.
+    assert main(fit + ["--checkpoint", str(ckpt)]) == 2
+    assert "no detection matched a ground-truth person" in capsys.readouterr().err

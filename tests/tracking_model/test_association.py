@@ -21,20 +21,31 @@ from jitgym.tracking.data.sequence import MotSequence
 from jitgym.tracking.model.association import (
     UNKNOWN_COLOUR,
     association_scores,
+    box_speed,
     match_features,
+    moved_boxes,
     revival_features,
+    select_features,
 )
-from jitgym.tracking.model.config import MATCH_FEATURES, REVIVAL_FEATURES, RuntimeConfig
+from jitgym.tracking.model.config import (
+    MATCH_FEATURE_CATALOGUE,
+    MATCH_FEATURES,
+    REVIVAL_FEATURE_CATALOGUE,
+    REVIVAL_FEATURES,
+    RuntimeConfig,
+)
 from jitgym.tracking.model.runtime import JitTrackTracker
 
 from .synthetic import HEIGHT, WIDTH, render, rgb_uint8
 from .test_runtime import OFFSETS, REPORT, assert_ids_after_swapping_seen_boxes
 
-F = {name: k for k, name in enumerate(REVIVAL_FEATURES)}
-FM = {name: k for k, name in enumerate(MATCH_FEATURES)}
+F = {name: k for k, name in enumerate(REVIVAL_FEATURE_CATALOGUE)}
+FM = {name: k for k, name in enumerate(MATCH_FEATURE_CATALOGUE)}
+F14 = {name: k for k, name in enumerate(REVIVAL_FEATURES)}  # run time v1.4's weights
+FM14 = {name: k for k, name in enumerate(MATCH_FEATURES)}
 
 
-def weights(names: dict[str, int] = F, **named: float) -> tuple[float, ...]:
+def weights(names: dict[str, int] = F14, **named: float) -> tuple[float, ...]:
     w = [0.0] * len(names)
     for name, value in named.items():
         w[names[name]] = value
@@ -50,7 +61,7 @@ def test_features_match_hand_geometry() -> None:
         [[80 / 200, 50 / 100, 10 / 200, 40 / 100], [50 / 200, 50 / 100, 10 / 200, 20 / 100]]
     )
     f = revival_features(born, lost, np.array([4, 0]), np.array([[np.nan, 0.2]]), aspect=2.0)
-    assert f.shape == (1, 2, len(REVIVAL_FEATURES))
+    assert f.shape == (1, 2, len(REVIVAL_FEATURE_CATALOGUE))
     expected = {
         "distance": 1.5,
         "log1p_distance": math.log(2.5),
@@ -63,12 +74,17 @@ def test_features_match_hand_geometry() -> None:
     }
     for name, value in expected.items():
         assert f[0, 0, F[name]] == pytest.approx(value), name
+    # No velocity given: the moved box is the lost box.
+    for name in ("distance", "log1p_distance", "iou", "age_x_log1p_distance"):
+        moved = {"iou": "predicted_iou"}.get(name, name.replace("distance", "predicted_distance"))
+        assert f[0, 0, F[moved]] == pytest.approx(f[0, 0, F[name]]), name
+    assert f[0, 0, F["log1p_speed"]] == 0.0
     # The same box lost this frame: distance 0, IoU 1, equal heights, age 0.
     same = f[0, 1]
     assert same[F["distance"]] == 0 and same[F["iou"]] == pytest.approx(1.0)
     assert same[F["abs_log_height_ratio"]] == 0 and same[F["age"]] == 0
     assert same[F["colour"]] == pytest.approx(0.2)
-    w = weights(distance=-2.0, bias=1.0)
+    w = weights(F, distance=-2.0, bias=1.0)
     np.testing.assert_allclose(association_scores(f, w), [[1.0 - 3.0, 1.0]])
     with pytest.raises(ValueError, match="ages must have shape"):
         revival_features(born, lost, np.array([1]), None, 1.0)
@@ -123,7 +139,7 @@ def test_revival_log_records_every_pair(trained_tiny) -> None:
     _gap_and_return(tracker)
     (entry,) = tracker.revival_log  # births met remembered tracks in one frame only
     assert entry["frame"] == 4 and sorted(entry["lost_ids"]) == [1, 2, 3]
-    assert entry["features"].shape == (3, 3, len(REVIVAL_FEATURES))
+    assert entry["features"].shape == (3, 3, len(REVIVAL_FEATURE_CATALOGUE))
     assert entry["born"].shape == (3, 4)
     ages = entry["features"][..., F["age"]]
     assert np.all(ages == ages[0, 0]) and ages[0, 0] >= 1  # all lost in the same frame
@@ -208,7 +224,7 @@ def test_match_features_match_hand_geometry() -> None:
     assert f[FM["abs_log_height_ratio"]] == pytest.approx(math.log(2.0))
     assert f[FM["colour"]] == UNKNOWN_COLOUR and f[FM["score"]] == pytest.approx(0.8)
     assert f[FM["bias"]] == 1.0
-    with pytest.raises(ValueError, match="seen must match predicted"):
+    with pytest.raises(ValueError, match="seen and moved must match predicted"):
         match_features(predicted, seen[:0], det, np.array([0.8]), None, 1.0)
 
 
@@ -216,7 +232,7 @@ def test_match_features_match_hand_geometry() -> None:
 def test_learned_matching_follows_its_weights(trained_tiny, on) -> None:
     """Swapping two tracks' remembered boxes swaps their ids only when the learned score reads
     the remembered box (as ``seen_weight`` 1 does for the IoU blend)."""
-    w = weights(FM, **{f"iou_{on}": 8.0, "bias": -2.0})
+    w = weights(FM14, **{f"iou_{on}": 8.0, "bias": -2.0})
     tracker = JitTrackTracker(
         trained_tiny.model, dataclasses.replace(REPORT, seen_weight=0.0, match_weights=w)
     )
@@ -247,3 +263,96 @@ def test_pairing_counts_match_one_to_one_by_hand() -> None:
         "wrong": 2,
         "unknown": 2,
     }
+
+
+def test_moved_features_match_hand_geometry() -> None:
+    # Image 200 x 100 (aspect 2). Lost track: 10 x 20 px at (80, 50), moving 5 px right per
+    # frame, last seen 4 frames ago: it should now be at (100, 50), where the birth is.
+    lost = np.array([[80 / 200, 50 / 100, 10 / 200, 20 / 100]])
+    velocity = np.array([[5 / 200, 0.0]])
+    predicted = moved_boxes(lost, velocity, np.array([4]))
+    np.testing.assert_allclose(predicted, [[100 / 200, 0.5, 10 / 200, 0.2]])
+    speed = box_speed(velocity, lost, aspect=2.0)
+    np.testing.assert_allclose(speed, [5 / math.sqrt(10 * 20)])  # px per frame / box size
+    born = np.array([[100 / 200, 50 / 100, 10 / 200, 20 / 100]])
+    f = revival_features(born, lost, np.array([3]), None, 2.0, predicted=predicted, speed=speed)
+    size = math.sqrt(10 * 20)
+    assert f[0, 0, F["distance"]] == pytest.approx(20 / size)
+    assert f[0, 0, F["predicted_distance"]] == pytest.approx(0.0, abs=1e-12)
+    assert f[0, 0, F["predicted_iou"]] == pytest.approx(1.0)
+    assert f[0, 0, F["iou"]] == 0.0
+    assert f[0, 0, F["log1p_speed"]] == pytest.approx(math.log1p(5 / size))
+    with pytest.raises(ValueError, match="predicted must have shape"):
+        revival_features(born, lost, np.array([3]), None, 2.0, predicted=predicted[:0])
+    # Matching: the detection sits on the moved last box, 20 px from where it was seen.
+    m = match_features(lost, lost, born, np.array([0.9]), None, 2.0, moved=predicted)[0, 0]
+    assert m[FM["iou_moved"]] == pytest.approx(1.0) and m[FM["iou_seen"]] == 0.0
+    assert m[FM["log1p_distance_moved"]] == pytest.approx(0.0, abs=1e-12)
+    assert m[FM["log1p_distance_seen"]] == pytest.approx(math.log1p(20 / size))
+
+
+def test_select_features_takes_named_columns() -> None:
+    f = np.arange(2 * len(REVIVAL_FEATURE_CATALOGUE), dtype=float).reshape(2, -1)
+    out = select_features(f, ("iou", "bias"), REVIVAL_FEATURE_CATALOGUE)
+    np.testing.assert_array_equal(out, f[:, [F["iou"], F["bias"]]])
+    with pytest.raises(ValueError, match="cannot give"):
+        select_features(f, ("iou", "nope"), REVIVAL_FEATURE_CATALOGUE)
+    with pytest.raises(ValueError, match="cannot give"):
+        select_features(f[:, :3], ("iou",), REVIVAL_FEATURE_CATALOGUE)
+
+
+def test_feature_names_are_checked() -> None:
+    rc = RuntimeConfig()
+    assert rc.revive_feature_names == REVIVAL_FEATURES  # run time v1.4 by default
+    assert rc.match_feature_names == MATCH_FEATURES
+    names = ["predicted_distance", "colour", "bias"]
+    ok = RuntimeConfig(revive_frames=30, revive_feature_names=names, revive_weights=[1, 2, 3])
+    assert ok.revive_feature_names == tuple(names)
+    with pytest.raises(ValueError, match=r"revive_weights=\(1.0, 2.0\) must be empty or hold 3"):
+        RuntimeConfig(revive_frames=30, revive_feature_names=names, revive_weights=(1.0, 2.0))
+    for bad in (["colour", "nope", "bias"], ["colour", "bias", "colour"], ["bias", "colour"]):
+        with pytest.raises(ValueError, match="must be distinct names of .* the last one 'bias'"):
+            RuntimeConfig(revive_feature_names=bad)
+    with pytest.raises(ValueError, match="match_feature_names="):
+        RuntimeConfig(match_feature_names="iou_moved,bias")
+    with pytest.raises(ValueError, match="velocity_gain=1.5 is outside"):
+        RuntimeConfig(velocity_gain=1.5)
+
+
+def _tracker_with_velocity(model, gain: float, **changes) -> JitTrackTracker:
+    return JitTrackTracker(model, dataclasses.replace(REPORT, velocity_gain=gain, **changes))
+
+
+def test_velocity_follows_the_motion(trained_tiny) -> None:
+    """The scene moves (2, 1) px per frame: after 5 updates with gain 0.5 every track's
+    velocity is (2, 1) × (1 − 0.5⁵) px per frame; with gain 0 it stays 0."""
+    for gain, expected in ((0.5, 1 - 0.5**5), (0.0, 0.0)):
+        tracker = _tracker_with_velocity(trained_tiny.model, gain)
+        for offset in OFFSETS:
+            tracker.update(rgb_uint8(render(offset)[0]))
+        assert sorted(tracker._live.ids) == [1, 2, 3]
+        px = tracker._live.velocity * [WIDTH, HEIGHT]
+        # Each track's velocity carries its detections' sub-pixel box noise; their mean less.
+        np.testing.assert_allclose(px, [[2 * expected, expected]] * 3, atol=0.75)
+        np.testing.assert_allclose(px.mean(0), [2 * expected, expected], atol=0.25)
+
+
+@pytest.mark.parametrize("gain", [0.5, 0.0], ids=["moving", "at-rest"])
+def test_revival_reads_the_moved_box(trained_tiny, gain) -> None:
+    """People walk (2, 1) px per frame, vanish for 2 frames and come back where they walked
+    to. A narrow gate on the distance to the moved box (< 0.2 box sizes) revives them all when
+    tracks keep a velocity, none when they do not (6.7 px ≈ 0.5 box sizes from the last box)."""
+    names = ("predicted_distance", "bias")
+    tracker = _tracker_with_velocity(
+        trained_tiny.model, gain, revive_feature_names=names, revive_weights=(-2.0, 0.4)
+    )
+    for offset in OFFSETS[:4]:
+        tracker.update(rgb_uint8(render(offset)[0]))
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    for _ in range(2):
+        tracker.update(empty)
+    assert tracker.num_live_tracks == 0
+    t = 6  # the frame the walk has reached
+    back = tracker.update(rgb_uint8(render((2 * t - 5, t - 2))[0]))
+    assert len(back) == 3
+    assert sorted(tr.id for tr in back) == ([1, 2, 3] if gain else [4, 5, 6])

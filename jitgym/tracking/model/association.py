@@ -8,6 +8,11 @@ and colour. The learned rules score each pair with a logistic model over
 :data:`~.config.MATCH_FEATURES` / :data:`~.config.REVIVAL_FEATURES` (weights
 :attr:`~.config.RuntimeConfig.match_weights` / :attr:`~.config.RuntimeConfig.revive_weights`,
 fitted by :mod:`jitgym.tracking.association_fit` on a validation split).
+
+The feature functions return every feature of a catalogue
+(:data:`~.config.REVIVAL_FEATURE_CATALOGUE`, :data:`~.config.MATCH_FEATURE_CATALOGUE`);
+:func:`select_features` takes the columns a run time's weights read. Run time v1.5 adds the
+boxes moved on by each track's image velocity (:attr:`~.config.RuntimeConfig.velocity_gain`).
 """
 
 from __future__ import annotations
@@ -15,11 +20,28 @@ from __future__ import annotations
 import numpy as np
 
 from .box_ops import numpy_center_distance, numpy_iou_cxcywh
-from .config import MATCH_FEATURES, REVIVAL_FEATURES
+from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE
 
 UNKNOWN_COLOUR = 0.5
 """Colour distance used where a box's colours cannot be read (outside the image, or no
 appearance kept): about the median over different people on the validation split."""
+UNKNOWN_EMBEDDING = 1.0
+"""Embedding distance used where an embedding is missing (no appearance head, or a track
+never matched with one): orthogonal."""
+
+
+def embedding_distance(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    """Cosine distances (N, M) ``1 − a·b`` of unit rows a (N, E) and b (M, E); NaN where a
+    row is unknown (NaN); None when there are no embeddings (either is None or E = 0)."""
+    if a is None or b is None or a.shape[-1] == 0:
+        return None
+    return 1.0 - np.asarray(a, np.float64) @ np.asarray(b, np.float64).T
+
+
+def _known(value: np.ndarray | None, shape: tuple[int, int], unknown: float) -> np.ndarray:
+    """``value`` (N, M) with NaN (or a missing array) read as ``unknown``."""
+    out = np.full(shape, unknown) if value is None else np.asarray(value, np.float64)
+    return np.where(np.isnan(out), unknown, out)
 
 
 def revival_features(
@@ -28,29 +50,59 @@ def revival_features(
     ages: np.ndarray,
     colour: np.ndarray | None,
     aspect: float,
+    predicted: np.ndarray | None = None,
+    speed: np.ndarray | None = None,
+    embedding: np.ndarray | None = None,
 ) -> np.ndarray:
     """Features (N, M, F) of births ``born`` (N, 4) against lost tracks ``lost`` (M, 4), both
     normalised cxcywh; ``ages`` (M,) frames since each track was lost; ``colour`` (N, M) colour
-    distances (NaN or None: unknown); ``aspect`` image width / height. The order is
-    :data:`~.config.REVIVAL_FEATURES`."""
+    distances (NaN or None: unknown); ``aspect`` image width / height; ``predicted`` (M, 4) the
+    lost boxes moved on by the tracks' velocities (None: not moved) and ``speed`` (M,) their
+    speeds in box sizes per frame (None: 0); ``embedding`` (N, M) appearance-embedding
+    distances (:func:`embedding_distance`; NaN or None: unknown). The order is
+    :data:`~.config.REVIVAL_FEATURE_CATALOGUE`."""
     born = np.reshape(born, (-1, 4)).astype(np.float64)
     lost = np.reshape(lost, (-1, 4)).astype(np.float64)
     n, m = len(born), len(lost)
     if np.shape(ages) != (m,):
         raise ValueError(f"ages must have shape ({m},), got {np.shape(ages)}")
+    predicted = lost if predicted is None else np.reshape(predicted, (-1, 4)).astype(np.float64)
+    speed = np.zeros(m) if speed is None else np.asarray(speed, np.float64)
+    if predicted.shape != lost.shape or speed.shape != (m,):
+        raise ValueError(
+            f"predicted must have shape {lost.shape} and speed ({m},); got {predicted.shape} "
+            f"and {speed.shape}"
+        )
     dist = numpy_center_distance(born, lost, aspect)
     overlap = numpy_iou_cxcywh(born, lost)
-    col = np.full((n, m), UNKNOWN_COLOUR) if colour is None else np.asarray(colour, np.float64)
-    col = np.where(np.isnan(col), UNKNOWN_COLOUR, col)
+    col = _known(colour, (n, m), UNKNOWN_COLOUR)
     heights = np.abs(
         np.log(np.maximum(born[:, None, 3], 1e-6) / np.maximum(lost[None, :, 3], 1e-6))
     )
     age = np.broadcast_to(np.asarray(ages, np.float64)[None, :], (n, m))
     log_dist = np.log1p(dist)
+    moved = numpy_center_distance(born, predicted, aspect)
+    log_moved = np.log1p(moved)
     feats = np.stack(
-        (dist, log_dist, overlap, col, heights, age, age * log_dist, np.ones((n, m))), axis=-1
+        (
+            dist,
+            log_dist,
+            overlap,
+            col,
+            heights,
+            age,
+            age * log_dist,
+            np.ones((n, m)),
+            moved,
+            log_moved,
+            numpy_iou_cxcywh(born, predicted),
+            age * log_moved,
+            np.broadcast_to(np.log1p(speed)[None, :], (n, m)),
+            _known(embedding, (n, m), UNKNOWN_EMBEDDING),
+        ),
+        axis=-1,
     )
-    assert feats.shape[-1] == len(REVIVAL_FEATURES)
+    assert feats.shape[-1] == len(REVIVAL_FEATURE_CATALOGUE)
     return feats
 
 
@@ -61,22 +113,26 @@ def match_features(
     scores: np.ndarray,
     colour: np.ndarray | None,
     aspect: float,
+    moved: np.ndarray | None = None,
+    embedding: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Features (M, D, F) of live tracks (their predicted boxes ``predicted`` (M, 4) and last
-    matched boxes ``seen`` (M, 4)) against ``detections`` (D, 4), all normalised cxcywh, with the
-    detections' ``scores`` (D,), the colour distances ``colour`` (M, D) (NaN or None: unknown)
-    and the image's width / height ``aspect``. The order is :data:`~.config.MATCH_FEATURES`."""
+    """Features (M, D, F) of live tracks (their predicted boxes ``predicted`` (M, 4), last
+    matched boxes ``seen`` (M, 4) and those moved on by the tracks' velocities ``moved`` (M, 4;
+    None: not moved)) against ``detections`` (D, 4), all normalised cxcywh, with the
+    detections' ``scores`` (D,), the colour distances ``colour`` (M, D) and appearance-embedding
+    distances ``embedding`` (M, D) (NaN or None: unknown) and the image's width / height
+    ``aspect``. The order is :data:`~.config.MATCH_FEATURE_CATALOGUE`."""
     predicted = np.reshape(predicted, (-1, 4)).astype(np.float64)
     seen = np.reshape(seen, (-1, 4)).astype(np.float64)
+    moved = seen if moved is None else np.reshape(moved, (-1, 4)).astype(np.float64)
     detections = np.reshape(detections, (-1, 4)).astype(np.float64)
     m, d = len(predicted), len(detections)
-    if seen.shape != predicted.shape or np.shape(scores) != (d,):
+    if seen.shape != predicted.shape or moved.shape != seen.shape or np.shape(scores) != (d,):
         raise ValueError(
-            f"seen must match predicted {predicted.shape} and scores have shape ({d},); got "
-            f"{seen.shape} and {np.shape(scores)}"
+            f"seen and moved must match predicted {predicted.shape} and scores have shape "
+            f"({d},); got {seen.shape}, {moved.shape} and {np.shape(scores)}"
         )
-    col = np.full((m, d), UNKNOWN_COLOUR) if colour is None else np.asarray(colour, np.float64)
-    col = np.where(np.isnan(col), UNKNOWN_COLOUR, col)
+    col = _known(colour, (m, d), UNKNOWN_COLOUR)
     heights = np.abs(
         np.log(np.maximum(detections[None, :, 3], 1e-6) / np.maximum(seen[:, None, 3], 1e-6))
     )
@@ -90,11 +146,46 @@ def match_features(
             col,
             np.broadcast_to(np.asarray(scores, np.float64)[None, :], (m, d)),
             np.ones((m, d)),
+            numpy_iou_cxcywh(moved, detections),
+            np.log1p(numpy_center_distance(moved, detections, aspect)),
+            _known(embedding, (m, d), UNKNOWN_EMBEDDING),
         ),
         axis=-1,
     )
-    assert feats.shape[-1] == len(MATCH_FEATURES)
+    assert feats.shape[-1] == len(MATCH_FEATURE_CATALOGUE)
     return feats
+
+
+def select_features(
+    features: np.ndarray, names: tuple[str, ...], catalogue: tuple[str, ...]
+) -> np.ndarray:
+    """The columns ``names`` (in that order) of ``features`` (..., len(catalogue)) whose last
+    axis follows ``catalogue``."""
+    index = {name: k for k, name in enumerate(catalogue)}
+    missing = [n for n in names if n not in index]
+    if missing or features.shape[-1] != len(catalogue):
+        raise ValueError(
+            f"features with {features.shape[-1]} columns of {catalogue} cannot give "
+            f"{missing or names}"
+        )
+    return features[..., [index[n] for n in names]]
+
+
+def box_speed(velocity: np.ndarray, boxes: np.ndarray, aspect: float) -> np.ndarray:
+    """Speeds (M,) in box sizes (``sqrt(w h)``, as :func:`~.box_ops.numpy_center_distance`)
+    per frame of centre velocities ``velocity`` (M, 2) of normalised cxcywh ``boxes`` (M, 4)."""
+    velocity = np.reshape(velocity, (-1, 2)).astype(np.float64)
+    boxes = np.reshape(boxes, (-1, 4)).astype(np.float64)
+    size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3] * aspect, 1e-12))
+    return np.hypot(velocity[:, 0] * aspect, velocity[:, 1]) / size
+
+
+def moved_boxes(boxes: np.ndarray, velocity: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Normalised cxcywh ``boxes`` (M, 4) with their centres moved by ``velocity`` (M, 2) per
+    frame for ``frames`` (M,) frames."""
+    out = np.array(np.reshape(boxes, (-1, 4)), dtype=np.float64)
+    out[:, :2] += np.reshape(velocity, (-1, 2)) * np.reshape(frames, (-1, 1))
+    return out
 
 
 def association_scores(features: np.ndarray, weights: tuple[float, ...] | np.ndarray) -> np.ndarray:

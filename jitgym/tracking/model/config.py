@@ -45,6 +45,24 @@ def _check_range(name: str, value: float, low: float, high: float, *, closed: bo
         raise ValueError(f"{name}={value!r} is outside the accepted range {bracket}")
 
 
+def _check_feature_names(config: Any, name: str, catalogue: tuple[str, ...]) -> None:
+    """Field ``name`` of ``config`` must name distinct features of ``catalogue``, ending with
+    ``bias``; stored as a tuple of str."""
+    names = getattr(config, name)
+    if (
+        not isinstance(names, (list, tuple))
+        or not all(isinstance(n, str) for n in names)
+        or len(set(names)) != len(names)
+        or not set(names) <= set(catalogue)
+        or not names
+        or names[-1] != "bias"
+    ):
+        raise ValueError(
+            f"{name}={names!r} must be distinct names of {catalogue}, the last one 'bias'"
+        )
+    object.__setattr__(config, name, tuple(names))
+
+
 def _check_weights(config: Any, name: str, features: tuple[str, ...]) -> None:
     """Field ``name`` of ``config`` must be empty or one finite number per feature; stored
     as a tuple of floats."""
@@ -119,6 +137,10 @@ class ModelConfig:
     re-localise a displaced reference box early in training)."""
     dropout: float = 0.0
     """Dropout in the transformer blocks (0 for the small synthetic set)."""
+    appearance_dim: int = 0
+    """Size of the appearance (re-ID) embedding (:class:`~.appearance.AppearanceHead`), fitted
+    after training on the frozen tracker by ``jitgym track fit-appearance``; 0: no head (what
+    ``jitgym track train`` builds)."""
 
     def __post_init__(self) -> None:
         for name in ("image_width", "image_height"):
@@ -150,6 +172,7 @@ class ModelConfig:
         cells = (self.image_width // 8) * (self.image_height // 8)
         _check_int("num_det_queries", self.num_det_queries, 1, cells)
         _check_range("dropout", self.dropout, 0.0, 0.9)
+        _check_int("appearance_dim", self.appearance_dim, 0, 1024)
         if self.heatmap_stride not in (4, 8):
             raise ValueError(f"heatmap_stride={self.heatmap_stride!r} must be 4 or 8")
 
@@ -303,6 +326,22 @@ colour distance of the upper / lower box parts (0.5 where unknown), ``|log(h_bir
 the frames since the track was lost (0: lost this frame), that age times ``log1p(distance)``
 (a gate that widens with time), and 1."""
 
+REVIVAL_FEATURE_CATALOGUE: tuple[str, ...] = REVIVAL_FEATURES + (
+    "predicted_distance",
+    "log1p_predicted_distance",
+    "predicted_iou",
+    "age_x_log1p_predicted_distance",
+    "log1p_speed",
+    "embedding_distance",
+)
+"""Every feature a learned revival score may read (:attr:`RuntimeConfig.revive_feature_names`
+picks its own): :data:`REVIVAL_FEATURES` (run time v1.4), then (run time v1.5, needs
+``velocity_gain``) the centre distance in box sizes to the lost track's box moved on by its
+image velocity for the frames since it was last seen, its ``log1p``, the IoU with that box, the
+age times that ``log1p``, and ``log1p`` of the track's speed in box sizes per frame; the cosine
+distance (0–2; 1 where unknown) of the birth's appearance embedding to the lost track's
+running mean (needs a checkpoint with an :class:`~.appearance.AppearanceHead`)."""
+
 
 MATCH_FEATURES: tuple[str, ...] = (
     "iou_predicted",
@@ -320,6 +359,16 @@ IoU of the detection with the track query's predicted box and with the track's l
 box (moved with the camera motion), ``log1p`` of the centre distances to both in box sizes,
 ``|log(h_detection / h_last)|``, the colour distance of the detection's upper / lower part to
 the track's running mean (0.5 where unknown), the detection's score, and 1."""
+
+MATCH_FEATURE_CATALOGUE: tuple[str, ...] = MATCH_FEATURES + (
+    "iou_moved",
+    "log1p_distance_moved",
+    "embedding_distance",
+)
+"""Every feature a learned matching score may read (:attr:`RuntimeConfig.match_feature_names`):
+:data:`MATCH_FEATURES`, then (run time v1.5) the IoU with the track's last matched box moved on
+by its image velocity for the frames since, ``log1p`` of the centre distance to it, and the
+cosine distance of the appearance embeddings (as in :data:`REVIVAL_FEATURE_CATALOGUE`)."""
 
 
 @dataclass(frozen=True)
@@ -403,9 +452,9 @@ class RuntimeConfig:
     revive_weights: tuple[float, ...] = ()
     """A learned revival score instead of the hand gates (``revive_iou``, ``revive_distance``,
     ``revive_colour`` are then not read; ``revive_frames`` still bounds the memory): the
-    weights of :data:`REVIVAL_FEATURES` in a logistic score ``s = w · f(birth, lost track)``
+    weights of ``revive_feature_names`` in a logistic score ``s = w · f(birth, lost track)``
     (the log-odds that a birth is the person the lost track held), fitted on a validation split
-    by ``jitgym track fit-revival``. A birth takes a lost id back where ``s >
+    by ``jitgym track fit-association``. A birth takes a lost id back where ``s >
     revive_threshold``, one to one maximising ``s`` (Hungarian). Empty: the hand gates."""
     revive_threshold: float = 0.0
     """Log-odds above which a learned revival score (``revive_weights``) revives an id
@@ -413,13 +462,31 @@ class RuntimeConfig:
     match_weights: tuple[float, ...] = ()
     """With ``report_detections``: a learned matching score instead of the IoU blend
     (``seen_weight`` and ``confirm_iou`` are then not read): the weights of
-    :data:`MATCH_FEATURES` in a logistic score (the log-odds that a detection is the person a
+    ``match_feature_names`` in a logistic score (the log-odds that a detection is the person a
     live track holds), fitted on a validation split by ``jitgym track fit-association``. In
     both rounds tracks and detections are matched one to one maximising the score (Hungarian),
     the pairs with a score > ``match_threshold``. Empty: the IoU blend."""
     match_threshold: float = 0.0
     """Log-odds above which a learned matching score (``match_weights``) pairs a track with a
     detection."""
+    revive_feature_names: tuple[str, ...] = REVIVAL_FEATURES
+    """The features (of :data:`REVIVAL_FEATURE_CATALOGUE`, in order) that ``revive_weights``
+    weigh; the default is run time v1.4's set."""
+    match_feature_names: tuple[str, ...] = MATCH_FEATURES
+    """The features (of :data:`MATCH_FEATURE_CATALOGUE`, in order) that ``match_weights``
+    weigh; the default is run time v1.4's set."""
+    velocity_gain: float = 0.0
+    """Image velocity of each track (run time v1.5): on every frame a track is matched, its
+    velocity (box centre per frame, after the camera-motion compensation) moves by this
+    fraction towards the displacement of its last matched box per frame since (an
+    exponential average); births start at rest, a revived track keeps its lost velocity. The
+    matching's IoU blend (``seen_weight``) and the learned scores' ``predicted_*`` / ``*_moved``
+    features then read the last matched box moved on by it for the frames since. 0: no
+    velocity (the last matched box stays where it was seen; run time v1.4)."""
+    embedding_momentum: float = 0.9
+    """With an appearance head: a track's embedding is ``normalize(m · old + (1 − m) · new)``
+    on every frame it is matched (BoT-SORT's 0.9); a birth starts from its own, a revived
+    track from its lost one's."""
     shared_detections: bool = False
     """With ``report_detections``: decode the track queries beside the track-free pass's
     detection queries (blind to the tracks) instead of beside their own copy, one detection
@@ -466,11 +533,14 @@ class RuntimeConfig:
                 f"seen_weight={self.seen_weight} needs report_detections=True (it weights the "
                 "matching of tracks to the reported detections)"
             )
-        for name, features in (
-            ("revive_weights", REVIVAL_FEATURES),
-            ("match_weights", MATCH_FEATURES),
+        for prefix, catalogue in (
+            ("revive", REVIVAL_FEATURE_CATALOGUE),
+            ("match", MATCH_FEATURE_CATALOGUE),
         ):
-            _check_weights(self, name, features)
+            _check_feature_names(self, f"{prefix}_feature_names", catalogue)
+            _check_weights(self, f"{prefix}_weights", getattr(self, f"{prefix}_feature_names"))
+        _check_range("velocity_gain", self.velocity_gain, 0.0, 1.0)
+        _check_range("embedding_momentum", self.embedding_momentum, 0.0, 1.0)
         _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
         _check_range("match_threshold", self.match_threshold, -50.0, 50.0)
         if self.match_weights and not self.report_detections:

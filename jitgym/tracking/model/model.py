@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from .appearance import AppearanceHead
 from .backbone import Backbone, Encoder
 from .config import TrackerConfig
 from .decoder import Decoder
@@ -205,6 +206,7 @@ class JitTrackModel(nn.Module):
             else None
         )
         self.qim = QueryInteraction(d, m.num_heads, m.ffn_dim, m.dropout)
+        self.appearance = AppearanceHead(d, m.appearance_dim) if m.appearance_dim else None
         token_xy = grid_centers(self.token_hw[1], self.token_hw[0])
         self.num_coarse_tokens = token_xy.shape[0]
         if m.fine_memory:

@@ -27,37 +27,62 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
-from .association import association_scores, match_features, revival_features
+from .association import (
+    association_scores,
+    box_speed,
+    embedding_distance,
+    match_features,
+    moved_boxes,
+    revival_features,
+    select_features,
+)
 from .box_ops import numpy_center_distance, numpy_iou_cxcywh
 from .camera_motion import CameraMotion, warp_boxes
-from .config import RuntimeConfig
+from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE, RuntimeConfig
 from .model import FrameOutput, JitTrackModel, TrackQueries
 from .track import Track
 
 
 @dataclass
 class _LiveTracks:
-    """Aligned per-track state: queries (M rows), ids (M,), misses (M,) and the box (M, 4) of
-    each track's last frame without a miss (what the lost-track memory keeps)."""
+    """Aligned per-track state: queries (M rows), ids (M,), misses (M,), the box (M, 4) of
+    each track's last frame without a miss (what the lost-track memory keeps), its mean colours
+    (M, 6), its image velocity (M, 2; normalised centre per frame), the frame (M,) of its
+    last box and its running appearance embedding (M, E; NaN rows: none yet, E = 0: the model
+    has no appearance head)."""
 
     queries: TrackQueries
     ids: list[int] = field(default_factory=list)
     misses: list[int] = field(default_factory=list)
     seen_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
     appearance: np.ndarray = field(default_factory=lambda: np.zeros((0, 6), np.float32))
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float64))
+    seen_frame: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    embedding: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float64))
 
     def __post_init__(self) -> None:
-        if len(self.seen_boxes) == 0 and self.ids:  # not given: the reference boxes
+        n = len(self.ids)
+        if len(self.seen_boxes) == 0 and n:  # not given: the reference boxes
             self.seen_boxes = self.queries.boxes.float().cpu().numpy().reshape(-1, 4)
-        if len(self.appearance) == 0 and self.ids:  # not given: unknown
-            self.appearance = np.full((len(self.ids), 6), np.nan, dtype=np.float32)
-        sizes = (self.queries.num, len(self.ids), len(self.misses), len(self.seen_boxes))
-        if len(set(sizes + (len(self.appearance),))) != 1:
-            raise ValueError(
-                f"live-track state is not aligned: {self.queries.num} queries, "
-                f"{len(self.ids)} ids, {len(self.misses)} miss counters, "
-                f"{len(self.seen_boxes)} seen boxes, {len(self.appearance)} appearances"
-            )
+        if len(self.appearance) == 0 and n:  # not given: unknown
+            self.appearance = np.full((n, 6), np.nan, dtype=np.float32)
+        if len(self.velocity) == 0 and n:  # not given: at rest, seen at frame 0
+            self.velocity = np.zeros((n, 2), dtype=np.float64)
+            self.seen_frame = np.zeros(n, dtype=np.int64)
+        if len(self.embedding) == 0 and n:  # not given: unknown
+            self.embedding = np.full((n, self.embedding.shape[-1]), np.nan)
+        sizes = {
+            "queries": self.queries.num,
+            "ids": n,
+            "miss counters": len(self.misses),
+            "seen boxes": len(self.seen_boxes),
+            "appearances": len(self.appearance),
+            "velocities": len(self.velocity),
+            "seen frames": len(self.seen_frame),
+            "embeddings": len(self.embedding),
+        }
+        if len(set(sizes.values())) != 1:
+            raise ValueError(f"live-track state is not aligned: {sizes}")
 
 
 def box_colours(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -144,6 +169,8 @@ class JitTrackTracker:
         self.model = model.eval()
         self.runtime = runtime or model.config.runtime
         self._device = next(model.parameters()).device
+        self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
+        self._det_embedding = np.zeros((0, self._emb_dim))
         self._next_id = 1
         self._live = self._empty()
         self._forget_lost()
@@ -172,6 +199,18 @@ class JitTrackTracker:
             or self.match_log is not None
         )
 
+    @property
+    def _reads_embedding(self) -> bool:
+        """Whether appearance embeddings are computed (the model has a head and a learned
+        score or a log reads them)."""
+        rc = self.runtime
+        return self._emb_dim > 0 and (
+            bool(rc.revive_weights and "embedding_distance" in rc.revive_feature_names)
+            or bool(rc.match_weights and "embedding_distance" in rc.match_feature_names)
+            or self.revival_log is not None
+            or self.match_log is not None
+        )
+
     @classmethod
     def from_checkpoint(
         cls,
@@ -189,9 +228,19 @@ class JitTrackTracker:
         self._lost_boxes = np.zeros((0, 4), dtype=np.float32)
         self._lost_ages = np.zeros(0, dtype=np.int64)
         self._lost_appearance = np.zeros((0, 6), dtype=np.float32)
+        self._lost_velocity = np.zeros((0, 2), dtype=np.float64)
+        self._lost_seen_frame = np.zeros(0, dtype=np.int64)
+        self._lost_embedding = np.zeros((0, self._emb_dim))
+        self._birth_velocity = np.zeros((0, 2))
+        """Velocities (N, 2) of this frame's births (set by :meth:`_birth_ids`)."""
+        self._birth_embedding = np.zeros((0, self._emb_dim))
+        """Embeddings (N, E) this frame's births start from (a revived track's lost one)."""
 
     def _empty(self) -> _LiveTracks:
-        return _LiveTracks(TrackQueries.empty(self.model.d_model, self._device))
+        return _LiveTracks(
+            TrackQueries.empty(self.model.d_model, self._device),
+            embedding=np.zeros((0, self._emb_dim)),
+        )
 
     def reset(self) -> None:
         """Forget all tracks and restart ids at 1 (call at the start of every sequence)."""
@@ -294,10 +343,12 @@ class JitTrackTracker:
         misses: list[int],
         seen_boxes: np.ndarray,
         snap: dict[int, np.ndarray],
+        observed: np.ndarray | None = None,
     ) -> None:
         """Next frame's live tracks: the ``kept`` track queries of ``out`` and the ``born``
         detection queries of ``src`` updated by QIM (reference = predicted box, or the box in
-        ``snap`` for a kept live-track index), with their ids, misses and seen boxes."""
+        ``snap`` for a kept live-track index), with their ids, misses and seen boxes, and
+        their embeddings updated by this frame's ``observed`` ones (K, E; NaN rows: none)."""
         device = out.logits.device
         keep_t = torch.as_tensor([out.num_det + m for m in kept], dtype=torch.long, device=device)
         born_t = torch.as_tensor(born, dtype=torch.long, device=device)
@@ -311,8 +362,61 @@ class JitTrackTracker:
             misses,
             seen_boxes.astype(np.float32),
             self._next_appearance(kept, misses, seen_boxes),
+            *self._next_motion(kept, misses, seen_boxes),
+            self._next_embedding(kept, observed),
         )
         self.frame_index += 1
+
+    def _next_embedding(self, kept: list[int], observed: np.ndarray | None) -> np.ndarray:
+        """Embeddings (K, E) of next frame's tracks (``kept`` live ones, then births): the
+        running mean ``normalize(m · old + (1 − m) · observed)`` (``embedding_momentum``),
+        the observed one where there was none, the old one where nothing was observed."""
+        old = np.concatenate(
+            (self._live.embedding[kept].reshape(len(kept), self._emb_dim), self._birth_embedding)
+        )
+        self._birth_embedding = np.zeros((0, self._emb_dim))
+        if observed is None or self._emb_dim == 0:
+            return old
+        m = self.runtime.embedding_momentum
+        with np.errstate(invalid="ignore", divide="ignore"):
+            blend = m * old + (1.0 - m) * observed
+            blend /= np.linalg.norm(blend, axis=1, keepdims=True)
+        return np.where(np.isnan(old), observed, np.where(np.isnan(observed), old, blend))
+
+    def _next_motion(
+        self, kept: list[int], misses: list[int], seen_boxes: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Velocities (K, 2) and seen frames (K,) of next frame's tracks (``kept`` live ones,
+        then births): a kept track whose box was refreshed this frame (no miss) moves its
+        velocity by ``velocity_gain`` towards its box's displacement per frame since its last
+        box; births take :attr:`_birth_velocity` (a revived track's lost velocity, else 0)."""
+        frame = self.frame_index + 1
+        velocity = np.concatenate((self._live.velocity[kept].reshape(-1, 2), self._birth_velocity))
+        seen_frame = np.concatenate((
+            self._live.seen_frame[kept],
+            np.full(len(self._birth_velocity), frame, dtype=np.int64),
+        ))  # fmt: skip
+        if len(velocity) != len(misses):
+            raise AssertionError("births and their velocities are not aligned")
+        fresh = np.flatnonzero(np.asarray(misses[: len(kept)]) == 0)
+        if fresh.size:
+            gain = self.runtime.velocity_gain
+            if gain > 0:
+                old = self._live.seen_boxes[np.asarray(kept)[fresh], :2]
+                gap = np.maximum(frame - seen_frame[fresh], 1)[:, None]
+                step = (seen_boxes[fresh, :2] - old) / gap
+                velocity[fresh] += gain * (step - velocity[fresh])
+            seen_frame[fresh] = frame
+        self._birth_velocity = np.zeros((0, 2))
+        return velocity, seen_frame
+
+    def _seen_now(self, rows: list[int]) -> np.ndarray:
+        """The last matched boxes (K, 4) of live tracks ``rows``, moved on by their velocities
+        for the frames since (as they stand when this frame is matched)."""
+        live = self._live
+        return moved_boxes(
+            live.seen_boxes[rows], live.velocity[rows], self.frame_index + 1 - live.seen_frame[rows]
+        )
 
     def _report(
         self,
@@ -352,6 +456,7 @@ class JitTrackTracker:
         high = _suppress(order[det_scores[order] >= rc.birth_score], det_boxes, rc.duplicate_iou)
         low = order[(det_scores[order] >= rc.confirm_score) & (det_scores[order] < rc.birth_score)]
         low = _suppress(low, det_boxes, rc.duplicate_iou)
+        self._embed_detections(src, det_boxes, np.concatenate((high, low)))
         match: dict[int, int] = {}  # live-track index → detection index
         for pool in (high, low):
             free = [m for m in range(n_live) if m not in match]
@@ -362,7 +467,7 @@ class JitTrackTracker:
                     track_boxes[free],
                     det_boxes[pool],
                     rc.confirm_iou,
-                    self._live.seen_boxes[free],
+                    self._seen_now(free),
                     rc.seen_weight,
                 )
             for r, c in pairs:
@@ -378,17 +483,35 @@ class JitTrackTracker:
         born = [q for q in unmatched if not _overlaps(det_boxes[q], taken, rc.birth_iou)]
         born = born[: max(rc.max_tracks - len(kept), 0)]
         self._remember_lost(kept)
-        ids = [self._live.ids[m] for m in kept] + self._birth_ids(det_boxes[born])
+        born_embedding = self._det_embedding[born].reshape(len(born), self._emb_dim)
+        ids = [self._live.ids[m] for m in kept] + self._birth_ids(det_boxes[born], born_embedding)
         misses = [self._live.misses[m] for m in kept] + [0] * len(born)
         seen = [det_boxes[match[m]] if m in match else self._live.seen_boxes[m] for m in kept]
         seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), det_boxes[born].reshape(-1, 4)))
+        unseen = np.full((1, self._emb_dim), np.nan)
+        observed = np.concatenate(
+            [self._det_embedding[[match[m]]] if m in match else unseen for m in kept]
+            + [born_embedding]
+        )
 
         snap = {m: det_boxes[match[m]] for m in kept if m in match}
-        self._advance(out, src, kept, born, ids, misses, seen_boxes, snap)
+        self._advance(out, src, kept, born, ids, misses, seen_boxes, snap, observed)
 
         shown = np.array([match.get(m, -1) for m in kept] + born, dtype=np.int64)
         d = np.maximum(shown, 0)  # unmatched live tracks are not reported
         return self._report(ids, det_scores[d], det_boxes[d], shown >= 0, width, height)
+
+    def _embed_detections(self, src: FrameOutput, boxes: np.ndarray, rows: np.ndarray) -> None:
+        """Appearance embeddings (Q, E) of this frame's detection queries into
+        :attr:`_det_embedding`: computed for ``rows`` (the candidates) when they are read,
+        NaN elsewhere."""
+        self._det_embedding = np.full((len(boxes), self._emb_dim), np.nan)
+        rows = np.unique(rows)
+        if not self._reads_embedding or rows.size == 0:
+            return
+        hidden = src.hidden[torch.as_tensor(rows, device=src.hidden.device)]
+        colours = torch.as_tensor(box_colours(self._rgb, boxes[rows]), device=hidden.device)
+        self._det_embedding[rows] = self.model.appearance(hidden, colours).float().cpu().numpy()
 
     def _match_learned(
         self,
@@ -413,6 +536,8 @@ class JitTrackTracker:
             det_scores[pool],
             colour.T,
             self._aspect,
+            moved=self._seen_now(free),
+            embedding=embedding_distance(self._live.embedding[free], self._det_embedding[pool]),
         )
         if self.match_log is not None:
             self.match_log.append(
@@ -425,7 +550,8 @@ class JitTrackTracker:
             )
         if not rc.match_weights:
             return []
-        score = association_scores(features, rc.match_weights)
+        chosen = select_features(features, rc.match_feature_names, MATCH_FEATURE_CATALOGUE)
+        score = association_scores(chosen, rc.match_weights)
         ok = score > rc.match_threshold
         rows, cols = linear_sum_assignment(np.where(ok, -score, 1e6))
         return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
@@ -478,6 +604,9 @@ class JitTrackTracker:
         self._lost_ids = [i for i, k in zip(self._lost_ids, keep, strict=True) if k]
         self._lost_boxes, self._lost_ages = self._lost_boxes[keep], self._lost_ages[keep]
         self._lost_appearance = self._lost_appearance[keep]
+        self._lost_velocity = self._lost_velocity[keep]
+        self._lost_seen_frame = self._lost_seen_frame[keep]
+        self._lost_embedding = self._lost_embedding[keep]
 
     def _remember_lost(self, kept: list[int]) -> None:
         """Remember the live tracks that died this frame (id and last box seen without a miss:
@@ -491,23 +620,37 @@ class JitTrackTracker:
         dead_boxes = self._live.seen_boxes[dead].reshape(-1, 4)
         self._lost_boxes = np.concatenate((self._lost_boxes, dead_boxes))
         dead_app = self._live.appearance[dead].reshape(-1, 6)
+        self._lost_embedding = np.concatenate((self._lost_embedding, self._live.embedding[dead]))
         self._lost_appearance = np.concatenate((self._lost_appearance, dead_app))
+        self._lost_velocity = np.concatenate((self._lost_velocity, self._live.velocity[dead]))
+        self._lost_seen_frame = np.concatenate((self._lost_seen_frame, self._live.seen_frame[dead]))
         self._lost_ages = np.concatenate((self._lost_ages, np.zeros(len(dead), dtype=np.int64)))
 
-    def _birth_ids(self, born_boxes: np.ndarray) -> list[int]:
-        """Ids of this frame's births: a birth matched one to one (Hungarian) to a remembered
-        lost track (IoU ≥ ``revive_iou`` or, with ``revive_distance``, centres that close)
-        takes its id back; the rest get new ids."""
+    def _birth_ids(self, born_boxes: np.ndarray, embeddings: np.ndarray | None = None) -> list[int]:
+        """Ids of this frame's births (their appearance ``embeddings`` (N, E) if known): a
+        birth matched one to one (Hungarian) to a remembered lost track (by the learned
+        revival score, or the hand gates: IoU ≥ ``revive_iou`` or, with ``revive_distance``,
+        centres that close) takes its id back; the rest get new ids."""
         rc = self.runtime
         ids = [0] * len(born_boxes)
+        self._birth_velocity = np.zeros((len(born_boxes), 2))
+        self._birth_embedding = np.full((len(born_boxes), self._emb_dim), np.nan)
         if len(born_boxes) and self._lost_ids:
             born_boxes = born_boxes.reshape(-1, 4)
             colour = None
             if self._reads_colour:
                 colour = _colour_distance(box_colours(self._rgb, born_boxes), self._lost_appearance)
             if rc.revive_weights or self.revival_log is not None:
+                since = self.frame_index + 1 - self._lost_seen_frame
                 features = revival_features(
-                    born_boxes, self._lost_boxes, self._lost_ages, colour, self._aspect
+                    born_boxes,
+                    self._lost_boxes,
+                    self._lost_ages,
+                    colour,
+                    self._aspect,
+                    predicted=moved_boxes(self._lost_boxes, self._lost_velocity, since),
+                    speed=box_speed(self._lost_velocity, self._lost_boxes, self._aspect),
+                    embedding=embedding_distance(embeddings, self._lost_embedding),
                 )
             if self.revival_log is not None:
                 self.revival_log.append(
@@ -519,7 +662,10 @@ class JitTrackTracker:
                     }
                 )
             if rc.revive_weights:
-                score = association_scores(features, rc.revive_weights)
+                chosen = select_features(
+                    features, rc.revive_feature_names, REVIVAL_FEATURE_CATALOGUE
+                )
+                score = association_scores(chosen, rc.revive_weights)
                 ok = score > rc.revive_threshold
                 cost = -score
             else:
@@ -537,6 +683,8 @@ class JitTrackTracker:
             revived = [(r, c) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
             for r, c in revived:
                 ids[r] = self._lost_ids[c]
+                self._birth_velocity[r] = self._lost_velocity[c]
+                self._birth_embedding[r] = self._lost_embedding[c]
             gone = {c for _, c in revived}
             self._keep_lost(np.array([c not in gone for c in range(len(self._lost_ids))], bool))
         for k, tid in enumerate(ids):

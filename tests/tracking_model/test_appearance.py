@@ -1,0 +1,176 @@
+"""The appearance (re-ID) head (run time v1.5): the loss, the head, its fit, the run time."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from jitgym.tracking.appearance_fit import (
+    AppearanceSamples,
+    collect_appearance,
+    roc_auc,
+    train_appearance_head,
+    verification,
+    with_appearance_head,
+)
+from jitgym.tracking.model.appearance import AppearanceHead, supervised_contrastive_loss
+from jitgym.tracking.model.association import UNKNOWN_EMBEDDING, embedding_distance
+from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+from jitgym.tracking.model.config import REVIVAL_FEATURE_CATALOGUE
+from jitgym.tracking.model.runtime import JitTrackTracker
+
+from .synthetic import render, rgb_uint8
+from .test_association import _gap_and_return, _write_gap_sequence
+from .test_runtime import OFFSETS, REPORT
+
+F = {name: k for k, name in enumerate(REVIVAL_FEATURE_CATALOGUE)}
+
+
+def test_supervised_contrastive_loss_by_hand() -> None:
+    # Two people, two identical unit embeddings each, orthogonal to the other person's. At
+    # temperature 1 every anchor sees logits (1, 0, 0) for (its twin, the others): the loss is
+    # −log(e / (e + 2)) = log(e + 2) − 1.
+    e = torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
+    labels = torch.tensor([0, 0, 1, 1])
+    loss = supervised_contrastive_loss(e, labels, temperature=1.0)
+    assert float(loss) == pytest.approx(math.log(math.e + 2) - 1)
+    # Mixed-up labels make it larger; no positive at all gives 0.
+    assert float(supervised_contrastive_loss(e, torch.tensor([0, 1, 0, 1]), 1.0)) > float(loss)
+    assert float(supervised_contrastive_loss(e, torch.arange(4), 1.0)) == 0.0
+
+
+def test_head_gives_unit_embeddings_and_reads_unknown_colours() -> None:
+    torch.manual_seed(0)
+    head = AppearanceHead(d_model=8, dim=4).eval()
+    hidden = torch.randn(3, 8)
+    colours = torch.rand(3, 6)
+    e = head(hidden, colours)
+    np.testing.assert_allclose(e.norm(dim=1).detach().numpy(), 1.0, rtol=1e-6)
+    unknown = colours.clone()
+    unknown[0] = float("nan")
+    half = colours.clone()
+    half[0] = 0.5
+    torch.testing.assert_close(head(hidden, unknown), head(hidden, half))
+    with pytest.raises(ValueError, match=r"colours \(N, 6\)"):
+        head(hidden, colours[:, :3])
+    d = embedding_distance(e.detach().numpy(), e.detach().numpy())
+    np.testing.assert_allclose(np.diag(d), 0.0, atol=1e-6)
+    assert embedding_distance(np.zeros((2, 0)), np.zeros((3, 0))) is None
+
+
+def test_roc_auc_by_hand() -> None:
+    assert roc_auc(np.array([1, 1, 0, 0], bool), np.array([4.0, 3.0, 2.0, 1.0])) == 1.0
+    assert roc_auc(np.array([1, 0, 1, 0], bool), np.array([4.0, 3.0, 2.0, 1.0])) == 0.75
+    assert roc_auc(np.array([1, 0], bool), np.array([1.0, 1.0])) == 0.5  # a tie counts half
+    with pytest.raises(ValueError, match="needs both classes"):
+        roc_auc(np.ones(3, bool), np.arange(3.0))
+
+
+def _samples(seed: int, people: int = 6, per_person: int = 40) -> AppearanceSamples:
+    """People with a fixed random decoder-state signature each (plus noise) and one shared
+    colour (so colour cannot tell them apart), standing within a box size of each other."""
+    signature = np.random.default_rng(99).normal(size=(people, 8))  # the same people always
+    rng = np.random.default_rng(seed)
+    person = np.repeat(np.arange(people), per_person)
+    n = person.size
+    frame = np.tile(np.arange(1, per_person + 1), people)
+    boxes = np.tile([0.5, 0.5, 0.05, 0.2], (n, 1)) + rng.normal(0, 0.005, (n, 4)) * [1, 1, 0, 0]
+    return AppearanceSamples(
+        hidden=(signature[person] + rng.normal(0, 0.7, (n, 8))).astype(np.float32),
+        colours=np.full((n, 6), 0.4, dtype=np.float32) + rng.normal(0, 0.01, (n, 6)),
+        boxes=boxes,
+        person=person,
+        sequence=np.zeros(n, dtype=np.int64),
+        frame=frame,
+    )
+
+
+def test_trained_head_tells_people_apart() -> None:
+    head, losses = train_appearance_head(_samples(0), d_model=8, dim=8, steps=150, progress=False)
+    assert np.mean(losses[-20:]) < 0.8 * np.mean(losses[:20])
+    scores = verification(head, _samples(1), aspect=1.0, max_gap=30, max_distance=3.0)
+    assert scores["pairs"] > 1000
+    assert scores["auc_embedding"] > 0.9  # held-out samples of the same people
+    assert abs(scores["auc_colour"] - 0.5) < 0.1  # one shared colour: chance
+    with pytest.raises(ValueError, match="steps must be an int >= 1"):
+        train_appearance_head(_samples(0), d_model=8, steps=0)
+
+
+def test_head_joins_a_checkpoint_without_changing_the_tracker(trained_tiny, tmp_path) -> None:
+    model = trained_tiny.model
+    head = AppearanceHead(model.d_model, 4)
+    joined = with_appearance_head(model, head)
+    assert joined.config.model.appearance_dim == 4 and model.appearance is None
+    path = save_checkpoint(tmp_path / "app.pt", joined)
+    loaded = load_checkpoint(path).model
+    torch.testing.assert_close(loaded.appearance.net[0].weight, head.net[0].weight)
+    image = torch.as_tensor(rgb_uint8(render(OFFSETS[0])[0])).permute(2, 0, 1)[None] / 255.0
+    with torch.inference_mode():
+        a = model.decode_frame(model.encode(image), 0, None)
+        b = loaded.decode_frame(loaded.encode(image), 0, None)
+    torch.testing.assert_close(a.boxes, b.boxes)
+    torch.testing.assert_close(a.hidden, b.hidden)
+
+
+@pytest.fixture(scope="module")
+def tiny_with_head(trained_tiny, tmp_path_factory):
+    """The tiny tracker with a head fitted on the gap sequence's frames (three rectangles of
+    three colours)."""
+    root = tmp_path_factory.mktemp("appearance")
+    _write_gap_sequence(root)
+    samples = collect_appearance(trained_tiny.model, [root / "gap-000"], progress=False)
+    assert sorted(set(samples.person.tolist())) == [1, 2, 3]
+    head, _ = train_appearance_head(
+        samples, trained_tiny.model.d_model, dim=8, steps=60, batch_size=32, progress=False
+    )
+    return with_appearance_head(trained_tiny.model, head)
+
+
+def test_track_free_states_are_the_run_time_ones(tiny_with_head) -> None:
+    """The samples come from a track-free decoding; the run time embeds the track-free half of
+    its joint pass, which is the same computation."""
+    model = tiny_with_head
+    rgb = rgb_uint8(render(OFFSETS[0])[0])
+    tracker = JitTrackTracker(model, REPORT)
+    tracker.update(rgb)  # tracks exist now: the joint pass decodes them beside
+    image = tracker._preprocess(rgb)
+    with torch.inference_mode():
+        enc = model.encode(image)
+        _, src = model.decode_frame_checked(enc, 0, tracker._live.queries)
+        alone = model.decode_frame(enc, 0, None)
+    torch.testing.assert_close(src.hidden, alone.hidden, atol=1e-5, rtol=1e-4)
+
+
+def test_revival_by_appearance(tiny_with_head) -> None:
+    """A score reading only the embedding distance gives each returning rectangle its own id
+    back; the tracks carry unit embeddings, and the log records the distances."""
+    runtime = dataclasses.replace(
+        REPORT,
+        revive_feature_names=("embedding_distance", "bias"),
+        revive_weights=(-10.0, 3.0),  # revive below distance 0.3
+    )
+    tracker = JitTrackTracker(tiny_with_head, runtime)
+    tracker.revival_log = []
+    first, back = _gap_and_return(tracker)
+    assert sorted(first) == [1, 2, 3] and sorted(back) == [1, 2, 3]
+    for tid, box in back.items():
+        np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
+    np.testing.assert_allclose(np.linalg.norm(tracker._live.embedding, axis=1), 1.0, rtol=1e-6)
+    (entry,) = tracker.revival_log
+    dist = entry["features"][..., F["embedding_distance"]]
+    # Each birth is nearest to a different lost track, within the gate; the others are beyond.
+    assert sorted(dist.argmin(1).tolist()) == [0, 1, 2] and dist.min(1).max() < 0.3
+    assert np.sort(dist, axis=1)[:, 1].min() > 0.3
+
+
+def test_no_head_means_unknown_embeddings(trained_tiny) -> None:
+    tracker = JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, revive_distance=3.0))
+    tracker.revival_log = []
+    _gap_and_return(tracker)
+    (entry,) = tracker.revival_log
+    assert np.all(entry["features"][..., F["embedding_distance"]] == UNKNOWN_EMBEDDING)
+    assert tracker._live.embedding.shape == (3, 0)
