@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import pytest
 import torch
 
 from jitgym.tracking.model.bench import bench_tracker
@@ -10,11 +13,11 @@ from jitgym.tracking.model.config import jittrack
 from .synthetic import tiny_model_config
 
 
-def test_bench_tracker_reports_timings_and_restores_threads() -> None:
+@pytest.mark.parametrize("appearance_dim", [0, 8], ids=["no-head", "appearance-head"])
+def test_bench_tracker_reports_timings_and_restores_threads(appearance_dim) -> None:
     threads = torch.get_num_threads()
-    result = bench_tracker(
-        jittrack(tiny_model_config()), n_frames=3, threads=1, warmup=1, num_tracks=4
-    )
+    model = dataclasses.replace(tiny_model_config(), appearance_dim=appearance_dim)
+    result = bench_tracker(jittrack(model), n_frames=3, threads=1, warmup=1, num_tracks=4)
     assert torch.get_num_threads() == threads
     assert result["frames"] == 3 and result["image_wh"] == [128, 64]
     assert 0 < result["min_ms"] <= result["median_ms"] <= result["p90_ms"]

@@ -92,7 +92,10 @@ def bench_tracker(
                 )
             )
             tracker._live = _LiveTracks(
-                TrackQueries(content, boxes), list(range(1, num_tracks + 1)), [0] * num_tracks
+                TrackQueries(content, boxes),
+                list(range(1, num_tracks + 1)),
+                [0] * num_tracks,
+                embedding=np.full((num_tracks, tracker.embedding_dim), np.nan),
             )
             tracker._next_id = num_tracks + 1
         times_ms = []

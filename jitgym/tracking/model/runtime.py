@@ -251,6 +251,11 @@ class JitTrackTracker:
         self.frame_index = 0
 
     @property
+    def embedding_dim(self) -> int:
+        """Size of the appearance embeddings (0: the model has no appearance head)."""
+        return self._emb_dim
+
+    @property
     def num_live_tracks(self) -> int:
         """Tracks alive (reported or within their miss tolerance)."""
         return len(self._live.ids)
