@@ -41,7 +41,7 @@ from jitgym.tracking.model.appearance import AppearanceHead, supervised_contrast
 from jitgym.tracking.model.association import embedding_distance
 from jitgym.tracking.model.box_ops import numpy_center_distance
 from jitgym.tracking.model.model import JitTrackModel
-from jitgym.tracking.model.runtime import JitTrackTracker, _colour_distance, box_colours
+from jitgym.tracking.model.runtime import JitTrackTracker, box_colours, colour_distance
 from jitgym.tracking.shipped import frames_from_sequence
 
 MIN_SCORE = 0.4
@@ -196,7 +196,7 @@ def verification(
             near = near[dist < max_distance]
             same.append(samples.person[near] == samples.person[i])
             emb_dist.append(embedding_distance(emb[[i]], emb[near])[0])
-            col_dist.append(_colour_distance(samples.colours[[i]], samples.colours[near])[0])
+            col_dist.append(colour_distance(samples.colours[[i]], samples.colours[near])[0])
     same_a = np.concatenate(same)
     colour = np.nan_to_num(np.concatenate(col_dist), nan=0.5)
     return {

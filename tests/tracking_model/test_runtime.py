@@ -289,7 +289,7 @@ def test_revival_colour_cue_refuses_a_differently_dressed_person(trained_tiny, r
 
 
 def test_box_colours_of_a_two_coloured_person() -> None:
-    from jitgym.tracking.model.runtime import _colour_distance, box_colours
+    from jitgym.tracking.model.runtime import box_colours, colour_distance
 
     rgb = np.zeros((40, 80, 3), dtype=np.uint8)
     rgb[10:20, 30:40] = (255, 0, 0)  # shirt: rows 10-19
@@ -299,12 +299,12 @@ def test_box_colours_of_a_two_coloured_person() -> None:
     np.testing.assert_allclose(colours, [[1, 0, 0, 0, 0, 1]], atol=1e-6)
     outside = box_colours(rgb, np.array([[0.5, -0.8, 0.1, 0.5]]))  # above the image
     assert np.isnan(outside).all()
-    same = _colour_distance(colours, colours)
+    same = colour_distance(colours, colours)
     assert same[0, 0] == 0.0
-    other = _colour_distance(colours, np.array([[0, 0, 1, 0, 0, 1]], dtype=np.float32))
+    other = colour_distance(colours, np.array([[0, 0, 1, 0, 0, 1]], dtype=np.float32))
     assert other[0, 0] == pytest.approx(np.sqrt(2.0))  # the shirts differ, trousers agree
     half = np.array([[np.nan, np.nan, np.nan, 0, 0, 1]], dtype=np.float32)
-    assert _colour_distance(colours, half)[0, 0] == 0.0  # unknown shirt: only trousers count
+    assert colour_distance(colours, half)[0, 0] == 0.0  # unknown shirt: only trousers count
 
 
 def test_report_detections_needs_the_detection_check() -> None:

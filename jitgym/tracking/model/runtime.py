@@ -107,7 +107,7 @@ def box_colours(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return out
 
 
-def _colour_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def colour_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Largest per-part RGB distance (N, M) of :func:`box_colours` rows; unknown parts count
     as equal (a box cut by the image edge neither confirms nor rules out a person)."""
     diff = a[:, None, :] - b[None, :, :]  # (N, M, 6)
@@ -531,7 +531,7 @@ class JitTrackTracker:
         rc = self.runtime
         if not free or len(pool) == 0:
             return []
-        colour = _colour_distance(
+        colour = colour_distance(
             box_colours(self._rgb, det_boxes[pool]), self._live.appearance[free]
         )
         features = match_features(
@@ -644,7 +644,7 @@ class JitTrackTracker:
             born_boxes = born_boxes.reshape(-1, 4)
             colour = None
             if self._reads_colour:
-                colour = _colour_distance(box_colours(self._rgb, born_boxes), self._lost_appearance)
+                colour = colour_distance(box_colours(self._rgb, born_boxes), self._lost_appearance)
             if rc.revive_weights or self.revival_log is not None:
                 since = self.frame_index + 1 - self._lost_seen_frame
                 features = revival_features(
