@@ -42,6 +42,7 @@ from jitgym.tracking.model.config import (
     MATCH_FEATURE_CATALOGUE,
     REVIVAL_FEATURE_CATALOGUE,
     RuntimeConfig,
+    check_feature_names,
 )
 from jitgym.tracking.model.runtime import JitTrackTracker
 from jitgym.tracking.shipped import frames_from_sequence
@@ -328,14 +329,12 @@ def fit_association(
     val_root = Path(val_root)
     dirs = find_motchallenge_sequences(val_root)[:max_sequences]
     loaded = [load_checkpoint(Path(c)) for c in checkpoints]
-    names = {k: tuple((feature_names or {}).get(k, all_features(k))) for k in kinds}
-    for kind, chosen in names.items():
-        bad = sorted(set(chosen) - set(KINDS[kind]))
-        if bad or not chosen or chosen[-1] != "bias" or len(set(chosen)) != len(chosen):
-            raise ValueError(
-                f"{kind} features {list(chosen)} must be distinct names of {KINDS[kind]}, the "
-                f"last one 'bias' (unknown: {bad})"
-            )
+    names = {
+        k: check_feature_names(
+            f"{k} features ", list((feature_names or {}).get(k, all_features(k))), KINDS[k]
+        )
+        for k in kinds
+    }
     for ckpt, item in zip(checkpoints, loaded, strict=True):
         model = item.model
         model.config = model.config.replace(

@@ -45,10 +45,9 @@ def _check_range(name: str, value: float, low: float, high: float, *, closed: bo
         raise ValueError(f"{name}={value!r} is outside the accepted range {bracket}")
 
 
-def _check_feature_names(config: Any, name: str, catalogue: tuple[str, ...]) -> None:
-    """Field ``name`` of ``config`` must name distinct features of ``catalogue``, ending with
-    ``bias``; stored as a tuple of str."""
-    names = getattr(config, name)
+def check_feature_names(label: str, names: Any, catalogue: tuple[str, ...]) -> tuple[str, ...]:
+    """``names`` as a tuple, if they are distinct features of ``catalogue`` ending with
+    ``bias``; else ValueError ``"<label><names> must be ..."``."""
     if (
         not isinstance(names, (list, tuple))
         or not all(isinstance(n, str) for n in names)
@@ -58,9 +57,16 @@ def _check_feature_names(config: Any, name: str, catalogue: tuple[str, ...]) -> 
         or names[-1] != "bias"
     ):
         raise ValueError(
-            f"{name}={names!r} must be distinct names of {catalogue}, the last one 'bias'"
+            f"{label}{names!r} must be distinct names of {catalogue}, the last one 'bias'"
         )
-    object.__setattr__(config, name, tuple(names))
+    return tuple(names)
+
+
+def _check_feature_names(config: Any, name: str, catalogue: tuple[str, ...]) -> None:
+    """Field ``name`` of ``config`` must name distinct features of ``catalogue``, ending with
+    ``bias``; stored as a tuple of str."""
+    names = check_feature_names(f"{name}=", getattr(config, name), catalogue)
+    object.__setattr__(config, name, names)
 
 
 def _check_weights(config: Any, name: str, features: tuple[str, ...]) -> None:
