@@ -111,7 +111,18 @@ fit = meta.get("association_fit") or {"sequences": "?", "val": "?"}
 app_fit = meta.get("appearance_fit")
 reads_new = set(rt.revive_feature_names) | set(rt.match_feature_names)
 v15 = bool(app_fit) or rt.velocity_gain > 0 or "embedding_distance" in reads_new
-version = "v1.5" if v15 else "v1.4" if rt.revive_weights else "v1.3" if rt.seen_weight else "v1.2"
+v16 = rt.match_appearance > 0 or rt.match_appearance_gate < 2 or rt.report_score > 0
+version = (
+    "v1.6"
+    if v16
+    else "v1.5"
+    if v15
+    else "v1.4"
+    if rt.revive_weights
+    else "v1.3"
+    if rt.seen_weight
+    else "v1.2"
+)
 
 
 def weight_list(names, weights) -> str:
@@ -139,8 +150,26 @@ if getattr(rt, "report_detections", False):
                 if rt.seen_weight
                 else ""
             )
+            + (
+                f", lowered by {rt.match_appearance:g} × the cosine distance of the track's and "
+                "the detection's appearance embeddings"
+                if rt.match_appearance
+                else ""
+            )
+            + (
+                f", pairs whose embeddings are farther apart than {rt.match_appearance_gate:g} "
+                "never matched"
+                if rt.match_appearance_gate < 2
+                else ""
+            )
         )
-        + f"; a second round with detections ≥ {rt.confirm_score}), a track without a match "
+        + f"; a second round with detections ≥ {rt.confirm_score}"
+        + (
+            f", a track reported only while its detection's score ≥ {rt.report_score:g}"
+            if rt.report_score
+            else ""
+        )
+        + "), a track without a match "
         f"for {rt.miss_tolerance} frame(s) dies, "
         f"unmatched detections are births (not over a matched one, IoU > {rt.birth_iou}); "
         f"camera-motion compensation {'on' if rt.camera_motion else 'off'}; lost-track memory "

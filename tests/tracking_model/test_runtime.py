@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from jitgym.tracking.model.box_ops import pairwise_iou
+from jitgym.tracking.model.box_ops import numpy_iou_cxcywh, pairwise_iou
 from jitgym.tracking.model.config import RuntimeConfig, motr_baseline
 from jitgym.tracking.model.model import JitTrackModel
 from jitgym.tracking.model.runtime import JitTrackTracker
@@ -346,6 +346,55 @@ def test_seen_weight_blends_the_predicted_and_the_last_matched_box() -> None:
         RuntimeConfig(seen_weight=1.5)
     with pytest.raises(ValueError, match=r"seen_weight=0.5 needs report_detections=True"):
         RuntimeConfig(detection_check=True, seen_weight=0.5)
+
+
+def test_appearance_weight_and_gate_in_the_iou_matching() -> None:
+    from jitgym.tracking.model.runtime import _match_iou
+
+    # Two people side by side, both tracks' boxes half way between: IoU 1/3 with either.
+    dets = np.array([[0.40, 0.5, 0.1, 0.2], [0.45, 0.5, 0.1, 0.2]])
+    tracks = np.array([[0.425, 0.5, 0.1, 0.2], [0.425, 0.5, 0.1, 0.2]])
+    iou = 0.075 / 0.125  # overlap 0.075 of union 0.125 (widths) → 0.6 with either detection
+    np.testing.assert_allclose(numpy_iou_cxcywh(tracks, dets), np.full((2, 2), iou))
+    # Track 0 looks like detection 1, track 1 like detection 0: appearance breaks the tie.
+    distance = np.array([[0.9, 0.1], [0.1, 0.9]])
+    assert sorted(_match_iou(tracks, dets, 0.3, distance=distance, appearance_weight=0.5)) == [
+        (0, 1),
+        (1, 0),
+    ]
+    # The weight only orders admissible pairs: with a blend below min_iou nothing matches.
+    assert _match_iou(tracks, dets, 0.7, distance=distance, appearance_weight=0.5) == []
+    # A gate of 0.5 refuses the unlike pairs even at weight 0; unknown distances pass.
+    assert sorted(_match_iou(tracks, dets, 0.3, distance=distance, gate=0.5)) == [(0, 1), (1, 0)]
+    unknown = np.full((2, 2), np.nan)
+    assert len(_match_iou(tracks, dets, 0.3, distance=unknown, gate=0.0)) == 2
+    # Against IoU: a like pair at IoU 0.6 beats an unlike one at IoU 1 when 0.5 × 0.8 > 0.4.
+    dets2 = np.array([[0.425, 0.5, 0.1, 0.2], [0.40, 0.5, 0.1, 0.2]])
+    d2 = np.array([[0.9, 0.1]])
+    assert _match_iou(tracks[:1], dets2, 0.3, distance=d2, appearance_weight=0.3) == [(0, 0)]
+    assert _match_iou(tracks[:1], dets2, 0.3, distance=d2, appearance_weight=0.6) == [(0, 1)]
+
+
+def test_appearance_matching_and_report_score_config_checks(trained_tiny) -> None:
+    for field, value in (("match_appearance", 0.5), ("match_appearance_gate", 0.5),
+                         ("report_score", 0.5)):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"{field}={value} needs report_detections=True"):
+            RuntimeConfig(**{field: value})
+    with pytest.raises(ValueError, match=r"match_appearance_gate=2.5 is outside"):
+        RuntimeConfig(match_appearance_gate=2.5)
+    with pytest.raises(ValueError, match=r"report_score=-0.1 is outside"):
+        RuntimeConfig(report_score=-0.1)
+    with pytest.raises(ValueError, match=r"need a model with an appearance head"):
+        JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, match_appearance=0.5))
+
+
+def test_report_score_hides_weak_matches_but_keeps_their_tracks(trained_tiny) -> None:
+    shown = JitTrackTracker(trained_tiny.model, REPORT)
+    hidden = JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, report_score=0.999))
+    for (a, _), (b, _) in zip(run(shown), run(hidden), strict=True):
+        assert len(a) == 3 and all(t.score < 0.999 for t in a)
+        assert b == []  # nothing reaches 0.999 ...
+        assert hidden.num_live_tracks == shown.num_live_tracks == 3  # ... the tracks live on
 
 
 @pytest.mark.parametrize("seen_weight", [0.0, 1.0], ids=["predicted-box", "last-matched-box"])

@@ -447,7 +447,8 @@ class RuntimeConfig:
     ``birth_score`` (ByteTrack's second round). A matched track is reported with its
     detection's box and score and takes that box as its next reference; an unmatched track is
     not reported and dies after ``miss_tolerance`` frames; an unmatched confident detection
-    is a birth (or a revived lost id). ``death_score`` and ``output_score`` are not used.
+    is a birth (or a revived lost id). ``death_score`` and ``output_score`` are not used
+    (``report_score`` filters what is reported).
     Off: tracks are reported with their own boxes and scores (MOTR)."""
     seen_weight: float = 0.0
     """With ``report_detections``: the IoU that matches a track to a detection is
@@ -493,6 +494,19 @@ class RuntimeConfig:
     """With an appearance head: a track's embedding is ``normalize(m · old + (1 − m) · new)``
     on every frame it is matched (BoT-SORT's 0.9); a birth starts from its own, a revived
     track from its lost one's."""
+    match_appearance: float = 0.0
+    """With ``report_detections`` and an appearance head (run time v1.6): the IoU blend that
+    assigns tracks to detections is lowered by this weight times the cosine distance of the
+    track's running embedding and the detection's (BoT-SORT's fusion of motion and
+    appearance, here additive); unknown embeddings cost nothing. Acceptance still needs the
+    blend itself ≥ ``confirm_iou``. 0: IoU only (run time v1.5)."""
+    match_appearance_gate: float = 2.0
+    """With ``report_detections``: a track and a detection whose embeddings lie farther apart
+    than this cosine distance (0–2) are never matched (DeepSORT's appearance gate); 2: off."""
+    report_score: float = 0.0
+    """With ``report_detections``: a matched track is reported only while its detection's
+    score ≥ this (a track matched in the second round by a weak detection stays alive,
+    unreported). 0: every matched track is reported (run time v1.5)."""
     shared_detections: bool = False
     """With ``report_detections``: decode the track queries beside the track-free pass's
     detection queries (blind to the tracks) instead of beside their own copy, one detection
@@ -547,6 +561,20 @@ class RuntimeConfig:
             _check_weights(self, f"{prefix}_weights", getattr(self, f"{prefix}_feature_names"))
         _check_range("velocity_gain", self.velocity_gain, 0.0, 1.0)
         _check_range("embedding_momentum", self.embedding_momentum, 0.0, 1.0)
+        _check_range("match_appearance", self.match_appearance, 0.0, 10.0)
+        _check_range("match_appearance_gate", self.match_appearance_gate, 0.0, 2.0)
+        _check_range("report_score", self.report_score, 0.0, 1.0)
+        if not self.report_detections:
+            for name, off in (
+                ("match_appearance", 0.0),
+                ("match_appearance_gate", 2.0),
+                ("report_score", 0.0),
+            ):
+                if getattr(self, name) != off:
+                    raise ValueError(
+                        f"{name}={getattr(self, name)} needs report_detections=True (it acts "
+                        f"on the matching of tracks to the reported detections; off: {off})"
+                    )
         _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
         _check_range("match_threshold", self.match_threshold, -50.0, 50.0)
         if self.match_weights and not self.report_detections:

@@ -132,11 +132,22 @@ def _suppress(order: np.ndarray, boxes: np.ndarray, max_iou: float) -> np.ndarra
 
 
 def _match_iou(
-    a: np.ndarray, b: np.ndarray, min_iou: float, a_seen: np.ndarray | None = None, w: float = 0.0
+    a: np.ndarray,
+    b: np.ndarray,
+    min_iou: float,
+    a_seen: np.ndarray | None = None,
+    w: float = 0.0,
+    distance: np.ndarray | None = None,
+    appearance_weight: float = 0.0,
+    gate: float = 2.0,
 ) -> list[tuple[int, int]]:
     """One-to-one pairs (i, j) of boxes a (M, 4) and b (N, 4) maximising IoU (Hungarian),
     those with IoU ≥ ``min_iou``. With ``a_seen`` (M, 4) and weight ``w`` the IoU is the blend
-    ``(1 - w) IoU(a, b) + w IoU(a_seen, b)``."""
+    ``(1 - w) IoU(a, b) + w IoU(a_seen, b)``.
+
+    With appearance ``distance`` (M, N; NaN: unknown) the assignment maximises the blend
+    minus ``appearance_weight`` × distance over the admissible pairs only (blend ≥
+    ``min_iou`` and distance ≤ ``gate`` where known)."""
     if len(a) == 0 or len(b) == 0:
         return []
     overlap = numpy_iou_cxcywh(a.reshape(-1, 4), b.reshape(-1, 4))
@@ -144,8 +155,15 @@ def _match_iou(
         overlap = (1.0 - w) * overlap + w * numpy_iou_cxcywh(
             a_seen.reshape(-1, 4), b.reshape(-1, 4)
         )
-    rows, cols = linear_sum_assignment(-overlap)
-    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if overlap[r, c] >= min_iou]
+    if distance is None:  # run time v1.5: assign on IoU, then keep the pairs above min_iou
+        rows, cols = linear_sum_assignment(-overlap)
+        pairs = zip(rows, cols, strict=True)
+        return [(int(r), int(c)) for r, c in pairs if overlap[r, c] >= min_iou]
+    known = ~np.isnan(distance)
+    ok = (overlap >= min_iou) & ~(known & (distance > gate))
+    cost = np.where(ok, appearance_weight * np.where(known, distance, 0.0) - overlap, 1e6)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
 
 
 def _overlaps(box: np.ndarray, others: np.ndarray, max_iou: float) -> bool:
@@ -170,6 +188,13 @@ class JitTrackTracker:
         self.runtime = runtime or model.config.runtime
         self._device = next(model.parameters()).device
         self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
+        rc = self.runtime
+        if self._emb_dim == 0 and (rc.match_appearance > 0 or rc.match_appearance_gate < 2):
+            raise ValueError(
+                f"match_appearance={rc.match_appearance} / match_appearance_gate="
+                f"{rc.match_appearance_gate} need a model with an appearance head (this one has "
+                "none: fit one with `jitgym track fit-appearance`); off: 0 / 2"
+            )
         self._det_embedding = np.zeros((0, self._emb_dim))
         self._next_id = 1
         self._live = self._empty()
@@ -200,12 +225,19 @@ class JitTrackTracker:
         )
 
     @property
+    def _matches_appearance(self) -> bool:
+        """Whether the IoU-blend matching reads embeddings (``match_appearance`` or a gate)."""
+        rc = self.runtime
+        return not rc.match_weights and (rc.match_appearance > 0 or rc.match_appearance_gate < 2)
+
+    @property
     def _reads_embedding(self) -> bool:
         """Whether appearance embeddings are computed (the model has a head and a learned
         score or a log reads them)."""
         rc = self.runtime
         return self._emb_dim > 0 and (
-            bool(rc.revive_weights and "embedding_distance" in rc.revive_feature_names)
+            self._matches_appearance
+            or bool(rc.revive_weights and "embedding_distance" in rc.revive_feature_names)
             or bool(rc.match_weights and "embedding_distance" in rc.match_feature_names)
             or self.revival_log is not None
             or self.match_log is not None
@@ -468,12 +500,20 @@ class JitTrackTracker:
             if rc.match_weights or self.match_log is not None:
                 pairs = self._match_learned(track_boxes, det_scores, det_boxes, free, pool)
             if not rc.match_weights:
+                distance = None
+                if self._matches_appearance:
+                    distance = embedding_distance(
+                        self._live.embedding[free], self._det_embedding[pool]
+                    )
                 pairs = _match_iou(
                     track_boxes[free],
                     det_boxes[pool],
                     rc.confirm_iou,
                     self._seen_now(free),
                     rc.seen_weight,
+                    distance,
+                    rc.match_appearance,
+                    rc.match_appearance_gate,
                 )
             for r, c in pairs:
                 match[free[r]] = int(pool[c])
@@ -504,7 +544,8 @@ class JitTrackTracker:
 
         shown = np.array([match.get(m, -1) for m in kept] + born, dtype=np.int64)
         d = np.maximum(shown, 0)  # unmatched live tracks are not reported
-        return self._report(ids, det_scores[d], det_boxes[d], shown >= 0, width, height)
+        show = (shown >= 0) & (det_scores[d] >= rc.report_score)
+        return self._report(ids, det_scores[d], det_boxes[d], show, width, height)
 
     def _embed_detections(self, src: FrameOutput, boxes: np.ndarray, rows: np.ndarray) -> None:
         """Appearance embeddings (Q, E) of this frame's detection queries into
