@@ -384,6 +384,8 @@ def test_appearance_matching_and_report_score_config_checks(trained_tiny) -> Non
         RuntimeConfig(match_appearance_gate=2.5)
     with pytest.raises(ValueError, match=r"report_score=-0.1 is outside"):
         RuntimeConfig(report_score=-0.1)
+    with pytest.raises(ValueError, match=r"which match_weights replaces"):
+        dataclasses.replace(REPORT, match_appearance=1.0, match_weights=(1.0,) * 8)
     with pytest.raises(ValueError, match=r"need a model with an appearance head"):
         JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, match_appearance=0.5))
 

@@ -577,6 +577,12 @@ class RuntimeConfig:
                     )
         _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
         _check_range("match_threshold", self.match_threshold, -50.0, 50.0)
+        if self.match_weights and (self.match_appearance > 0 or self.match_appearance_gate < 2):
+            raise ValueError(
+                f"match_appearance={self.match_appearance} / match_appearance_gate="
+                f"{self.match_appearance_gate} act on the IoU-blend matching, which match_weights "
+                "replaces (its features can include embedding_distance); set them to 0 / 2"
+            )
         if self.match_weights and not self.report_detections:
             raise ValueError(
                 "match_weights needs report_detections=True (it scores the matching of tracks "

@@ -228,7 +228,7 @@ class JitTrackTracker:
     def _matches_appearance(self) -> bool:
         """Whether the IoU-blend matching reads embeddings (``match_appearance`` or a gate)."""
         rc = self.runtime
-        return not rc.match_weights and (rc.match_appearance > 0 or rc.match_appearance_gate < 2)
+        return rc.match_appearance > 0 or rc.match_appearance_gate < 2
 
     @property
     def _reads_embedding(self) -> bool:
