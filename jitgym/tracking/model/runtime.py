@@ -189,7 +189,7 @@ class JitTrackTracker:
         self._device = next(model.parameters()).device
         self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
         rc = self.runtime
-        if self._emb_dim == 0 and (rc.match_appearance > 0 or rc.match_appearance_gate < 2):
+        if self._emb_dim == 0 and self._matches_appearance:
             raise ValueError(
                 f"match_appearance={rc.match_appearance} / match_appearance_gate="
                 f"{rc.match_appearance_gate} need a model with an appearance head (this one has "
@@ -232,8 +232,8 @@ class JitTrackTracker:
 
     @property
     def _reads_embedding(self) -> bool:
-        """Whether appearance embeddings are computed (the model has a head and a learned
-        score or a log reads them)."""
+        """Whether appearance embeddings are computed (the model has a head and the matching,
+        a learned score or a log reads them)."""
         rc = self.runtime
         return self._emb_dim > 0 and (
             self._matches_appearance
