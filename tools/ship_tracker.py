@@ -112,8 +112,11 @@ app_fit = meta.get("appearance_fit")
 reads_new = set(rt.revive_feature_names) | set(rt.match_feature_names)
 v15 = bool(app_fit) or rt.velocity_gain > 0 or "embedding_distance" in reads_new
 v16 = rt.match_appearance > 0 or rt.match_appearance_gate < 2 or rt.report_score > 0
+v17 = bool(app_fit and app_fit.get("crop"))
 version = (
-    "v1.6"
+    "v1.7"
+    if v17
+    else "v1.6"
     if v16
     else "v1.5"
     if v15
@@ -216,7 +219,14 @@ if app_fit:
     app_text = (
         f"\n- **Stage 3** (appearance head, every other weight frozen): `jitgym track "
         f"fit-appearance --data {app_fit['data']} --frame-step {app_fit['frame_step']} --dim "
-        f"{app_fit['dim']} --steps {app_fit['steps']} --seed {app_fit['seed']}`; "
+        f"{app_fit['dim']} --steps {app_fit['steps']} --seed {app_fit['seed']}"
+        f"{' --crop' if app_fit.get('crop') else ''}`"
+        + (
+            " (the head also reads each box's 32×16 RGB crop through a small CNN)"
+            if app_fit.get("crop")
+            else ""
+        )
+        + "; "
         f"{app_fit['samples']} detections of {app_fit['sequences']} training sequences, "
         f"{app_fit['minutes']:.1f} min on {app_fit['threads']} threads. On "
         f"{ver['sequences']} sequences of `{ver['val']}` ({ver['pairs']} pairs of detections "

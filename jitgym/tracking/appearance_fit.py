@@ -37,7 +37,11 @@ from jitgym.tracking.data.motchallenge import (
     find_motchallenge_sequences,
     read_motchallenge_sequence,
 )
-from jitgym.tracking.model.appearance import AppearanceHead, supervised_contrastive_loss
+from jitgym.tracking.model.appearance import (
+    AppearanceHead,
+    box_crops,
+    supervised_contrastive_loss,
+)
 from jitgym.tracking.model.association import embedding_distance
 from jitgym.tracking.model.box_ops import numpy_center_distance
 from jitgym.tracking.model.model import JitTrackModel
@@ -56,7 +60,9 @@ sequence)."""
 class AppearanceSamples:
     """Detections matched to ground-truth people (N rows): decoder states ``hidden`` (N, d),
     box colours ``colours`` (N, 6; NaN: unknown), normalised cxcywh ``boxes`` (N, 4), the
-    ``person`` label (N,), the ``sequence`` index (N,) and ``frame`` number (N,)."""
+    ``person`` label (N,), the ``sequence`` index (N,), the ``frame`` number (N,) and the box
+    crops ``crops`` (N, 32, 16, 3) uint8 (:func:`~jitgym.tracking.model.appearance.box_crops`,
+    read by a head with a crop branch)."""
 
     hidden: np.ndarray
     colours: np.ndarray
@@ -64,6 +70,7 @@ class AppearanceSamples:
     person: np.ndarray
     sequence: np.ndarray
     frame: np.ndarray
+    crops: np.ndarray
 
     def __len__(self) -> int:
         return int(self.person.shape[0])
@@ -105,6 +112,7 @@ def collect_appearance(
             found = keep[people >= 0]
             rows["hidden"].append(out.hidden[found].float().cpu().numpy())
             rows["colours"].append(box_colours(rgb, boxes[found]))
+            rows["crops"].append(box_crops(rgb, boxes[found]))
             rows["boxes"].append(boxes[found])
             rows["person"].append(s * PERSON_STRIDE + people[people >= 0])
             rows["sequence"].append(np.full(found.size, s, dtype=np.int64))
@@ -124,9 +132,11 @@ def train_appearance_head(
     lr: float = 1e-3,
     seed: int = 0,
     progress: bool = True,
+    crop: bool = False,
 ) -> tuple[AppearanceHead, list[float]]:
     """A head trained on ``samples`` (supervised contrastive loss, Adam); returns it (eval
-    mode) and the loss every step."""
+    mode) and the loss every step. ``crop``: with the crop branch (run time v1.7), whose
+    crops are mirrored left–right at random in training."""
     if len(samples) < 2:
         raise ValueError(f"training an appearance head needs >= 2 samples, got {len(samples)}")
     for name, value, low in (("dim", dim, 1), ("steps", steps, 1), ("batch_size", batch_size, 2)):
@@ -135,9 +145,12 @@ def train_appearance_head(
     gen = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    head = AppearanceHead(d_model, dim)
+    head = AppearanceHead(d_model, dim, crop=crop)
     hidden = torch.as_tensor(samples.hidden, dtype=torch.float32)
     colours = torch.as_tensor(samples.colours, dtype=torch.float32)
+    crops = torch.as_tensor(samples.crops)
+    if crop and crops.shape[0] != len(samples):
+        raise ValueError(f"a crop head needs samples with crops; got {tuple(crops.shape)}")
     head.set_input_statistics(head.inputs(hidden, colours))
     person = torch.as_tensor(samples.person)
     by_sequence = [np.flatnonzero(samples.sequence == s) for s in np.unique(samples.sequence)]
@@ -147,14 +160,38 @@ def train_appearance_head(
     for _ in tqdm(range(steps), desc="appearance head", unit="step", disable=not progress):
         pool = by_sequence[int(rng.integers(len(by_sequence)))]
         pick = torch.as_tensor(pool)[torch.randint(len(pool), (batch_size,), generator=gen)]
+        batch_crops = None
+        if crop:
+            batch_crops = crops[pick]
+            flip = torch.rand(batch_size, generator=gen) < 0.5
+            batch_crops[flip] = batch_crops[flip].flip(2)
         loss = supervised_contrastive_loss(
-            head(hidden[pick], colours[pick]), person[pick], temperature
+            head(hidden[pick], colours[pick], batch_crops), person[pick], temperature
         )
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
     return head.eval(), losses
+
+
+@torch.inference_mode()
+def embed_samples(
+    head: AppearanceHead, samples: AppearanceSamples, chunk: int = 4096
+) -> np.ndarray:
+    """The head's embeddings (N, dim) of ``samples``, ``chunk`` rows at a time."""
+    head = head.eval()
+    out = []
+    for a in range(0, len(samples), chunk):
+        crops = torch.as_tensor(samples.crops[a : a + chunk]) if head.reads_crops else None
+        out.append(
+            head(
+                torch.as_tensor(samples.hidden[a : a + chunk], dtype=torch.float32),
+                torch.as_tensor(samples.colours[a : a + chunk], dtype=torch.float32),
+                crops,
+            ).numpy()
+        )
+    return np.concatenate(out) if out else np.zeros((0, head.net[-1].out_features), np.float32)
 
 
 def roc_auc(positive: np.ndarray, score: np.ndarray) -> float:
@@ -180,11 +217,7 @@ def verification(
     """How well the embedding tells one person from another among nearby detections: for
     sampled anchors, every detection 1–``max_gap`` frames later within ``max_distance`` box
     sizes; the ROC AUC of the cosine similarity and of minus the colour distance."""
-    with torch.inference_mode():
-        emb = head(
-            torch.as_tensor(samples.hidden, dtype=torch.float32),
-            torch.as_tensor(samples.colours, dtype=torch.float32),
-        ).numpy()
+    emb = embed_samples(head, samples)
     rng = np.random.default_rng(seed)
     same, emb_dist, col_dist = [], [], []
     for s in np.unique(samples.sequence):
@@ -211,7 +244,11 @@ def with_appearance_head(model: JitTrackModel, head: AppearanceHead) -> JitTrack
     """A copy of ``model`` (config ``appearance_dim`` set) carrying ``head``; every other
     weight as in ``model``."""
     dim = head.net[-1].out_features
-    config = model.config.replace(model=dataclasses.replace(model.config.model, appearance_dim=dim))
+    config = model.config.replace(
+        model=dataclasses.replace(
+            model.config.model, appearance_dim=dim, appearance_crop=head.reads_crops
+        )
+    )
     out = JitTrackModel(config)
     state = {k: v for k, v in model.state_dict().items() if not k.startswith("appearance.")}
     missing, unexpected = out.load_state_dict(state, strict=False)
@@ -233,6 +270,7 @@ def fit_appearance(
     steps: int = 3000,
     threads: int = 2,
     seed: int = 0,
+    crop: bool = False,
 ) -> dict:
     """Fit a head for each checkpoint on ``max_sequences`` sequences of ``data_root`` (every
     ``frame_step``-th frame), measure :func:`verification` on ``val_sequences`` of
@@ -256,6 +294,7 @@ def fit_appearance(
         "dim": dim,
         "steps": steps,
         "seed": seed,
+        "crop": crop,
         "checkpoints": [],
     }
     for ckpt in checkpoints:
@@ -263,7 +302,7 @@ def fit_appearance(
         t0 = time.perf_counter()
         train_samples = collect_appearance(loaded.model, train_dirs, frame_step)
         head, losses = train_appearance_head(
-            train_samples, loaded.model.d_model, dim=dim, steps=steps, seed=seed
+            train_samples, loaded.model.d_model, dim=dim, steps=steps, seed=seed, crop=crop
         )
         val_samples = collect_appearance(loaded.model, val_dirs, frame_step)
         seq = read_motchallenge_sequence(val_dirs[0])
@@ -279,6 +318,7 @@ def fit_appearance(
             "dim": dim,
             "steps": steps,
             "seed": seed,
+            "crop": crop,
             "loss_first_100": float(np.mean(losses[:100])),
             "loss_last_100": float(np.mean(losses[-100:])),
             "minutes": round(minutes, 2),

@@ -251,6 +251,11 @@ def add_fit_appearance_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--crop",
+        action="store_true",
+        help="the head also reads each box's 32x16 RGB crop through a small CNN (run time v1.7)",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_fit_appearance)
 
@@ -275,6 +280,7 @@ def _fit_appearance(args: argparse.Namespace) -> int:
             steps=args.steps,
             threads=args.threads,
             seed=args.seed,
+            crop=args.crop,
         )
     except (ValueError, FileNotFoundError) as error:
         print(f"jitgym track fit-appearance: error: {error}", file=sys.stderr)

@@ -17,7 +17,15 @@ from jitgym.tracking.appearance_fit import (
     verification,
     with_appearance_head,
 )
-from jitgym.tracking.model.appearance import AppearanceHead, supervised_contrastive_loss
+from jitgym.tracking.model.appearance import (
+    CROP_HEIGHT,
+    CROP_MARGIN,
+    CROP_WIDTH,
+    AppearanceHead,
+    CropEncoder,
+    box_crops,
+    supervised_contrastive_loss,
+)
 from jitgym.tracking.model.association import UNKNOWN_EMBEDDING, embedding_distance
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 from jitgym.tracking.model.config import REVIVAL_FEATURE_CATALOGUE
@@ -70,22 +78,36 @@ def test_roc_auc_by_hand() -> None:
         roc_auc(np.ones(3, bool), np.arange(3.0))
 
 
-def _samples(seed: int, people: int = 6, per_person: int = 40) -> AppearanceSamples:
-    """People with a fixed random decoder-state signature each (plus noise) and one shared
-    colour (so colour cannot tell them apart), standing within a box size of each other."""
+def _samples(
+    seed: int, people: int = 6, per_person: int = 40, signature_in: str = "hidden"
+) -> AppearanceSamples:
+    """People with a fixed random signature each (plus noise) and one shared mean colour (so
+    colour cannot tell them apart), standing within a box size of each other. The signature
+    is in the decoder state (``signature_in="hidden"``; grey crops) or only in the crops
+    (``"crops"``: each person's lower half has its own colour, the decoder states are
+    noise)."""
     signature = np.random.default_rng(99).normal(size=(people, 8))  # the same people always
+    legs = np.random.default_rng(98).integers(40, 216, size=(people, 3))
     rng = np.random.default_rng(seed)
     person = np.repeat(np.arange(people), per_person)
     n = person.size
     frame = np.tile(np.arange(1, per_person + 1), people)
     boxes = np.tile([0.5, 0.5, 0.05, 0.2], (n, 1)) + rng.normal(0, 0.005, (n, 4)) * [1, 1, 0, 0]
+    crops = np.full((n, CROP_HEIGHT, CROP_WIDTH, 3), 128, dtype=np.uint8)
+    hidden = rng.normal(0, 0.7, (n, 8))
+    if signature_in == "hidden":
+        hidden += signature[person]
+    else:
+        noisy = legs[person][:, None, None, :] + rng.normal(0, 12, (n, 1, 1, 3))
+        crops[:, CROP_HEIGHT // 2 :] = np.clip(noisy, 0, 255).astype(np.uint8)
     return AppearanceSamples(
-        hidden=(signature[person] + rng.normal(0, 0.7, (n, 8))).astype(np.float32),
+        hidden=hidden.astype(np.float32),
         colours=np.full((n, 6), 0.4, dtype=np.float32) + rng.normal(0, 0.01, (n, 6)),
         boxes=boxes,
         person=person,
         sequence=np.zeros(n, dtype=np.int64),
         frame=frame,
+        crops=crops,
     )
 
 
@@ -98,6 +120,63 @@ def test_trained_head_tells_people_apart() -> None:
     assert abs(scores["auc_colour"] - 0.5) < 0.1  # one shared colour: chance
     with pytest.raises(ValueError, match="steps must be an int >= 1"):
         train_appearance_head(_samples(0), d_model=8, steps=0)
+
+
+def test_box_crops_sample_the_box_with_its_margin() -> None:
+    # A horizontal ramp image (value = 2 · x + 10 at pixel centre x) and a red rectangle.
+    height, width = 144, 256
+    rgb = np.zeros((height, width, 3), dtype=np.uint8)
+    rgb[:, :, 1] = (2 * np.arange(width) + 10).clip(0, 255).astype(np.uint8)[None, :]
+    rgb[40:80, 100:120, 0] = 200
+    # The box is the rectangle exactly (pixel edges 100..120, 40..80) in normalised cxcywh.
+    box = np.array([[110 / width, 60 / height, 20 / width, 40 / height]])
+    crop = box_crops(rgb, box)
+    assert crop.shape == (1, CROP_HEIGHT, CROP_WIDTH, 3) and crop.dtype == np.uint8
+    # Crop pixel j samples x = x0 + (j + 0.5) / sx − 0.5 with the box widened by the margin:
+    # x0 = 100 − 0.15 · 20 = 97, sx = 16 / 26.
+    sx = CROP_WIDTH / (20 * (1 + 2 * CROP_MARGIN[0]))
+    x = 97 + (np.arange(CROP_WIDTH) + 0.5) / sx - 0.5
+    row = crop[0, CROP_HEIGHT // 2, :, 1].astype(float)
+    np.testing.assert_allclose(row, 2 * x + 10, atol=1.0)
+    # Red fills the box part (rows of the box, away from its edges) and not the margin.
+    margin_rows = int(CROP_HEIGHT * CROP_MARGIN[1] / (1 + 2 * CROP_MARGIN[1]))
+    inner = crop[0, margin_rows + 2 : CROP_HEIGHT - margin_rows - 2, 4:-4, 0]
+    assert inner.min() == 200
+    assert crop[0, 0, :, 0].max() == 0 and crop[0, :, 0, 0].max() == 0
+    # A box half outside the image replicates the border; no box gives no crop.
+    edge = box_crops(rgb, np.array([[0.0, 0.5, 0.05, 0.2]]))
+    assert np.all(edge[0, :, : CROP_WIDTH // 2 - 1, 1] == rgb[0, 0, 1])
+    assert box_crops(rgb, np.zeros((0, 4))).shape == (0, CROP_HEIGHT, CROP_WIDTH, 3)
+    with pytest.raises(ValueError, match=r"uint8 \(H, W, 3\)"):
+        box_crops(rgb.astype(np.float32), box)
+
+
+def test_crop_head_needs_crops_and_gives_unit_embeddings() -> None:
+    torch.manual_seed(0)
+    head = AppearanceHead(d_model=8, dim=4, crop=True).eval()
+    assert head.reads_crops and not AppearanceHead(8, 4).reads_crops
+    hidden, colours = torch.randn(3, 8), torch.rand(3, 6)
+    crops = torch.randint(0, 255, (3, CROP_HEIGHT, CROP_WIDTH, 3), dtype=torch.uint8)
+    e = head(hidden, colours, crops)
+    np.testing.assert_allclose(e.norm(dim=1).detach().numpy(), 1.0, rtol=1e-6)
+    # The crop changes the embedding.
+    assert not torch.allclose(e, head(hidden, colours, crops.flip(0)[[2, 1, 0]] // 2))
+    with pytest.raises(ValueError, match="this head reads box crops"):
+        head(hidden, colours)
+    with pytest.raises(ValueError, match="crops must be"):
+        CropEncoder()(crops[:, :16])
+
+
+def test_trained_crop_head_tells_people_apart_by_their_crops() -> None:
+    """The people differ only in their crops' lower half: the crop head learns it, the plain
+    head cannot (its decoder states are noise)."""
+    train, held_out = _samples(0, signature_in="crops"), _samples(1, signature_in="crops")
+    head, _ = train_appearance_head(
+        train, d_model=8, dim=8, steps=60, batch_size=64, progress=False, crop=True
+    )
+    assert verification(head, held_out, aspect=1.0)["auc_embedding"] > 0.95
+    plain, _ = train_appearance_head(train, d_model=8, dim=8, steps=60, progress=False)
+    assert verification(plain, held_out, aspect=1.0)["auc_embedding"] < 0.7
 
 
 def test_head_joins_a_checkpoint_without_changing_the_tracker(trained_tiny, tmp_path) -> None:
@@ -130,6 +209,39 @@ def tiny_with_head(trained_tiny, tmp_path_factory):
     return with_appearance_head(trained_tiny.model, head)
 
 
+@pytest.fixture(scope="module")
+def tiny_with_crop_head(trained_tiny, tmp_path_factory):
+    """As :func:`tiny_with_head`, with the crop branch (run time v1.7)."""
+    root = tmp_path_factory.mktemp("appearance_crop")
+    _write_gap_sequence(root)
+    samples = collect_appearance(trained_tiny.model, [root / "gap-000"], progress=False)
+    head, _ = train_appearance_head(
+        samples,
+        trained_tiny.model.d_model,
+        dim=8,
+        steps=60,
+        batch_size=32,
+        progress=False,
+        crop=True,
+    )
+    return with_appearance_head(trained_tiny.model, head)
+
+
+def test_crop_head_checkpoint_round_trip(tiny_with_crop_head, tmp_path) -> None:
+    model = tiny_with_crop_head
+    assert model.config.model.appearance_crop and model.appearance.reads_crops
+    loaded = load_checkpoint(save_checkpoint(tmp_path / "crop.pt", model)).model
+    assert loaded.config.model.appearance_crop
+    rgb = rgb_uint8(render(OFFSETS[0])[0])
+    reads = dataclasses.replace(REPORT, match_appearance=1.0)  # embeddings are read
+    a, b = JitTrackTracker(model, reads), JitTrackTracker(loaded, reads)
+    for tracker in (a, b):
+        tracker.update(rgb)
+    np.testing.assert_allclose(a._live.embedding, b._live.embedding, rtol=1e-5, atol=1e-6)
+    assert a._live.embedding.shape == (3, 8)
+    np.testing.assert_allclose(np.linalg.norm(a._live.embedding, axis=1), 1.0, rtol=1e-5)
+
+
 def test_track_free_states_are_the_run_time_ones(tiny_with_head) -> None:
     """The samples come from a track-free decoding; the run time embeds the track-free half of
     its joint pass, which is the same computation."""
@@ -145,9 +257,13 @@ def test_track_free_states_are_the_run_time_ones(tiny_with_head) -> None:
     torch.testing.assert_close(src.hidden, alone.hidden, atol=1e-5, rtol=1e-4)
 
 
-def test_revival_by_appearance(tiny_with_head) -> None:
+@pytest.mark.parametrize("with_crops", [False, True], ids=["head", "crop-head"])
+def test_revival_by_appearance(with_crops, request) -> None:
     """A score reading only the embedding distance gives each returning rectangle its own id
     back; the tracks carry unit embeddings, and the log records the distances."""
+    tiny_with_head = request.getfixturevalue(
+        "tiny_with_crop_head" if with_crops else "tiny_with_head"
+    )
     runtime = dataclasses.replace(
         REPORT,
         revive_feature_names=("embedding_distance", "bias"),

@@ -10,10 +10,18 @@ the frozen tracker, with a supervised contrastive loss over the synthetic people
 time keeps a running mean embedding per track; the learned association scores read the cosine
 distance (:data:`~.config.REVIVAL_FEATURE_CATALOGUE`, :data:`~.config.MATCH_FEATURE_CATALOGUE`).
 Not in the paper (MOTR's track queries carry identity implicitly; JitTrack adds nothing here).
+
+Run time v1.7 adds an optional crop branch (``crop=True``; ``ModelConfig.appearance_crop``): a
+small CNN (:class:`CropEncoder`) reads each box's RGB crop (:func:`box_crops`, 32×16 with a
+margin) and its pooled features join the head's input. The decoder state was trained to find
+people, not to tell them apart; the crop keeps the pixels of the shirt, trousers, skin and
+height that do. Fitted jointly with the rest of the head, on the frozen tracker.
 """
 
 from __future__ import annotations
 
+import cv2
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -24,17 +32,94 @@ UNKNOWN_COLOUR_INPUT = 0.5
 """What an unreadable colour (NaN: outside the image) enters the head as."""
 
 
+CROP_HEIGHT, CROP_WIDTH = 32, 16
+"""Size (rows, columns) of the box crops the crop branch reads."""
+CROP_MARGIN = (0.15, 0.10)
+"""Context added around a box on each side for its crop, as fractions of its width and
+height."""
+
+
+def box_crops(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """RGB crops (N, 32, 16, 3) uint8 of person boxes: each box (normalised cxcywh, (N, 4)),
+    widened by :data:`CROP_MARGIN`, mapped onto the crop by a bilinear affine resample; image
+    borders are replicated where a box leaves the image. rgb: uint8 (H, W, 3)."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    height, width = rgb.shape[:2]
+    out = np.empty((len(boxes), CROP_HEIGHT, CROP_WIDTH, 3), dtype=np.uint8)
+    for k, (cx, cy, w, h) in enumerate(boxes):
+        bw = max(w * (1 + 2 * CROP_MARGIN[0]) * width, 1e-3)
+        bh = max(h * (1 + 2 * CROP_MARGIN[1]) * height, 1e-3)
+        x0, y0 = cx * width - 0.5 * bw, cy * height - 0.5 * bh
+        sx, sy = CROP_WIDTH / bw, CROP_HEIGHT / bh
+        # OpenCV puts pixel centres at integers: crop pixel j samples the image at
+        # x = x0 + (j + 0.5) / sx − 0.5, so j = sx · x − sx · (x0 − 0.5) − 0.5.
+        m = np.array([[sx, 0, -sx * (x0 - 0.5) - 0.5], [0, sy, -sy * (y0 - 0.5) - 0.5]])
+        out[k] = cv2.warpAffine(
+            rgb,
+            m.astype(np.float32),
+            (CROP_WIDTH, CROP_HEIGHT),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+    return out
+
+
+class CropEncoder(nn.Module):
+    """Crops (N, 32, 16, 3) uint8 → features (N, 4 · channels[-1]): five 3×3 conv + BatchNorm
+    + ReLU blocks (two of them stride 2), then the mean over four horizontal bands (head and
+    shoulders, shirt, hips, legs), so that where a colour sits is kept."""
+
+    BANDS = 4
+
+    def __init__(self, channels: tuple[int, ...] = (16, 32, 32, 64, 96)) -> None:
+        super().__init__()
+        strides = (1, 2, 1, 2, 1)
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c_out, stride in zip(channels, strides, strict=True):
+            layers += [
+                nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False),
+                nn.BatchNorm2d(c_out),
+                nn.ReLU(inplace=True),
+            ]
+            c_in = c_out
+        self.features = nn.Sequential(*layers)
+        self.out_features = self.BANDS * channels[-1]
+
+    def forward(self, crops: Tensor) -> Tensor:
+        if crops.ndim != 4 or tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
+            raise ValueError(
+                f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
+                f"{tuple(crops.shape)}"
+            )
+        x = (crops.permute(0, 3, 1, 2).float() / 255.0 - 0.45) / 0.25
+        f = self.features(x)
+        return F.adaptive_avg_pool2d(f, (self.BANDS, 1)).flatten(1)
+
+
 class AppearanceHead(nn.Module):
     """``e = normalize(MLP((cat(h, c) − μ) / σ))``: a unit embedding (N, dim) of decoder states
     ``h`` (N, d_model) and box colours ``c`` (N, 6; NaN: unknown). μ, σ are the input's
-    statistics on the data the head was fitted on (buffers, saved with it)."""
+    statistics on the data the head was fitted on (buffers, saved with it). With ``crop``
+    the MLP also reads :class:`CropEncoder` features of the box crops (:func:`box_crops`):
+    ``e = normalize(MLP(cat((cat(h, c) − μ) / σ, CNN(crop))))``."""
 
-    def __init__(self, d_model: int, dim: int, hidden: int = 128) -> None:
+    def __init__(self, d_model: int, dim: int, hidden: int = 128, crop: bool = False) -> None:
         super().__init__()
         width = d_model + COLOUR_FEATURES
         self.register_buffer("input_mean", torch.zeros(width))
         self.register_buffer("input_std", torch.ones(width))
+        self.crop = CropEncoder() if crop else None
+        if self.crop is not None:
+            width += self.crop.out_features
         self.net = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, dim))
+
+    @property
+    def reads_crops(self) -> bool:
+        """Whether :meth:`forward` needs the box crops."""
+        return self.crop is not None
 
     def inputs(self, hidden: Tensor, colours: Tensor) -> Tensor:
         """The raw input rows (N, d_model + 6), unknown colours replaced."""
@@ -51,8 +136,16 @@ class AppearanceHead(nn.Module):
         self.input_mean.copy_(rows.mean(0))
         self.input_std.copy_(rows.std(0).clamp_min(1e-6))
 
-    def forward(self, hidden: Tensor, colours: Tensor) -> Tensor:
+    def forward(self, hidden: Tensor, colours: Tensor, crops: Tensor | None = None) -> Tensor:
         x = (self.inputs(hidden, colours) - self.input_mean) / self.input_std
+        if self.crop is not None:
+            if crops is None or crops.shape[0] != hidden.shape[0]:
+                got = None if crops is None else tuple(crops.shape)
+                raise ValueError(
+                    f"this head reads box crops: pass crops ({hidden.shape[0]}, {CROP_HEIGHT}, "
+                    f"{CROP_WIDTH}, 3) (box_crops), got {got}"
+                )
+            x = torch.cat((x, self.crop(crops.to(x.device))), dim=1)
         return F.normalize(self.net(x), dim=-1)
 
 

@@ -147,6 +147,9 @@ class ModelConfig:
     """Size of the appearance (re-ID) embedding (:class:`~.appearance.AppearanceHead`), fitted
     after training on the frozen tracker by ``jitgym track fit-appearance``; 0: no head (what
     ``jitgym track train`` builds)."""
+    appearance_crop: bool = False
+    """The appearance head also reads a 32×16 RGB crop of each box through a small CNN
+    (:class:`~.appearance.CropEncoder`, run time v1.7; ``fit-appearance --crop``)."""
 
     def __post_init__(self) -> None:
         for name in ("image_width", "image_height"):

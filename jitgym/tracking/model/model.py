@@ -206,7 +206,11 @@ class JitTrackModel(nn.Module):
             else None
         )
         self.qim = QueryInteraction(d, m.num_heads, m.ffn_dim, m.dropout)
-        self.appearance = AppearanceHead(d, m.appearance_dim) if m.appearance_dim else None
+        self.appearance = (
+            AppearanceHead(d, m.appearance_dim, crop=m.appearance_crop)
+            if m.appearance_dim
+            else None
+        )
         token_xy = grid_centers(self.token_hw[1], self.token_hw[0])
         self.num_coarse_tokens = token_xy.shape[0]
         if m.fine_memory:

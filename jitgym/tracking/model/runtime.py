@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
+from .appearance import box_crops
 from .association import (
     association_scores,
     box_speed,
@@ -557,7 +558,9 @@ class JitTrackTracker:
             return
         hidden = src.hidden[torch.as_tensor(rows, device=src.hidden.device)]
         colours = torch.as_tensor(box_colours(self._rgb, boxes[rows]), device=hidden.device)
-        self._det_embedding[rows] = self.model.appearance(hidden, colours).float().cpu().numpy()
+        head = self.model.appearance
+        crops = torch.as_tensor(box_crops(self._rgb, boxes[rows])) if head.reads_crops else None
+        self._det_embedding[rows] = head(hidden, colours, crops).float().cpu().numpy()
 
     def _match_learned(
         self,
