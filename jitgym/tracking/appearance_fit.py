@@ -51,6 +51,8 @@ from jitgym.tracking.shipped import frames_from_sequence
 MIN_SCORE = 0.4
 """Detections kept for fitting: track-free decoder score ≥ this (between the run time's
 second-round and birth scores)."""
+SCHEDULES = ("constant", "cosine")
+"""Learning-rate schedules of :func:`train_appearance_head`."""
 PERSON_STRIDE = 1_000_000
 """A sample's person label is ``sequence index × this + ground-truth id`` (ids are per
 sequence)."""
@@ -133,12 +135,17 @@ def train_appearance_head(
     seed: int = 0,
     progress: bool = True,
     crop: bool = False,
+    schedule: str = "constant",
 ) -> tuple[AppearanceHead, list[float]]:
     """A head trained on ``samples`` (supervised contrastive loss, Adam); returns it (eval
     mode) and the loss every step. ``crop``: with the crop branch (run time v1.7), whose
-    crops are mirrored left–right at random in training."""
+    crops are mirrored left–right at random in training. ``schedule``: the learning rate
+    stays ``lr`` (``"constant"``, v1.5–v1.7) or falls along a half cosine to 0 over the
+    steps (``"cosine"``)."""
     if len(samples) < 2:
         raise ValueError(f"training an appearance head needs >= 2 samples, got {len(samples)}")
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
     for name, value, low in (("dim", dim, 1), ("steps", steps, 1), ("batch_size", batch_size, 2)):
         if not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
@@ -155,6 +162,11 @@ def train_appearance_head(
     person = torch.as_tensor(samples.person)
     by_sequence = [np.flatnonzero(samples.sequence == s) for s in np.unique(samples.sequence)]
     opt = torch.optim.Adam(head.parameters(), lr=lr, weight_decay=1e-4)
+    sched = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps)
+        if schedule == "cosine"
+        else None
+    )
     losses = []
     head.train()
     for _ in tqdm(range(steps), desc="appearance head", unit="step", disable=not progress):
@@ -171,6 +183,8 @@ def train_appearance_head(
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if sched is not None:
+            sched.step()
         losses.append(float(loss.detach()))
     return head.eval(), losses
 
@@ -271,6 +285,7 @@ def fit_appearance(
     threads: int = 2,
     seed: int = 0,
     crop: bool = False,
+    schedule: str = "constant",
 ) -> dict:
     """Fit a head for each checkpoint on ``max_sequences`` sequences of ``data_root`` (every
     ``frame_step``-th frame), measure :func:`verification` on ``val_sequences`` of
@@ -295,6 +310,7 @@ def fit_appearance(
         "steps": steps,
         "seed": seed,
         "crop": crop,
+        "schedule": schedule,
         "checkpoints": [],
     }
     for ckpt in checkpoints:
@@ -302,7 +318,13 @@ def fit_appearance(
         t0 = time.perf_counter()
         train_samples = collect_appearance(loaded.model, train_dirs, frame_step)
         head, losses = train_appearance_head(
-            train_samples, loaded.model.d_model, dim=dim, steps=steps, seed=seed, crop=crop
+            train_samples,
+            loaded.model.d_model,
+            dim=dim,
+            steps=steps,
+            seed=seed,
+            crop=crop,
+            schedule=schedule,
         )
         val_samples = collect_appearance(loaded.model, val_dirs, frame_step)
         seq = read_motchallenge_sequence(val_dirs[0])
@@ -319,8 +341,10 @@ def fit_appearance(
             "steps": steps,
             "seed": seed,
             "crop": crop,
+            "schedule": schedule,
             "loss_first_100": float(np.mean(losses[:100])),
             "loss_last_100": float(np.mean(losses[-100:])),
+            "loss_tenths": [round(float(np.mean(c)), 4) for c in np.array_split(losses, 10)],
             "minutes": round(minutes, 2),
             "threads": threads,
             "verification": {"val": str(val_root), "sequences": len(val_dirs), **scores},

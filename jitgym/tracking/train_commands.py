@@ -256,6 +256,12 @@ def add_fit_appearance_command(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="the head also reads each box's 32x16 RGB crop through a small CNN (run time v1.7)",
     )
+    p.add_argument(
+        "--schedule",
+        choices=("constant", "cosine"),
+        default="constant",
+        help="learning rate: constant (v1.7) or a half cosine to 0 over the steps",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_fit_appearance)
 
@@ -281,6 +287,7 @@ def _fit_appearance(args: argparse.Namespace) -> int:
             threads=args.threads,
             seed=args.seed,
             crop=args.crop,
+            schedule=args.schedule,
         )
     except (ValueError, FileNotFoundError) as error:
         print(f"jitgym track fit-appearance: error: {error}", file=sys.stderr)

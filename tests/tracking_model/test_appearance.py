@@ -122,6 +122,32 @@ def test_trained_head_tells_people_apart() -> None:
         train_appearance_head(_samples(0), d_model=8, steps=0)
 
 
+def test_cosine_schedule_falls_to_zero_and_still_learns(monkeypatch) -> None:
+    """``schedule="cosine"``: the step learning rates fall from ``lr`` along a half cosine to
+    near 0; the head it trains still tells held-out samples apart."""
+    rates: list[float] = []
+    step = torch.optim.Adam.step
+
+    def recording_step(self, *args, **kwargs):
+        rates.append(self.param_groups[0]["lr"])
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
+    steps = 150
+    head, _ = train_appearance_head(
+        _samples(0), d_model=8, dim=8, steps=steps, lr=1e-3, schedule="cosine", progress=False
+    )
+    assert len(rates) == steps
+    expected = 1e-3 * 0.5 * (1 + np.cos(np.pi * np.arange(steps) / steps))
+    np.testing.assert_allclose(rates, expected, rtol=1e-6, atol=1e-12)
+    assert verification(head, _samples(1), aspect=1.0)["auc_embedding"] > 0.9
+    rates.clear()
+    train_appearance_head(_samples(0), d_model=8, dim=8, steps=5, lr=1e-3, progress=False)
+    assert rates == [1e-3] * 5  # constant (v1.7)
+    with pytest.raises(ValueError, match="schedule must be one of .* got 'linear'"):
+        train_appearance_head(_samples(0), d_model=8, steps=5, schedule="linear")
+
+
 def test_box_crops_sample_the_box_with_its_margin() -> None:
     # A horizontal ramp image (value = 2 · x + 10 at pixel centre x) and a red rectangle.
     height, width = 144, 256
