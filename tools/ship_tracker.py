@@ -216,11 +216,14 @@ else:
 app_text = ""
 if app_fit:
     ver = app_fit["verification"]
+    schedule = app_fit.get("schedule", "constant")
+    schedule_flag = f" --schedule {schedule}" if schedule != "constant" else ""
     app_text = (
         f"\n- **Stage 3** (appearance head, every other weight frozen): `jitgym track "
         f"fit-appearance --data {app_fit['data']} --frame-step {app_fit['frame_step']} --dim "
         f"{app_fit['dim']} --steps {app_fit['steps']} --seed {app_fit['seed']}"
-        f"{' --crop' if app_fit.get('crop') else ''}`"
+        f"{' --crop' if app_fit.get('crop') else ''}"
+        f"{schedule_flag}`"
         + (
             " (the head also reads each box's 32×16 RGB crop through a small CNN)"
             if app_fit.get("crop")
