@@ -113,8 +113,17 @@ reads_new = set(rt.revive_feature_names) | set(rt.match_feature_names)
 v15 = bool(app_fit) or rt.velocity_gain > 0 or "embedding_distance" in reads_new
 v16 = rt.match_appearance > 0 or rt.match_appearance_gate < 2 or rt.report_score > 0
 v17 = bool(app_fit and app_fit.get("crop"))
+v18 = (
+    rt.report_size_momentum > 0
+    or rt.report_track_blend > 0
+    or rt.report_centre_blend > 0
+    or rt.coast_score < 1
+    or rt.revive_low_score < 1
+)
 version = (
-    "v1.7"
+    "v1.8"
+    if v18
+    else "v1.7"
     if v17
     else "v1.6"
     if v16
@@ -196,6 +205,34 @@ if getattr(rt, "report_detections", False):
         + (
             f"; appearance embeddings kept per track (momentum {rt.embedding_momentum:g})"
             if app_fit
+            else ""
+        )
+        + (
+            "; reported box sizes are each id's running mean in log space (momentum "
+            f"{rt.report_size_momentum:g}), centres the frame's own"
+            if rt.report_size_momentum
+            else ""
+        )
+        + (
+            f"; reported boxes moved {rt.report_track_blend:g} of the way to the track query's"
+            if rt.report_track_blend
+            else ""
+        )
+        + (
+            f"; reported centres moved {rt.report_centre_blend:g} of the way to the last "
+            "matched box moved on"
+            if rt.report_centre_blend
+            else ""
+        )
+        + (
+            f"; unmatched tracks scoring ≥ {rt.coast_score:g} coast up to {rt.coast_frames} frames"
+            if rt.coast_score < 1
+            else ""
+        )
+        + (
+            f"; detections ≥ {rt.revive_low_score:g} below the birth score may revive lost ids "
+            f"(log-odds > {rt.revive_low_threshold:g})"
+            if rt.revive_low_score < 1
             else ""
         )
     )

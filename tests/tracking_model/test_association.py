@@ -27,6 +27,7 @@ from jitgym.tracking.model.association import (
     revival_features,
     select_features,
 )
+from jitgym.tracking.model.box_ops import pairwise_iou
 from jitgym.tracking.model.config import (
     MATCH_FEATURE_CATALOGUE,
     MATCH_FEATURES,
@@ -34,10 +35,10 @@ from jitgym.tracking.model.config import (
     REVIVAL_FEATURES,
     RuntimeConfig,
 )
-from jitgym.tracking.model.runtime import JitTrackTracker
+from jitgym.tracking.model.runtime import JitTrackTracker, blend_boxes
 
 from .synthetic import HEIGHT, WIDTH, render, rgb_uint8
-from .test_runtime import OFFSETS, REPORT, assert_ids_after_swapping_seen_boxes
+from .test_runtime import OFFSETS, REPORT, assert_ids_after_swapping_seen_boxes, xyxy
 
 F = {name: k for k, name in enumerate(REVIVAL_FEATURE_CATALOGUE)}
 FM = {name: k for k, name in enumerate(MATCH_FEATURE_CATALOGUE)}
@@ -356,3 +357,209 @@ def test_revival_reads_the_moved_box(trained_tiny, gain) -> None:
     back = tracker.update(rgb_uint8(render((2 * t - 5, t - 2))[0]))
     assert len(back) == 3
     assert sorted(tr.id for tr in back) == ([1, 2, 3] if gain else [4, 5, 6])
+
+
+def _people_scores(tracker: JitTrackTracker, rgb: np.ndarray) -> np.ndarray:
+    """The three best detection scores of the track-free decoder pass on ``rgb``."""
+    import torch
+
+    model = tracker.model
+    with torch.inference_mode():
+        det = model.decode_frame(model.encode(tracker._preprocess(rgb)), 0, None)
+    return np.sort(det.logits[-1].sigmoid().numpy().ravel())[-3:]
+
+
+@pytest.mark.parametrize(
+    ("low_score", "low_threshold", "revived"),
+    [(0.05, 0.0, True), (1.0, 0.0, False), (0.05, 40.0, False)],
+    ids=["weak-revival", "off", "above-threshold"],
+)
+def test_weak_detections_only_revive_lost_ids(
+    trained_tiny, low_score, low_threshold, revived
+) -> None:
+    """The people vanish for two frames (every track dies) and come back 12 px on, their
+    detections now below the birth score. With ``revive_low_score`` they take their ids back
+    (score = 3 − 2 · distance > 0); off, or with a threshold no pair reaches, nothing is born
+    and no new id is spent."""
+    runtime = dataclasses.replace(
+        REPORT,
+        revive_weights=weights(distance=-2.0, bias=3.0),
+        revive_low_score=low_score,
+        revive_low_threshold=low_threshold,
+    )
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(render(OFFSETS[0])[0]))}
+    assert sorted(first) == [1, 2, 3]
+    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
+    for _ in range(2):
+        tracker.update(empty)
+    assert tracker.num_live_tracks == 0
+    moved = rgb_uint8(render((OFFSETS[0][0] + 12, OFFSETS[0][1]))[0])
+    scores = _people_scores(tracker, moved)
+    assert scores.min() >= 0.05 and scores.max() < 1.0
+    # Every returning person is now a weak detection: no birth can happen.
+    tracker.runtime = dataclasses.replace(runtime, birth_score=(1.0 + scores.max()) / 2)
+    back = {t.id: t.box_xywh_px for t in tracker.update(moved)}
+    if revived:
+        assert sorted(back) == [1, 2, 3]
+        for tid, box in back.items():
+            np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
+        assert tracker.num_live_tracks == 3 and not tracker._lost_ids
+    else:
+        assert back == {} and tracker.num_live_tracks == 0
+        assert sorted(tracker._lost_ids) == [1, 2, 3]  # still remembered
+    assert tracker._next_id == 4  # no new id either way
+
+
+def test_revive_low_score_is_checked() -> None:
+    with pytest.raises(ValueError, match=r"revive_low_score=1.5 is outside"):
+        RuntimeConfig(revive_low_score=1.5)
+    with pytest.raises(ValueError, match="revive_low_score=0.3 needs report_detections=True"):
+        RuntimeConfig(revive_low_score=0.3, revive_frames=30)
+    with pytest.raises(ValueError, match="revive_low_threshold=-60 is outside"):
+        RuntimeConfig(revive_low_threshold=-60)
+
+
+@pytest.mark.parametrize(
+    ("coast_score", "coast_report"),
+    [(1.0, False), (0.01, False), (0.01, True)],
+    ids=["off", "coast-unreported", "coast-reported"],
+)
+def test_unmatched_tracks_coast_on_their_own_score(trained_tiny, coast_score, coast_report) -> None:
+    """Three tracked people stay in view while every detection is put below the match
+    scores (no track is matched). Off, each track dies at its first miss; coasting, the
+    tracks live on their own scores for ``coast_frames`` = 2 misses (reported on their own
+    boxes, on the people, when ``coast_report``), die at the third, and until then are
+    matched again under their ids when the detections count again."""
+    runtime = dataclasses.replace(
+        REPORT,
+        miss_tolerance=1,
+        coast_score=coast_score,
+        coast_frames=2,
+        coast_report=coast_report,
+    )
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    frames = [render(offset) for offset in OFFSETS]
+    for image, _, _ in frames[:3]:
+        tracks = tracker.update(rgb_uint8(image))
+    assert sorted(t.id for t in tracks) == [1, 2, 3]
+    blind = dataclasses.replace(runtime, birth_score=0.999999, confirm_score=0.999999)
+    for k in (3, 4):
+        image, gt, _ = frames[k]
+        tracker.runtime = blind
+        tracks = tracker.update(rgb_uint8(image))
+        if coast_score == 1.0:
+            assert tracker.num_live_tracks == 0 and tracks == []
+            break
+        assert tracker.num_live_tracks == 3
+        if not coast_report:
+            assert tracks == []
+            continue
+        assert sorted(t.id for t in tracks) == [1, 2, 3]
+        # Each reported box lies on one of the people (IoU with its ground truth ≥ 0.5).
+        iou, _ = pairwise_iou(xyxy(np.stack([t.box_xywh_px for t in tracks])), xyxy(gt))
+        assert (iou.max(dim=1).values >= 0.5).all(), iou
+    if coast_score < 1.0:
+        tracker.runtime = runtime  # the detections count again: the same ids come back
+        assert sorted(t.id for t in tracker.update(rgb_uint8(frames[5][0]))) == [1, 2, 3]
+        assert tracker._next_id == 4
+        tracker.runtime = blind
+        for _ in range(3):
+            tracker.update(rgb_uint8(frames[5][0]))
+        assert tracker.num_live_tracks == 0  # the third miss in a row ends a coast
+
+
+def test_coast_options_are_checked() -> None:
+    with pytest.raises(ValueError, match="coast_score=0.5 needs report_detections=True"):
+        RuntimeConfig(coast_score=0.5)
+    with pytest.raises(ValueError, match="coast_frames"):
+        RuntimeConfig(coast_frames=-1)
+    with pytest.raises(ValueError, match="coast_report=1 must be a bool"):
+        RuntimeConfig(coast_report=1)
+
+
+def test_blend_boxes_against_hand_values() -> None:
+    a = np.array([0.2, 0.2, 0.1, 0.4])
+    b = np.array([0.4, 0.6, 0.4, 0.1])
+    # Centres halfway; sizes the geometric means sqrt(0.1 * 0.4) = 0.2.
+    np.testing.assert_allclose(blend_boxes(a, b, 0.5), [0.3, 0.4, 0.2, 0.2])
+    np.testing.assert_allclose(blend_boxes(a, b, 0.0), a)
+    np.testing.assert_allclose(blend_boxes(a, b, 1.0), b)
+    np.testing.assert_allclose(
+        blend_boxes(a, b, 0.25)[2:], [0.1**0.75 * 0.4**0.25, 0.4**0.75 * 0.1**0.25]
+    )
+
+
+def _reported(tracker: JitTrackTracker, scale: float = 1.0) -> list[dict[int, np.ndarray]]:
+    """Per frame of the walk (people growing by ``scale`` per frame about their top-left
+    corner: sizes change), id → reported cxcywh box in pixels."""
+    out = []
+    for t, offset in enumerate(OFFSETS):
+        image = rgb_uint8(render(offset)[0])
+        if scale != 1.0:
+            size = (round(WIDTH * scale**t), round(HEIGHT * scale**t))
+            image = cv2.resize(image, size, interpolation=cv2.INTER_NEAREST)[:HEIGHT, :WIDTH]
+        out.append({
+            tr.id: np.r_[tr.box_xywh_px[:2] + tr.box_xywh_px[2:] / 2, tr.box_xywh_px[2:]]
+            for tr in tracker.update(image)
+        })  # fmt: skip
+    return out
+
+
+def test_reported_sizes_are_each_ids_running_log_mean(trained_tiny) -> None:
+    """With ``report_size_momentum`` m the reported sizes of each id are the running mean
+    ``m · old + (1 − m) · new`` of the log sizes reported without it, the centres and ids
+    unchanged (only what is reported changes)."""
+    raw = _reported(JitTrackTracker(trained_tiny.model, REPORT), scale=1.04)
+    m = 0.6
+    smooth_rt = dataclasses.replace(REPORT, report_size_momentum=m)
+    smooth = _reported(JitTrackTracker(trained_tiny.model, smooth_rt), scale=1.04)
+    running: dict[int, np.ndarray] = {}
+    changed = 0.0
+    for before, after in zip(raw, smooth, strict=True):
+        assert sorted(before) == sorted(after) and len(before) >= 2
+        for tid, box in before.items():
+            log_wh = np.log(box[2:])
+            running[tid] = log_wh if tid not in running else m * running[tid] + (1 - m) * log_wh
+            np.testing.assert_allclose(after[tid][:2], box[:2], atol=1e-3)
+            np.testing.assert_allclose(after[tid][2:], np.exp(running[tid]), rtol=1e-4)
+            changed = max(changed, float(np.abs(after[tid][2:] - box[2:]).max()))
+    assert changed > 0.5  # the people grow, so the smoothed sizes lag by pixels
+
+
+def test_track_blend_moves_reported_boxes_not_ids(trained_tiny) -> None:
+    """``report_track_blend`` 1 reports each matched track on its own predicted box: the ids
+    are the same, the boxes differ from the detections' yet stay on the people."""
+    raw = _reported(JitTrackTracker(trained_tiny.model, REPORT))
+    blend_rt = dataclasses.replace(REPORT, report_track_blend=1.0)
+    blended = _reported(JitTrackTracker(trained_tiny.model, blend_rt))
+    moved = 0.0
+    for t, (before, after) in enumerate(zip(raw, blended, strict=True)):
+        assert sorted(before) == sorted(after) == [1, 2, 3]
+        for tid in before:
+            moved = max(moved, float(np.abs(after[tid] - before[tid]).max()))
+            if t:  # from the second frame on a track query predicted the box
+                a = np.r_[after[tid][:2] - after[tid][2:] / 2, after[tid][2:]]
+                b = np.r_[before[tid][:2] - before[tid][2:] / 2, before[tid][2:]]
+                assert pairwise_iou(xyxy(a), xyxy(b))[0].item() > 0.5
+    assert moved > 0.05
+
+
+@pytest.mark.parametrize("gain", [0.0, 1.0], ids=["at-rest", "moving"])
+def test_centre_blend_reads_the_last_matched_box_moved_on(trained_tiny, gain) -> None:
+    """``report_centre_blend`` 1 reports a matched track at its last matched box's centre
+    moved to this frame. People walk (2, 1) px per frame (no camera motion here): at rest
+    (no velocity) that is the previous frame's centre, one step behind; with velocity gain 1
+    the velocity is the last step, so the centre is the previous one plus a step."""
+    base = dataclasses.replace(REPORT, velocity_gain=gain)
+    raw = _reported(JitTrackTracker(trained_tiny.model, base))
+    blend_rt = dataclasses.replace(base, report_centre_blend=1.0)
+    blended = _reported(JitTrackTracker(trained_tiny.model, blend_rt))
+    for t in range(2, len(OFFSETS)):
+        assert sorted(raw[t]) == sorted(blended[t]) == [1, 2, 3]
+        for tid in raw[t]:
+            np.testing.assert_allclose(blended[t][tid][2:], raw[t][tid][2:], atol=1e-3)
+            last_step = raw[t - 1][tid][:2] - raw[t - 2][tid][:2]
+            expected = raw[t - 1][tid][:2] + gain * last_step
+            np.testing.assert_allclose(blended[t][tid][:2], expected, atol=1e-2)
+            assert np.abs(raw[t][tid][:2] - expected).max() > 0.3 or gain  # at rest it lags

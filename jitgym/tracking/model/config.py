@@ -510,6 +510,46 @@ class RuntimeConfig:
     """With ``report_detections``: a matched track is reported only while its detection's
     score ≥ this (a track matched in the second round by a weak detection stays alive,
     unreported). 0: every matched track is reported (run time v1.5)."""
+    revive_low_score: float = 1.0
+    """With ``report_detections`` and a lost-track memory (run time v1.8): a detection with
+    ``revive_low_score`` ≤ score < ``birth_score`` that no live track took and that no birth
+    or kept track overlaps (IoU > ``birth_iou``; of two such the better by ``duplicate_iou``)
+    may take a remembered lost id back, matched one to one together with the births, where
+    its learned revival score exceeds ``revive_low_threshold`` (with the hand gates: where
+    they pass). It never starts a new id: a person lost under shake is taken back on the frame
+    they come back, before their detection is confident enough to be a birth. 1: off (run
+    time v1.7)."""
+    revive_low_threshold: float = 0.0
+    """Log-odds above which a weak detection (``revive_low_score``) revives a lost id (the
+    learned score; ``revive_threshold`` is the births')."""
+    coast_score: float = 1.0
+    """With ``report_detections`` (run time v1.8): a track that no detection matched but
+    whose own track query still scores ≥ this (the quality-aware score: the network's belief
+    that its predicted box is on its person) stays alive past ``miss_tolerance``, for up to
+    ``coast_frames`` misses in a row, its predicted box the next reference (MOTR's track
+    queries carry a person through a frame the detector misses; under shake that is what
+    motion-aware rectification is for). 1: off, a miss counts (run time v1.7)."""
+    coast_frames: int = 5
+    """Most consecutive unmatched frames a track may coast (``coast_score``)."""
+    coast_report: bool = False
+    """Report a coasting track with its own predicted box and score (else it is kept alive
+    unreported, and only its identity is carried)."""
+    report_track_blend: float = 0.0
+    """With ``report_detections`` (run time v1.8): a matched track is reported on its
+    detection's box moved by this fraction towards the track query's own predicted box
+    (centres linearly, sizes in log space): two decoder estimates of one person in one frame,
+    the track query's with the track's history. 0: the detection's box (run time v1.7)."""
+    report_centre_blend: float = 0.0
+    """With ``report_detections`` (run time v1.8): a matched track is reported with its box
+    centre moved by this fraction towards its last matched box's centre as moved to this frame
+    (the camera motion, and its velocity for the frames since). 0: the detection's centre."""
+    report_size_momentum: float = 0.0
+    """With ``report_detections`` (run time v1.8): the width and height of a reported box are
+    its id's running mean in log space, ``m · old + (1 − m) · new`` per reported frame (the
+    centre is the frame's own): people's sizes change slowly, a small person's single-frame
+    box size is noisy (a box that is 28 % too tall fails IoU 0.5). An id not reported for
+    more than ``revive_frames`` frames starts again from its box. Only what is reported
+    changes; matching reads the raw boxes. 0: the frame's own size (run time v1.7)."""
     shared_detections: bool = False
     """With ``report_detections``: decode the track queries beside the track-free pass's
     detection queries (blind to the tracks) instead of beside their own copy, one detection
@@ -572,6 +612,9 @@ class RuntimeConfig:
                 ("match_appearance", 0.0),
                 ("match_appearance_gate", 2.0),
                 ("report_score", 0.0),
+                ("report_track_blend", 0.0),
+                ("report_centre_blend", 0.0),
+                ("report_size_momentum", 0.0),
             ):
                 if getattr(self, name) != off:
                     raise ValueError(
@@ -580,6 +623,26 @@ class RuntimeConfig:
                     )
         _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
         _check_range("match_threshold", self.match_threshold, -50.0, 50.0)
+        _check_range("coast_score", self.coast_score, 0.0, 1.0)
+        _check_int("coast_frames", self.coast_frames, 0, 10_000)
+        if not isinstance(self.coast_report, bool):
+            raise ValueError(f"coast_report={self.coast_report!r} must be a bool")
+        if self.coast_score < 1.0 and not self.report_detections:
+            raise ValueError(
+                f"coast_score={self.coast_score} needs report_detections=True (without it every "
+                "track already lives by its own score); off: 1.0"
+            )
+        _check_range("report_track_blend", self.report_track_blend, 0.0, 1.0)
+        _check_range("report_centre_blend", self.report_centre_blend, 0.0, 1.0)
+        _check_range("report_size_momentum", self.report_size_momentum, 0.0, 0.99)
+        _check_range("revive_low_score", self.revive_low_score, 0.0, 1.0)
+        _check_range("revive_low_threshold", self.revive_low_threshold, -50.0, 50.0)
+        if self.revive_low_score < 1.0 and not (self.report_detections and self.revive_frames):
+            raise ValueError(
+                f"revive_low_score={self.revive_low_score} needs report_detections=True and "
+                f"revive_frames > 0 (got {self.report_detections}, {self.revive_frames}): it "
+                "revives remembered lost ids from the reported detection pass; off: 1.0"
+            )
         if self.match_weights and (self.match_appearance > 0 or self.match_appearance_gate < 2):
             raise ValueError(
                 f"match_appearance={self.match_appearance} / match_appearance_gate="

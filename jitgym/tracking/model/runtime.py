@@ -167,6 +167,14 @@ def _match_iou(
     return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
 
 
+def blend_boxes(a: np.ndarray, b: np.ndarray, weight: float) -> np.ndarray:
+    """Normalised cxcywh box between ``a`` and ``b`` (4,): centres ``(1 − w) a + w b``, sizes
+    the same blend of their logarithms (a geometric mean at ``w`` = ½)."""
+    out = (1.0 - weight) * a + weight * b
+    out[2:] = np.exp((1.0 - weight) * np.log(a[2:]) + weight * np.log(b[2:]))
+    return out
+
+
 def _overlaps(box: np.ndarray, others: np.ndarray, max_iou: float) -> bool:
     """Whether ``box`` (4,) overlaps any of ``others`` (K, 4) by IoU > ``max_iou``."""
     return len(others) > 0 and numpy_iou_cxcywh(box[None], others).max() > max_iou
@@ -203,6 +211,9 @@ class JitTrackTracker:
         self._camera_motion = CameraMotion()
         self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
         self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
+        self._report_size: dict[int, tuple[float, float, int]] = {}
+        """Per reported id: its smoothed log width, log height and the frame they were last
+        updated (``report_size_momentum``)."""
         self.frame_index = 0
         """Frames processed since the last reset."""
         self.match_log: list[dict] | None = None
@@ -281,6 +292,7 @@ class JitTrackTracker:
         self._live = self._empty()
         self._forget_lost()
         self._camera_motion.reset()
+        self._report_size = {}
         self.frame_index = 0
 
     @property
@@ -347,7 +359,7 @@ class JitTrackTracker:
         if rc.report_detections:
             track_boxes = boxes[n_det:]
             return self._update_by_detections(
-                out, src, track_boxes, src_scores, src_boxes, width, height
+                out, src, scores[n_det:], track_boxes, src_scores, src_boxes, width, height
             )
 
         track_boxes = boxes[n_det:]
@@ -479,6 +491,7 @@ class JitTrackTracker:
         self,
         out: FrameOutput,
         src: FrameOutput,
+        track_scores: np.ndarray,
         track_boxes: np.ndarray,
         det_scores: np.ndarray,
         det_boxes: np.ndarray,
@@ -486,10 +499,12 @@ class JitTrackTracker:
         height: int,
     ) -> list[Track]:
         """The ``report_detections`` step (see :class:`~.config.RuntimeConfig`): detections
-        (N, ...) of the track-free pass are reported under the ids of the tracks (M, 4 predicted
-        boxes) they match."""
+        (N, ...) of the track-free pass are reported under the ids of the tracks (M scores and
+        predicted boxes) they match; an unmatched track whose own score reaches
+        ``coast_score`` coasts on its predicted box."""
         rc = self.runtime
         n_live = len(self._live.ids)
+        moved = self._seen_now(list(range(n_live)))  # last matched boxes, moved to this frame
         order = np.argsort(-det_scores, kind="stable")
         high = _suppress(order[det_scores[order] >= rc.birth_score], det_boxes, rc.duplicate_iou)
         low = order[(det_scores[order] >= rc.confirm_score) & (det_scores[order] < rc.birth_score)]
@@ -518,19 +533,38 @@ class JitTrackTracker:
                 )
             for r, c in pairs:
                 match[free[r]] = int(pool[c])
+        # Matched tracks are always kept (no miss), so these are the kept tracks' boxes.
+        taken = np.array([det_boxes[match[m]] for m in sorted(match)]).reshape(-1, 4)
         kept = []
+        coasting: set[int] = set()  # unmatched kept tracks that live on by their own score
         for m in range(n_live):
-            self._live.misses[m] = 0 if m in match else self._live.misses[m] + 1
-            if self._live.misses[m] < rc.miss_tolerance:
+            self._live.misses[m] = miss = 0 if m in match else self._live.misses[m] + 1
+            if miss < rc.miss_tolerance:
                 kept.append(m)
-        taken = np.array([det_boxes[match[m]] for m in kept if m in match]).reshape(-1, 4)
+            elif (
+                miss <= rc.coast_frames
+                and track_scores[m] >= rc.coast_score
+                and not _overlaps(track_boxes[m], taken, rc.birth_iou)  # not on a matched box
+            ):
+                kept.append(m)
+                coasting.add(m)
         used = set(match.values())
         unmatched = [q for q in high if q not in used]
         born = [q for q in unmatched if not _overlaps(det_boxes[q], taken, rc.birth_iou)]
         born = born[: max(rc.max_tracks - len(kept), 0)]
         self._remember_lost(kept)
-        born_embedding = self._det_embedding[born].reshape(len(born), self._emb_dim)
-        ids = [self._live.ids[m] for m in kept] + self._birth_ids(det_boxes[born], born_embedding)
+        weak = self._weak_revival_candidates(det_scores, det_boxes, used, taken, born)
+        weak = weak[: max(rc.max_tracks - len(kept) - len(born), 0)]
+        candidates = born + weak
+        cand_embedding = self._det_embedding[candidates].reshape(len(candidates), self._emb_dim)
+        cand_ids = self._birth_ids(det_boxes[candidates], cand_embedding, revive_only=len(born))
+        # A weak detection that revived nothing is dropped (it never starts an id).
+        keep = [k for k, tid in enumerate(cand_ids) if tid != 0]
+        born = [candidates[k] for k in keep]
+        born_embedding = cand_embedding[keep]
+        self._birth_velocity = self._birth_velocity[keep]
+        self._birth_embedding = self._birth_embedding[keep]
+        ids = [self._live.ids[m] for m in kept] + [cand_ids[k] for k in keep]
         misses = [self._live.misses[m] for m in kept] + [0] * len(born)
         seen = [det_boxes[match[m]] if m in match else self._live.seen_boxes[m] for m in kept]
         seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), det_boxes[born].reshape(-1, 4)))
@@ -545,8 +579,72 @@ class JitTrackTracker:
 
         shown = np.array([match.get(m, -1) for m in kept] + born, dtype=np.int64)
         d = np.maximum(shown, 0)  # unmatched live tracks are not reported
-        show = (shown >= 0) & (det_scores[d] >= rc.report_score)
-        return self._report(ids, det_scores[d], det_boxes[d], show, width, height)
+        report_scores, report_boxes = det_scores[d], det_boxes[d]
+        show = (shown >= 0) & (report_scores >= rc.report_score)
+        t_blend, c_blend = rc.report_track_blend, rc.report_centre_blend
+        for k, m in enumerate(kept):
+            if m in match and t_blend > 0:
+                report_boxes[k] = blend_boxes(report_boxes[k], track_boxes[m], t_blend)
+            if m in match and c_blend > 0:
+                report_boxes[k, :2] = (1.0 - c_blend) * report_boxes[k, :2] + c_blend * moved[m, :2]
+        if rc.coast_report and coasting:
+            for k, m in enumerate(kept):
+                if m in coasting:  # reported on its own predicted box and score
+                    report_scores[k], report_boxes[k], show[k] = track_scores[m], track_boxes[m], 1
+        if rc.report_size_momentum > 0:
+            self._smooth_sizes(ids, report_boxes, show)
+        return self._report(ids, report_scores, report_boxes, show, width, height)
+
+    def _smooth_sizes(self, ids: list[int], boxes: np.ndarray, show: np.ndarray) -> None:
+        """Replace the sizes of the shown ``boxes`` (N, 4 cxcywh, in place) by each id's
+        running mean in log space (``report_size_momentum``; an id unseen for more than
+        ``revive_frames`` frames starts again from its box)."""
+        b = self.runtime.report_size_momentum
+        frame = self.frame_index  # already advanced: this frame's number
+        span = max(self.runtime.revive_frames, 1)
+        rows = np.flatnonzero(show)
+        if rows.size == 0:
+            return
+        smoothed = []
+        # Python floats per box: a handful of numpy calls per box cost ~30 µs each here.
+        for k, (lw, lh) in zip(
+            rows.tolist(), np.log(np.maximum(boxes[rows, 2:], 1e-6)).tolist(), strict=True
+        ):
+            old = self._report_size.get(ids[k])
+            if old is not None and frame - old[2] <= span:
+                lw, lh = b * old[0] + (1.0 - b) * lw, b * old[1] + (1.0 - b) * lh
+            self._report_size[ids[k]] = (lw, lh, frame)
+            smoothed.append((lw, lh))
+        boxes[rows, 2:] = np.exp(np.asarray(smoothed))
+        if len(self._report_size) > 4 * self.runtime.max_tracks:  # forget long-gone ids
+            horizon = frame - span
+            self._report_size = {i: v for i, v in self._report_size.items() if v[2] >= horizon}
+
+    def _weak_revival_candidates(
+        self,
+        det_scores: np.ndarray,
+        det_boxes: np.ndarray,
+        used: set[int],
+        taken: np.ndarray,
+        born: list[int],
+    ) -> list[int]:
+        """Detections that may only revive a lost id (``revive_low_score``): score in
+        [``revive_low_score``, ``birth_score``), best first, not matched to a live track, not
+        overlapping a kept track's or a birth's box by IoU > ``birth_iou`` (nor each other by
+        IoU > ``duplicate_iou``); none while no lost track is remembered."""
+        rc = self.runtime
+        if rc.revive_low_score >= 1.0 or not self._lost_ids:
+            return []
+        order = np.argsort(-det_scores, kind="stable")
+        s = det_scores[order]
+        weak = _suppress(order[(s >= rc.revive_low_score) & (s < rc.birth_score)], det_boxes,
+                         rc.duplicate_iou)  # fmt: skip
+        occupied = np.concatenate((taken.reshape(-1, 4), det_boxes[born].reshape(-1, 4)))
+        return [
+            int(q)
+            for q in weak
+            if q not in used and not _overlaps(det_boxes[q], occupied, rc.birth_iou)
+        ]
 
     def _embed_detections(self, src: FrameOutput, boxes: np.ndarray, rows: np.ndarray) -> None:
         """Appearance embeddings (Q, E) of this frame's detection queries into
@@ -675,12 +773,20 @@ class JitTrackTracker:
         self._lost_seen_frame = np.concatenate((self._lost_seen_frame, self._live.seen_frame[dead]))
         self._lost_ages = np.concatenate((self._lost_ages, np.zeros(len(dead), dtype=np.int64)))
 
-    def _birth_ids(self, born_boxes: np.ndarray, embeddings: np.ndarray | None = None) -> list[int]:
+    def _birth_ids(
+        self,
+        born_boxes: np.ndarray,
+        embeddings: np.ndarray | None = None,
+        revive_only: int | None = None,
+    ) -> list[int]:
         """Ids of this frame's births (their appearance ``embeddings`` (N, E) if known): a
         birth matched one to one (Hungarian) to a remembered lost track (by the learned
         revival score, or the hand gates: IoU ≥ ``revive_iou`` or, with ``revive_distance``,
-        centres that close) takes its id back; the rest get new ids."""
+        centres that close) takes its id back; the rest get new ids. Rows from
+        ``revive_only`` on are weak detections (``revive_low_score``): revived where the
+        learned score exceeds ``revive_low_threshold``, id 0 where nothing is revived."""
         rc = self.runtime
+        n_new = len(born_boxes) if revive_only is None else revive_only
         ids = [0] * len(born_boxes)
         self._birth_velocity = np.zeros((len(born_boxes), 2))
         self._birth_embedding = np.full((len(born_boxes), self._emb_dim), np.nan)
@@ -716,6 +822,7 @@ class JitTrackTracker:
                 )
                 score = association_scores(chosen, rc.revive_weights)
                 ok = score > rc.revive_threshold
+                ok[n_new:] = score[n_new:] > rc.revive_low_threshold
                 cost = -score
             else:
                 overlap = numpy_iou_cxcywh(born_boxes, self._lost_boxes)
@@ -736,7 +843,7 @@ class JitTrackTracker:
                 self._birth_embedding[r] = self._lost_embedding[c]
             gone = {c for _, c in revived}
             self._keep_lost(np.array([c not in gone for c in range(len(self._lost_ids))], bool))
-        for k, tid in enumerate(ids):
+        for k, tid in enumerate(ids[:n_new]):
             if tid == 0:
                 ids[k] = self._next_id
                 self._next_id += 1
