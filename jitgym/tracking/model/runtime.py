@@ -504,7 +504,8 @@ class JitTrackTracker:
         ``coast_score`` coasts on its predicted box."""
         rc = self.runtime
         n_live = len(self._live.ids)
-        moved = self._seen_now(list(range(n_live)))  # last matched boxes, moved to this frame
+        # Last matched boxes moved to this frame (read by report_centre_blend only).
+        moved = self._seen_now(list(range(n_live))) if rc.report_centre_blend > 0 else None
         order = np.argsort(-det_scores, kind="stable")
         high = _suppress(order[det_scores[order] >= rc.birth_score], det_boxes, rc.duplicate_iou)
         low = order[(det_scores[order] >= rc.confirm_score) & (det_scores[order] < rc.birth_score)]
