@@ -547,7 +547,8 @@ class RuntimeConfig:
     """With ``report_detections`` (run time v1.8): the width and height of a reported box are
     its id's running mean in log space, ``m · old + (1 − m) · new`` per reported frame (the
     centre is the frame's own): people's sizes change slowly, a small person's single-frame
-    box size is noisy (a box that is 28 % too tall fails IoU 0.5). An id not reported for
+    box size is noisy (a standard deviation of 0.1–0.2 in log size, which with the centre's
+    error pushes many boxes under IoU 0.5). An id not reported for
     more than ``revive_frames`` frames starts again from its box. Only what is reported
     changes; matching reads the raw boxes. 0: the frame's own size (run time v1.7)."""
     shared_detections: bool = False
