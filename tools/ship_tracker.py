@@ -121,7 +121,9 @@ v18 = (
     or rt.revive_low_score < 1
 )
 version = (
-    "v1.8"
+    "v1.9"
+    if rt.revive_hidden
+    else "v1.8"
     if v18
     else "v1.7"
     if v17
@@ -189,8 +191,14 @@ if getattr(rt, "report_detections", False):
         + (
             "revive where the learned revival score, fitted by `jitgym track fit-association` on "
             f"{fit['sequences']} validation sequences of `{fit['val']}`, exceeds log-odds "
-            f"{rt.revive_threshold:g}; weights "
-            + weight_list(rt.revive_feature_names, rt.revive_weights)
+            f"{rt.revive_threshold:g}; "
+            + (
+                f"a network of {rt.revive_hidden} tanh units (the mean of "
+                f"{fit.get('revive_members', '?')} networks of {fit.get('revive_hidden', '?')}) "
+                f"over the features {', '.join(rt.revive_feature_names[:-1])}"
+                if rt.revive_hidden
+                else "weights " + weight_list(rt.revive_feature_names, rt.revive_weights)
+            )
             if rt.revive_weights
             else f"revive by IoU ≥ {rt.revive_iou}"
             + (f" or a centre within {rt.revive_distance} box sizes" if rt.revive_distance else "")

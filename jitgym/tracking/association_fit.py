@@ -36,7 +36,7 @@ from jitgym.tracking.data.motchallenge import (
     find_motchallenge_sequences,
     read_motchallenge_sequence,
 )
-from jitgym.tracking.model.association import select_features
+from jitgym.tracking.model.association import association_scores, select_features
 from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 from jitgym.tracking.model.config import (
     MATCH_FEATURE_CATALOGUE,
@@ -223,6 +223,68 @@ def fit_weights(pairs: AssociationPairs, l2: float = 1e-3) -> np.ndarray:
     return w.detach().numpy()
 
 
+def fit_network(
+    pairs: AssociationPairs,
+    hidden: int = 16,
+    members: int = 4,
+    steps: int = 3000,
+    seed: int = 0,
+    weight_decay: float = 1e-3,
+) -> np.ndarray:
+    """Weights of a one-hidden-layer tanh score of ``same`` on the features of the ``known``
+    pairs (run time v1.9, :attr:`~.config.RuntimeConfig.revive_hidden`), flat as
+    :func:`~.association.association_scores` reads them.
+
+    ``members`` networks of ``hidden`` units each (seeds ``seed``, ``seed + 1``, ...) are
+    trained on the standardised features (full batch, Adam 3e-3 with ``weight_decay``,
+    ``steps`` steps, mean log-loss) and returned as one network of ``members × hidden``
+    units whose output is their mean log-odds: an ensemble, which evens out what one
+    random start learns (on validation pairs single networks of 16 and 32 units differed
+    by up to 0.9 IDF1)."""
+    import torch
+
+    for name, value in (("hidden", hidden), ("members", members), ("steps", steps)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    x = torch.as_tensor(pairs.features[pairs.known], dtype=torch.float64)
+    y = torch.as_tensor(pairs.same[pairs.known], dtype=torch.float64)
+    if len(y) == 0 or y.min() == y.max():
+        raise ValueError(
+            f"fitting an association score needs both same-person and different-person pairs "
+            f"with known people; got {int(y.sum())} same and {int(len(y) - y.sum())} different"
+        )
+    mean = x.mean(0)
+    scale = x.std(0)
+    constant = scale < 1e-6  # e.g. the bias column: fed as 0
+    scale = torch.where(constant, torch.ones_like(scale), scale)
+    mean = torch.where(constant, x[0], mean)
+    z = (x - mean) / scale
+    w1s, b1s, w2s, b2s = [], [], [], []
+    for member in range(members):
+        gen = torch.Generator().manual_seed(seed + member)
+        w1 = (torch.randn(hidden, x.shape[1], generator=gen, dtype=torch.float64)
+              / np.sqrt(x.shape[1])).requires_grad_()  # fmt: skip
+        b1 = torch.zeros(hidden, dtype=torch.float64, requires_grad=True)
+        w2 = (torch.randn(hidden, generator=gen, dtype=torch.float64)
+              / np.sqrt(hidden)).requires_grad_()  # fmt: skip
+        b2 = torch.zeros((), dtype=torch.float64, requires_grad=True)
+        opt = torch.optim.Adam([w1, b1, w2, b2], lr=3e-3, weight_decay=weight_decay)
+        for _ in range(steps):
+            opt.zero_grad()
+            logit = torch.tanh(z @ w1.T + b1) @ w2 + b2
+            torch.nn.functional.binary_cross_entropy_with_logits(logit, y).backward()
+            opt.step()
+        w1s.append(w1.detach())
+        b1s.append(b1.detach())
+        w2s.append(w2.detach() / members)
+        b2s.append(b2.detach() / members)
+    flat = torch.cat(
+        (mean, scale, torch.cat(w1s).flatten(), torch.cat(b1s), torch.cat(w2s),
+         torch.stack(b2s).sum()[None])
+    )  # fmt: skip
+    return flat.numpy()
+
+
 def pairing_counts(pairs: AssociationPairs, scores: np.ndarray, threshold: float) -> dict[str, int]:
     """Pairings the run time would make with ``scores`` (K,) and ``threshold`` (one to one per
     group, maximising the score): correct (same person), wrong (different people) and unknown
@@ -298,7 +360,9 @@ def as_run_scores(
         return hand_rule_scores(kind, pairs, runtime), 0.0
     names = getattr(runtime, f"{prefix}_feature_names")
     chosen = select_features(pairs.features, names, KINDS[kind])
-    return chosen @ np.asarray(weights), getattr(runtime, f"{prefix}_threshold")
+    hidden = runtime.revive_hidden if kind == "revival" else 0
+    scores = association_scores(chosen, weights, hidden)
+    return scores, getattr(runtime, f"{prefix}_threshold")
 
 
 def fit_association(
@@ -310,10 +374,14 @@ def fit_association(
     kinds: Sequence[str] = ("match", "revival"),
     runtime_changes: dict | None = None,
     feature_names: dict[str, Sequence[str]] | None = None,
+    revive_hidden: int = 0,
+    revive_members: int = 4,
 ) -> dict:
     """Collect the pairs of every checkpoint (under its own run time, with ``runtime_changes``
     applied, e.g. ``{"velocity_gain": 0.3}``) on ``val_root``, fit one score per kind on all of
-    them over ``feature_names[kind]`` (default: :func:`all_features`), and save
+    them over ``feature_names[kind]`` (default: :func:`all_features`; the revival score a
+    logistic one, or with ``revive_hidden`` > 0 the :func:`fit_network` ensemble of
+    ``revive_members`` networks of that many units), and save
     ``<out_dir>/<stem>.assoc.pt`` per checkpoint with the changes and the scores in its run
     time. Returns the summary written to ``<out_dir>/association.json``."""
     import torch
@@ -322,6 +390,14 @@ def fit_association(
 
     if not checkpoints:
         raise ValueError("fit_association needs at least one checkpoint")
+    for name, value, low in (
+        ("revive_hidden", revive_hidden, 0),
+        ("revive_members", revive_members, 1),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(
+                f"{name} must be an int >= {low} (revive_hidden 0: logistic), got {value!r}"
+            )
     bad = sorted(set(kinds) - set(KINDS)) or ([] if kinds else ["(none)"])
     if bad:
         raise ValueError(f"unknown association kinds {bad}; accepted: {sorted(KINDS)}")
@@ -366,11 +442,19 @@ def fit_association(
         pairs = dataclasses.replace(
             pairs, features=select_features(pairs.features, names[kind], KINDS[kind])
         )
-        weights = fit_weights(pairs)
-        threshold, rows = choose_threshold(pairs, pairs.features @ weights, THRESHOLDS)
-        fitted[kind] = (weights, threshold)
+        hidden = revive_hidden * revive_members if kind == "revival" else 0
+        if hidden:
+            weights = fit_network(pairs, revive_hidden, revive_members)
+        else:
+            weights = fit_weights(pairs)
+        threshold, rows = choose_threshold(
+            pairs, association_scores(pairs.features, weights, hidden), THRESHOLDS
+        )
+        fitted[kind] = (weights, threshold, hidden)
         summary["kinds"][kind] = {
             "features": list(names[kind]),
+            "model": f"network {revive_members} x {revive_hidden} tanh" if hidden else "logistic",
+            "hidden": hidden,
             "weights": [float(w) for w in weights],
             "threshold": threshold,
             "pairs": len(pairs),
@@ -385,7 +469,11 @@ def fit_association(
                     ),
                     "fitted": pairing_counts(
                         m[kind],
-                        select_features(m[kind].features, names[kind], KINDS[kind]) @ weights,
+                        association_scores(
+                            select_features(m[kind].features, names[kind], KINDS[kind]),
+                            weights,
+                            hidden,
+                        ),
                         threshold,
                     ),
                 }
@@ -398,10 +486,12 @@ def fit_association(
     for ckpt, item in zip(checkpoints, loaded, strict=True):
         model = item.model
         change = {}
-        for kind, (weights, threshold) in fitted.items():
+        for kind, (weights, threshold, hidden) in fitted.items():
             change[f"{FIELD_PREFIX[kind]}_weights"] = tuple(weights)
             change[f"{FIELD_PREFIX[kind]}_threshold"] = threshold
             change[f"{FIELD_PREFIX[kind]}_feature_names"] = names[kind]
+            if kind == "revival":
+                change["revive_hidden"] = hidden
         model.config = model.config.replace(
             runtime=dataclasses.replace(model.config.runtime, **change)
         )
@@ -412,6 +502,8 @@ def fit_association(
             "kinds": sorted(fitted),
             "checkpoints": [str(c) for c in checkpoints],
             "runtime_changes": dict(runtime_changes or {}),
+            "revive_hidden": revive_hidden,
+            "revive_members": revive_members,
         }
         save_checkpoint(target, model, meta={**item.meta, "association_fit": fit_meta})
         summary["out"].append(str(target))

@@ -188,6 +188,21 @@ def add_fit_association_command(subparsers: argparse._SubParsersAction) -> None:
             metavar="NAMES",
             help=f"comma-separated {kind} features to fit, the last one bias (default: all)",
         )
+    p.add_argument(
+        "--revive-hidden",
+        type=int,
+        default=0,
+        metavar="H",
+        help="fit the revival score as networks of H tanh units (run time v1.9) instead of "
+        "a logistic score (0, the default)",
+    )
+    p.add_argument(
+        "--revive-members",
+        type=int,
+        default=4,
+        metavar="K",
+        help="with --revive-hidden: average K such networks of different random starts",
+    )
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_fit_association)
@@ -214,6 +229,8 @@ def _fit_association(args: argparse.Namespace) -> int:
             kinds,
             runtime_changes=_runtime_changes(args.runtime),
             feature_names=names,
+            revive_hidden=args.revive_hidden,
+            revive_members=args.revive_members,
         )
     except (ValueError, FileNotFoundError) as error:
         print(f"jitgym track fit-association: error: {error}", file=sys.stderr)
@@ -223,8 +240,11 @@ def _fit_association(args: argparse.Namespace) -> int:
         return 0
     for kind, info in summary["kinds"].items():
         print(f"{kind}: {info['pairs']} pairs, threshold {info['threshold']}")
-        for name, w in zip(info["features"], info["weights"], strict=True):
-            print(f"  {name:>26s} {w:+.3f}")
+        if info.get("hidden"):
+            print(f"  {info['model']} over {', '.join(info['features'])}")
+        else:
+            for name, w in zip(info["features"], info["weights"], strict=True):
+                print(f"  {name:>26s} {w:+.3f}")
         for row in info["thresholds"]:
             print("  " + "  ".join(f"{k}={v}" for k, v in row.items()))
         for c in info["per_checkpoint"]:

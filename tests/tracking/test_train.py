@@ -287,6 +287,12 @@ def test_fit_association_and_tune_first_check_their_input(tiny_data, tmp_path, c
     )
     assert main(fit + ["--checkpoint", str(ready), "--runtime", '{"velocity_gain": 2}']) == 2
     assert "velocity_gain=2 is outside" in capsys.readouterr().err
+    assert main(fit + ["--checkpoint", str(ready), "--revive-hidden", "-1"]) == 2
+    assert "revive_hidden must be an int >= 0 (revive_hidden 0: logistic), got -1" in (
+        capsys.readouterr().err
+    )
+    assert main(fit + ["--checkpoint", str(ready), "--revive-members", "0"]) == 2
+    assert "revive_members must be an int >= 1" in capsys.readouterr().err
 
 
 def test_fit_appearance_checks_its_input(tiny_data, tmp_path, capsys):

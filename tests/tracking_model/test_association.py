@@ -12,6 +12,7 @@ import pytest
 from jitgym.tracking.association_fit import (
     AssociationPairs,
     collect_pairs,
+    fit_network,
     fit_weights,
     hand_rule_scores,
     pairing_counts,
@@ -34,6 +35,7 @@ from jitgym.tracking.model.config import (
     REVIVAL_FEATURE_CATALOGUE,
     REVIVAL_FEATURES,
     RuntimeConfig,
+    score_weight_count,
 )
 from jitgym.tracking.model.runtime import JitTrackTracker, blend_boxes
 
@@ -563,3 +565,126 @@ def test_centre_blend_reads_the_last_matched_box_moved_on(trained_tiny, gain) ->
             expected = raw[t - 1][tid][:2] + gain * last_step
             np.testing.assert_allclose(blended[t][tid][:2], expected, atol=1e-2)
             assert np.abs(raw[t][tid][:2] - expected).max() > 0.3 or gain  # at rest it lags
+
+
+def _network_weights(f: int, hidden: int, rng: np.random.Generator) -> np.ndarray:
+    mean, scale = rng.normal(size=f), rng.uniform(0.5, 2.0, size=f)
+    w1, b1 = rng.normal(size=(hidden, f)), rng.normal(size=hidden)
+    w2, b2 = rng.normal(size=hidden), rng.normal()
+    return np.concatenate((mean, scale, w1.ravel(), b1, w2, [b2]))
+
+
+def test_network_score_matches_a_hand_forward_pass() -> None:
+    """s = w₂ · tanh(W₁ (f − μ) / σ + b₁) + b₂, the weights flat as μ, σ, W₁, b₁, w₂, b₂."""
+    rng = np.random.default_rng(0)
+    f, hidden = 5, 3
+    flat = _network_weights(f, hidden, rng)
+    mean, scale = flat[:f], flat[f : 2 * f]
+    w1 = flat[2 * f : 2 * f + hidden * f].reshape(hidden, f)
+    b1 = flat[2 * f + hidden * f : 2 * f + hidden * f + hidden]
+    w2, b2 = flat[-hidden - 1 : -1], flat[-1]
+    features = rng.normal(size=(4, 2, f))
+    want = np.zeros((4, 2))
+    for i in range(4):
+        for j in range(2):
+            z = (features[i, j] - mean) / scale
+            want[i, j] = sum(w2[h] * math.tanh(w1[h] @ z + b1[h]) for h in range(hidden)) + b2
+    np.testing.assert_allclose(association_scores(features, flat, hidden), want, atol=1e-12)
+    assert len(flat) == score_weight_count(f, hidden) == 2 * f + hidden * f + 2 * hidden + 1
+    np.testing.assert_allclose(association_scores(features, flat[:f], 0), features @ flat[:f])
+    with pytest.raises(ValueError, match="must hold 32 values for 5 features and 3 hidden"):
+        association_scores(features, flat[:-1], hidden)
+
+
+def test_revive_hidden_is_checked() -> None:
+    n = len(REVIVAL_FEATURES)
+    count = score_weight_count(n, 2)
+    ok = RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=[0.5] * count)
+    assert ok.revive_weights == (0.5,) * count
+    with pytest.raises(ValueError, match=f"must be empty or hold {count} finite numbers, a 2-unit"):
+        RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=(1.0,) * n)
+    with pytest.raises(ValueError, match=r"revive_hidden=-1 is outside the accepted range \[0, 40"):
+        RuntimeConfig(revive_hidden=-1)
+    with pytest.raises(ValueError, match="revive_hidden=1.5 must be an int"):
+        RuntimeConfig(revive_hidden=1.5)
+
+
+def _xor_pairs(n: int = 400) -> AssociationPairs:
+    """Same person where two features agree in sign: no logistic score separates them."""
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=n), rng.normal(size=n)
+    features = np.stack((a, b, np.ones(n)), axis=1)
+    ints = np.arange(n)
+    return AssociationPairs(features, (a * b) > 0, np.ones(n, bool), ints, ints * 0, ints * 0)
+
+
+def test_network_fit_learns_what_a_logistic_score_cannot() -> None:
+    pairs = _xor_pairs()
+    logistic = pairs.features @ fit_weights(pairs)
+    flat = fit_network(pairs, hidden=8, members=2, steps=1500)
+    network = association_scores(pairs.features, flat, 16)
+    accuracy = {
+        name: float(np.mean((s > 0) == pairs.same))
+        for name, s in (("logistic", logistic), ("network", network))
+    }
+    assert accuracy["logistic"] < 0.7 and accuracy["network"] > 0.9, accuracy
+    # The constant bias column is fed as 0 (mean = the constant, scale 1).
+    assert flat[2] == 1.0 and flat[5] == 1.0
+    with pytest.raises(ValueError, match="members must be an int >= 1, got 0"):
+        fit_network(pairs, members=0)
+
+
+def test_network_ensemble_is_the_mean_of_its_members() -> None:
+    pairs = _xor_pairs(200)
+    both = fit_network(pairs, hidden=4, members=2, steps=200, seed=3)
+    first = fit_network(pairs, hidden=4, members=1, steps=200, seed=3)
+    second = fit_network(pairs, hidden=4, members=1, steps=200, seed=4)
+    mean = 0.5 * (
+        association_scores(pairs.features, first, 4) + association_scores(pairs.features, second, 4)
+    )
+    np.testing.assert_allclose(association_scores(pairs.features, both, 8), mean, atol=1e-10)
+
+
+def test_network_revival_score_drives_the_tracker(trained_tiny) -> None:
+    """A network that outputs bias − 2 · distance through one nearly linear unit revives
+    like the logistic score with the same weights (the wide gate of the test above)."""
+    n = len(REVIVAL_FEATURES)
+    linear = np.array(weights(distance=-2.0, bias=3.0))
+    eps = 1e-3  # tanh(eps x) / eps ≈ x
+    flat = np.concatenate((np.zeros(n), np.ones(n), eps * linear, [0.0], [1.0 / eps], [0.0]))
+    runtime = dataclasses.replace(REPORT, revive_hidden=1, revive_weights=tuple(flat))
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    first, back = _gap_and_return(tracker)
+    assert sorted(first) == [1, 2, 3] and sorted(back) == [1, 2, 3]
+    runtime = dataclasses.replace(runtime, revive_threshold=3.5)  # above the bias: none
+    first, back = _gap_and_return(JitTrackTracker(trained_tiny.model, runtime))
+    assert sorted(back) == [4, 5, 6]
+
+
+def test_fit_association_writes_a_network_revival_score(trained_tiny, tmp_path) -> None:
+    """`fit-association --revive-hidden 4 --revive-members 2` on the gap sequence: the written
+    run time holds an 8-unit network that takes each person's id back after the gap."""
+    from jitgym.tracking.association_fit import fit_association
+    from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+
+    _write_gap_sequence(tmp_path / "val")
+    model = trained_tiny.model
+    saved = model.config
+    model.config = saved.replace(runtime=dataclasses.replace(REPORT, revive_distance=3.0))
+    try:
+        ckpt = save_checkpoint(tmp_path / "tiny.pt", model)
+    finally:
+        model.config = saved
+    summary = fit_association(
+        [ckpt], tmp_path / "val", tmp_path / "fit", kinds=("revival",), revive_hidden=4,
+        revive_members=2,
+    )  # fmt: skip
+    info = summary["kinds"]["revival"]
+    assert info["model"] == "network 2 x 4 tanh" and info["hidden"] == 8
+    assert info["per_checkpoint"][0]["fitted"] == {"correct": 3, "wrong": 0, "unknown": 0}
+    fitted = load_checkpoint(tmp_path / "fit" / "tiny.assoc.pt").model
+    rt = fitted.config.runtime
+    n = len(rt.revive_feature_names)
+    assert rt.revive_hidden == 8 and len(rt.revive_weights) == score_weight_count(n, 8)
+    first, back = _gap_and_return(JitTrackTracker(fitted, rt))
+    assert sorted(first) == [1, 2, 3] and sorted(back) == [1, 2, 3]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .box_ops import numpy_center_distance, numpy_iou_cxcywh
-from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE
+from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE, score_weight_count
 
 UNKNOWN_COLOUR = 0.5
 """Colour distance used where a box's colours cannot be read (outside the image, or no
@@ -188,10 +188,24 @@ def moved_boxes(boxes: np.ndarray, velocity: np.ndarray, frames: np.ndarray) -> 
     return out
 
 
-def association_scores(features: np.ndarray, weights: tuple[float, ...] | np.ndarray) -> np.ndarray:
-    """Log-odds (N, M) of the pairs' features (N, M, F) under ``weights`` (F,) (either
-    learned score)."""
+def association_scores(
+    features: np.ndarray, weights: tuple[float, ...] | np.ndarray, hidden: int = 0
+) -> np.ndarray:
+    """Log-odds (...) of the pairs' features (..., F) under ``weights`` (either learned
+    score): ``f · w`` (``hidden`` 0, F weights) or the one-hidden-layer tanh network of
+    :attr:`~.config.RuntimeConfig.revive_hidden` (:func:`~.config.score_weight_count`
+    numbers: μ, σ, W₁, b₁, w₂, b₂)."""
+    f = features.shape[-1]
     w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (features.shape[-1],):
-        raise ValueError(f"weights must hold {features.shape[-1]} values, got {w.shape}")
-    return features @ w
+    if w.shape != (score_weight_count(f, hidden),):
+        raise ValueError(
+            f"weights must hold {score_weight_count(f, hidden)} values for {f} features and "
+            f"{hidden} hidden units, got {w.shape}"
+        )
+    if hidden == 0:
+        return features @ w
+    mean, scale = w[:f], w[f : 2 * f]
+    at = 2 * f + hidden * f
+    w1 = w[2 * f : at].reshape(hidden, f)
+    b1, w2, b2 = w[at : at + hidden], w[at + hidden : at + 2 * hidden], w[-1]
+    return np.tanh(((features - mean) / scale) @ w1.T + b1) @ w2 + b2

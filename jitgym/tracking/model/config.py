@@ -69,21 +69,37 @@ def _check_feature_names(config: Any, name: str, catalogue: tuple[str, ...]) -> 
     object.__setattr__(config, name, names)
 
 
-def _check_weights(config: Any, name: str, features: tuple[str, ...]) -> None:
-    """Field ``name`` of ``config`` must be empty or one finite number per feature; stored
-    as a tuple of floats."""
+def score_weight_count(n_features: int, hidden: int) -> int:
+    """How many numbers a learned association score over ``n_features`` features holds: one
+    weight per feature (``hidden`` 0, logistic) or, for a one-hidden-layer network of
+    ``hidden`` tanh units, the input mean and scale (2F), the hidden weights and biases
+    (HF + H) and the output weights and bias (H + 1)."""
+    if hidden == 0:
+        return n_features
+    return 2 * n_features + hidden * n_features + 2 * hidden + 1
+
+
+def _check_weights(config: Any, name: str, features: tuple[str, ...], hidden: int = 0) -> None:
+    """Field ``name`` of ``config`` must be empty or the :func:`score_weight_count` finite
+    numbers of a score over ``features`` with ``hidden`` units; stored as a tuple of floats."""
     weights = getattr(config, name)
+    count = score_weight_count(len(features), hidden)
     if (
         not isinstance(weights, (list, tuple))
-        or len(weights) not in (0, len(features))
+        or len(weights) not in (0, count)
         or not all(
             isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
             for w in weights
         )
     ):
+        shape = (
+            f"one per feature {features}"
+            if hidden == 0
+            else f"a {hidden}-unit network over the {len(features)} features {features} "
+            f"(2F + HF + 2H + 1)"
+        )
         raise ValueError(
-            f"{name}={weights!r} must be empty or hold {len(features)} finite numbers, one "
-            f"per feature {features}"
+            f"{name}={weights!r} must be empty or hold {count} finite numbers, {shape}"
         )
     object.__setattr__(config, name, tuple(float(w) for w in weights))
 
@@ -469,6 +485,14 @@ class RuntimeConfig:
     revive_threshold: float = 0.0
     """Log-odds above which a learned revival score (``revive_weights``) revives an id
     (0: even odds)."""
+    revive_hidden: int = 0
+    """Run time v1.9: the learned revival score is a one-hidden-layer network instead of the
+    logistic ``w · f``: ``s = w₂ · tanh(W₁ (f − μ) / σ + b₁) + b₂`` with this many tanh units,
+    ``revive_weights`` holding μ, σ (F each), W₁ (H × F, row-major), b₁ (H), w₂ (H) and b₂
+    (:func:`score_weight_count`; fitted by ``jitgym track fit-association --revive-hidden``).
+    A distance means less after a long gap than after a short one, a colour match less when
+    the embedding disagrees: the network can weigh features by each other, the logistic score
+    only through the hand-made products in the catalogue. 0: logistic."""
     match_weights: tuple[float, ...] = ()
     """With ``report_detections``: a learned matching score instead of the IoU blend
     (``seen_weight`` and ``confirm_iou`` are then not read): the weights of
@@ -597,12 +621,15 @@ class RuntimeConfig:
                 f"seen_weight={self.seen_weight} needs report_detections=True (it weights the "
                 "matching of tracks to the reported detections)"
             )
-        for prefix, catalogue in (
-            ("revive", REVIVAL_FEATURE_CATALOGUE),
-            ("match", MATCH_FEATURE_CATALOGUE),
+        _check_int("revive_hidden", self.revive_hidden, 0, 4096)
+        for prefix, catalogue, hidden in (
+            ("revive", REVIVAL_FEATURE_CATALOGUE, self.revive_hidden),
+            ("match", MATCH_FEATURE_CATALOGUE, 0),
         ):
             _check_feature_names(self, f"{prefix}_feature_names", catalogue)
-            _check_weights(self, f"{prefix}_weights", getattr(self, f"{prefix}_feature_names"))
+            _check_weights(
+                self, f"{prefix}_weights", getattr(self, f"{prefix}_feature_names"), hidden
+            )
         _check_range("velocity_gain", self.velocity_gain, 0.0, 1.0)
         _check_range("embedding_momentum", self.embedding_momentum, 0.0, 1.0)
         _check_range("match_appearance", self.match_appearance, 0.0, 10.0)

@@ -821,7 +821,7 @@ class JitTrackTracker:
                 chosen = select_features(
                     features, rc.revive_feature_names, REVIVAL_FEATURE_CATALOGUE
                 )
-                score = association_scores(chosen, rc.revive_weights)
+                score = association_scores(chosen, rc.revive_weights, rc.revive_hidden)
                 ok = score > rc.revive_threshold
                 ok[n_new:] = score[n_new:] > rc.revive_low_threshold
                 cost = -score
