@@ -195,9 +195,9 @@ def collect_pairs(
     return out
 
 
-def fit_weights(pairs: AssociationPairs, l2: float = 1e-3) -> np.ndarray:
-    """Logistic-regression weights (F,) of ``same`` on the features of the ``known`` pairs
-    (L-BFGS on the mean log-loss + ``l2`` ‖w‖²; the last feature is the bias, not penalised)."""
+def _known_examples(pairs: AssociationPairs):
+    """Features (K, F) and labels (K,) of the ``known`` pairs as float64 tensors; raises
+    unless both same-person and different-person pairs are among them."""
     import torch
 
     x = torch.as_tensor(pairs.features[pairs.known], dtype=torch.float64)
@@ -207,6 +207,15 @@ def fit_weights(pairs: AssociationPairs, l2: float = 1e-3) -> np.ndarray:
             f"fitting an association score needs both same-person and different-person pairs "
             f"with known people; got {int(y.sum())} same and {int(len(y) - y.sum())} different"
         )
+    return x, y
+
+
+def fit_weights(pairs: AssociationPairs, l2: float = 1e-3) -> np.ndarray:
+    """Logistic-regression weights (F,) of ``same`` on the features of the ``known`` pairs
+    (L-BFGS on the mean log-loss + ``l2`` ‖w‖²; the last feature is the bias, not penalised)."""
+    import torch
+
+    x, y = _known_examples(pairs)
     w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
     penalised = torch.ones(x.shape[1], dtype=torch.float64)
     penalised[-1] = 0.0
@@ -246,13 +255,7 @@ def fit_network(
     for name, value in (("hidden", hidden), ("members", members), ("steps", steps)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-    x = torch.as_tensor(pairs.features[pairs.known], dtype=torch.float64)
-    y = torch.as_tensor(pairs.same[pairs.known], dtype=torch.float64)
-    if len(y) == 0 or y.min() == y.max():
-        raise ValueError(
-            f"fitting an association score needs both same-person and different-person pairs "
-            f"with known people; got {int(y.sum())} same and {int(len(y) - y.sum())} different"
-        )
+    x, y = _known_examples(pairs)
     mean = x.mean(0)
     scale = x.std(0)
     constant = scale < 1e-6  # e.g. the bias column: fed as 0

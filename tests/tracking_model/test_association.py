@@ -605,6 +605,10 @@ def test_revive_hidden_is_checked() -> None:
         RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=(1.0,) * n)
     with pytest.raises(ValueError, match=r"revive_hidden=-1 is outside the accepted range \[0, 40"):
         RuntimeConfig(revive_hidden=-1)
+    zero_scale = [0.5] * count
+    zero_scale[n] = 0.0
+    with pytest.raises(ValueError, match=f"input scales of a network score \\(values {n}–"):
+        RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=zero_scale)
     with pytest.raises(ValueError, match="revive_hidden=1.5 must be an int"):
         RuntimeConfig(revive_hidden=1.5)
 

@@ -101,6 +101,12 @@ def _check_weights(config: Any, name: str, features: tuple[str, ...], hidden: in
         raise ValueError(
             f"{name}={weights!r} must be empty or hold {count} finite numbers, {shape}"
         )
+    n = len(features)
+    if hidden and weights and min(weights[n : 2 * n]) <= 0:
+        raise ValueError(
+            f"{name}: the input scales of a network score (values {n}–{2 * n - 1}) must be > 0, "
+            f"got {tuple(weights[n : 2 * n])}"
+        )
     object.__setattr__(config, name, tuple(float(w) for w in weights))
 
 
