@@ -19,7 +19,13 @@ import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-__all__ = ["TRACK_SUBCOMMANDS", "add_commands", "add_eval_command", "add_peers_command"]
+__all__ = [
+    "TRACK_SUBCOMMANDS",
+    "add_commands",
+    "add_compare_command",
+    "add_eval_command",
+    "add_peers_command",
+]
 
 Registrar = Callable[[argparse._SubParsersAction], None]
 
@@ -357,5 +363,84 @@ def _run_peers(args: argparse.Namespace) -> int:
     return 0
 
 
-TRACK_SUBCOMMANDS: tuple[Registrar, ...] = (add_eval_command, add_peers_command)
+def add_compare_command(track_subparsers: argparse._SubParsersAction) -> None:
+    """Register ``track compare``."""
+    parser = track_subparsers.add_parser(
+        "compare",
+        help="two trackers' scores with paired bootstrap intervals",
+        description=(
+            "Score two result folders against the same MOTChallenge ground truth with TrackEval "
+            "and compare them: per metric (HOTA, MOTA, IDF1, IDs, FP, FN, ID switches per "
+            "1,000 GT boxes under high camera shake) the difference a - b, its percentile "
+            "interval over draws of the sequences with replacement (the same draw for both), "
+            "and the fraction of draws in which a is better. The intervals cover which "
+            "sequences the split holds, not training noise."
+        ),
+    )
+    parser.add_argument("--gt", type=Path, required=True, help="MOTChallenge split folder")
+    parser.add_argument(
+        "--pred",
+        type=Path,
+        action="append",
+        required=True,
+        help="folder of <seq>.txt results; give it twice (a, then b)",
+    )
+    parser.add_argument(
+        "--name", action="append", default=None, help="names of a and b (default: folder names)"
+    )
+    parser.add_argument(
+        "--sequences",
+        type=_comma_list,
+        default=None,
+        help="comma-separated sequences to score (default: all in --gt)",
+    )
+    parser.add_argument("--iou", type=float, default=0.5, help="IoU threshold (default 0.5)")
+    parser.add_argument("--resamples", type=int, default=2000, help="bootstrap draws (>= 100)")
+    parser.add_argument(
+        "--confidence", type=float, default=0.95, help="interval coverage in (0, 1)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    parser.add_argument(
+        "--json", action="store_true", help="print the comparison as one JSON object last"
+    )
+    parser.set_defaults(func=_run_compare)
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from jitgym.tracking.comparison import format_comparison_table, paired_bootstrap
+    from jitgym.tracking.evaluation import EvaluationConfig, evaluate
+
+    prefix = "jitgym track compare: error:"
+    if len(args.pred) != 2:
+        print(f"{prefix} give --pred exactly twice (a, b), got {len(args.pred)}", file=sys.stderr)
+        return _BAD_INPUT
+    names = args.name if args.name is not None else [p.name for p in args.pred]
+    if len(names) != 2:
+        print(f"{prefix} give --name twice (a, b) or not at all, got {names}", file=sys.stderr)
+        return _BAD_INPUT
+    try:
+        config = EvaluationConfig(iou_threshold=args.iou)
+        a, b = (evaluate(args.gt, pred, args.sequences, config) for pred in args.pred)
+        comparison = paired_bootstrap(
+            a,
+            b,
+            resamples=args.resamples,
+            confidence=args.confidence,
+            seed=args.seed,
+            names=(names[0], names[1]),
+        )
+    except (FileNotFoundError, ValueError) as error:
+        print(f"{prefix} {error}", file=sys.stderr)
+        return _BAD_INPUT
+    print(format_comparison_table(comparison))
+    if args.json:
+        print(json.dumps(comparison.to_dict()))
+    return 0
+
+
+TRACK_SUBCOMMANDS: tuple[Registrar, ...] = (
+    add_eval_command,
+    add_compare_command,
+    add_peers_command,
+)
 """Registrars of the built-in ``track`` subcommands, in ``--help`` order."""

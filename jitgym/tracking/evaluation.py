@@ -311,6 +311,10 @@ class TrackingResults:
         frame_stats: Sequence name -> per-frame ground-truth boxes, ID switches and shake.
         jitter: The shake-binned analysis, or None when no sequence has shake data.
         config: The settings used.
+        trackeval: Sequence name -> TrackEval's own per-sequence result dicts under
+            ``"HOTA"``, ``"CLEAR"`` and ``"Identity"`` (what ``combine_sequences`` takes;
+            :mod:`jitgym.tracking.comparison` recombines resampled sequences from them).
+            Left out of :meth:`to_dict`.
     """
 
     per_sequence: Mapping[str, TrackingScores]
@@ -318,6 +322,9 @@ class TrackingResults:
     frame_stats: Mapping[str, FrameStats]
     jitter: JitterAnalysis | None
     config: EvaluationConfig = field(default_factory=EvaluationConfig)
+    trackeval: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(
+        default_factory=lambda: MappingProxyType({})
+    )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (NaN becomes None); per-frame arrays are left out."""
@@ -505,6 +512,18 @@ def evaluate(
         frame_stats=MappingProxyType(frame_stats),
         jitter=jitter,
         config=config,
+        trackeval=MappingProxyType(
+            {
+                name: MappingProxyType(
+                    {
+                        "HOTA": hota_res[name],
+                        "CLEAR": clear_res[name],
+                        "Identity": identity_res[name],
+                    }
+                )
+                for name in names
+            }
+        ),
     )
 
 

@@ -11,6 +11,11 @@ paper) and trains the whole tracker on clips.
 
 ``jitgym track pretrain --out runs/track/detector`` writes ``detector.pt``: the state dict of
 the detector modules, with the model config it was trained under and the training provenance.
+Every ``checkpoint_every`` steps, and when the run ends or stops at ``max_minutes``, it also
+writes ``resume.pt`` (weights, optimiser, both random generators, the losses so far), so that
+``--resume`` continues a stopped run exactly where it stopped: the same batches, the same
+learning rates, the same weights as one uninterrupted run. A run that spans sessions records
+each part's steps, seconds and hardware in the detector's ``meta["segments"]``.
 """
 
 from __future__ import annotations
@@ -53,9 +58,10 @@ class PretrainConfig:
     threads: int = 2
     max_minutes: float | None = None
     log_every: int = 25
+    checkpoint_every: int = 500
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "threads", "log_every"):
+        for name in ("steps", "batch_size", "threads", "log_every", "checkpoint_every"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
@@ -63,6 +69,13 @@ class PretrainConfig:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0, got {self.max_minutes!r}")
+
+
+RESUME_FILE = "resume.pt"
+"""The resumable state of a stage-1 run, in its ``out_dir``."""
+RESUMABLE_CHANGES = ("max_minutes", "threads", "log_every", "checkpoint_every", "out_dir")
+""":class:`PretrainConfig` fields a resumed run may change; any other change is refused (it
+would make the resumed run a different one)."""
 
 
 def detector_state(model: JitTrackModel) -> dict[str, torch.Tensor]:
@@ -99,31 +112,114 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
     return blob.get("meta", {})
 
 
+def _load_resume(path: Path, cfg: PretrainConfig, model_config: ModelConfig) -> dict:
+    """The state in ``path``, checked against the run being resumed."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+        raise ValueError(f"{path}: not a readable stage-1 resume file ({exc})") from exc
+    if not isinstance(state, dict) or state.get("format") != "jitgym-pretrain-resume":
+        raise ValueError(f"{path}: not a stage-1 resume file (jitgym track pretrain)")
+    stored = state["pretrain_config"]
+    changed = sorted(
+        k
+        for k, v in dataclasses.asdict(cfg).items()
+        if k not in RESUMABLE_CHANGES and stored.get(k) != v
+    )
+    if changed:
+        raise ValueError(
+            f"{path}: the run was started with "
+            + ", ".join(f"{k}={stored.get(k)!r}" for k in changed)
+            + "; resuming it with "
+            + ", ".join(f"{k}={getattr(cfg, k)!r}" for k in changed)
+            + f" would make another run (only {', '.join(RESUMABLE_CHANGES)} may change)"
+        )
+    if state["model_config"] != dataclasses.asdict(model_config):
+        raise ValueError(
+            f"{path}: started for model config {state['model_config']}, resuming with "
+            f"{dataclasses.asdict(model_config)}"
+        )
+    return state
+
+
 def pretrain_detector(
-    cfg: PretrainConfig, model_config: ModelConfig | None = None, progress: bool = True
+    cfg: PretrainConfig,
+    model_config: ModelConfig | None = None,
+    progress: bool = True,
+    resume: bool = False,
 ) -> Path:
-    """Train the detector part per ``cfg``; returns the path of ``out_dir/detector.pt``."""
+    """Train the detector part per ``cfg``; returns the path of ``out_dir/detector.pt``.
+
+    ``resume``: continue the run in ``out_dir/resume.pt`` (see the module notes) when it
+    exists; without it a run starts from step 0. A run already at ``cfg.steps`` only rewrites
+    ``detector.pt``.
+
+    Raises:
+        ValueError: the resume file is not one, or was started with other settings.
+    """
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
     tracker_config = TrackerConfig(model=model_config or ModelConfig())
+    resume_path = out / RESUME_FILE
+    saved = (
+        _load_resume(resume_path, cfg, tracker_config.model)
+        if resume and resume_path.exists()
+        else None
+    )
+    torch.manual_seed(cfg.seed)
     model = JitTrackModel(tracker_config).train()
     params = [p for n, p in model.named_parameters() if n.startswith(DETECTOR_PREFIXES)]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sequences = read_motchallenge_split(Path(cfg.data_root) / cfg.train_split)
     dataset = MotClipDataset(sequences, ClipSamplerConfig(clip_length=1, seed=cfg.seed))
     rng = np.random.default_rng(cfg.seed)
-    device = torch.device("cpu")
-    (out / "pretrain_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
-    t0 = time.perf_counter()
-    bar = tqdm(total=cfg.steps, desc="pretrain detector", disable=not progress)
-    running = None
     step = 0
     losses: list[float] = []
+    segments: list[dict] = []
+    running = None
+    if saved is not None:
+        model.load_state_dict(saved["state_dict"], strict=False)
+        optimizer.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = saved["numpy_rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        step, losses, segments = int(saved["step"]), list(saved["losses"]), list(saved["segments"])
+        running = saved["running_loss"]
+    device = torch.device("cpu")
+    (out / "pretrain_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    hardware = f"{platform.machine()} {torch.get_num_threads()} threads"
+    t0 = time.perf_counter()
+    first_step = step
+
+    def this_segment() -> dict:
+        """Steps, seconds and hardware of this run so far."""
+        seconds = round(time.perf_counter() - t0, 1)
+        return {"steps": [first_step, step], "seconds": seconds, "hardware": hardware}
+
+    def save_resume() -> None:
+        tmp = resume_path.with_suffix(".tmp")
+        torch.save(
+            {
+                "format": "jitgym-pretrain-resume",
+                "pretrain_config": dataclasses.asdict(cfg),
+                "model_config": dataclasses.asdict(tracker_config.model),
+                "step": step,
+                "state_dict": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "numpy_rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+                "losses": losses,
+                "running_loss": running,
+                "segments": [*segments, this_segment()],
+            },
+            tmp,
+        )
+        tmp.replace(resume_path)
+
+    bar = tqdm(total=cfg.steps, initial=step, desc="pretrain detector", disable=not progress)
     while step < cfg.steps:
         # Cosine decay to 5 % of the learning rate over the run.
-        lr = cfg.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * step / cfg.steps)))
+        lr = float(cfg.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * step / cfg.steps))))
         for group in optimizer.param_groups:
             group["lr"] = lr
         dataset.set_epoch(step)
@@ -148,10 +244,13 @@ def pretrain_detector(
         bar.update()
         if step % cfg.log_every == 0:
             bar.set_postfix(loss=f"{running:.3f}", lr=f"{lr:.1e}")
+        if step % cfg.checkpoint_every == 0 and step < cfg.steps:
+            save_resume()
         if cfg.max_minutes is not None and time.perf_counter() - t0 > 60 * cfg.max_minutes:
             break
     bar.close()
-    elapsed = time.perf_counter() - t0
+    save_resume()
+    segments.append(this_segment())
     path = out / "detector.pt"
     torch.save(
         {
@@ -161,10 +260,11 @@ def pretrain_detector(
             "meta": {
                 "pretrain_config": dataclasses.asdict(cfg),
                 "steps": step,
-                "elapsed_s": round(elapsed, 1),
-                "hardware": f"{platform.machine()} {torch.get_num_threads()} threads",
-                "final_loss": float(np.mean(losses[-50:])),
-                "first_loss": float(np.mean(losses[:10])),
+                "elapsed_s": round(sum(seg["seconds"] for seg in segments), 1),
+                "segments": segments,
+                "hardware": hardware,
+                "final_loss": float(np.mean(losses[-50:])) if losses else float("nan"),
+                "first_loss": float(np.mean(losses[:10])) if losses else float("nan"),
             },
         },
         path,

@@ -37,6 +37,11 @@ def add_pretrain_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-minutes", type=float)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in OUT/resume.pt (written every 500 steps and when it stops)",
+    )
     p.set_defaults(func=_pretrain)
 
 
@@ -52,7 +57,12 @@ def _pretrain(args: argparse.Namespace) -> int:
         threads=args.threads,
         seed=args.seed,
     )
-    print(json.dumps({"detector": str(pretrain_detector(cfg))}))
+    try:
+        path = pretrain_detector(cfg, resume=args.resume)
+    except ValueError as error:
+        print(f"jitgym track pretrain: error: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps({"detector": str(path)}))
     return 0
 
 

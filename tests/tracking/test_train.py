@@ -310,3 +310,43 @@ def test_fit_appearance_checks_its_input(tiny_data, tmp_path, capsys):
     # Two training steps detect nobody: no detection matches a person.
     assert main(fit + ["--checkpoint", str(ckpt)]) == 2
     assert "no detection matched a ground-truth person" in capsys.readouterr().err
+
+
+def test_detector_pretraining_resumes_exactly(tiny_data, tmp_path, capsys):
+    from jitgym.cli import main
+    from jitgym.tracking.pretrain import PretrainConfig, pretrain_detector
+
+    torch.set_num_threads(1)
+    base = dict(data_root=str(tiny_data), steps=4, batch_size=2, threads=1, checkpoint_every=2)
+    whole = pretrain_detector(
+        PretrainConfig(out_dir=str(tmp_path / "whole"), **base), progress=False
+    )
+    # The same run stopped after every step (max_minutes ~ 0 stops after one step) and resumed.
+    parts = tmp_path / "parts"
+    for _ in range(3):
+        cfg = PretrainConfig(out_dir=str(parts), max_minutes=1e-9, **base)
+        stopped = torch.load(pretrain_detector(cfg, progress=False, resume=True), weights_only=True)
+    assert stopped["meta"]["steps"] == 3
+    path = pretrain_detector(
+        PretrainConfig(out_dir=str(parts), **base), progress=False, resume=True
+    )
+    a, b = torch.load(whole, weights_only=True), torch.load(path, weights_only=True)
+    assert b["meta"]["steps"] == 4
+    assert [s["steps"] for s in b["meta"]["segments"]] == [[0, 1], [1, 2], [2, 3], [3, 4]]
+    assert a["state_dict"].keys() == b["state_dict"].keys()
+    for k, v in a["state_dict"].items():
+        assert torch.equal(v, b["state_dict"][k]), k
+    assert a["meta"]["final_loss"] == b["meta"]["final_loss"]
+    # Without --resume a run starts again from step 0.
+    again = pretrain_detector(
+        PretrainConfig(out_dir=str(parts), max_minutes=1e-9, **base), progress=False
+    )
+    assert torch.load(again, weights_only=True)["meta"]["steps"] == 1
+    # A resumed run with other settings is refused, by name.
+    bad = ["track", "pretrain", "--data-root", str(tiny_data), "--out", str(parts), "--resume"]
+    assert main([*bad, "--steps", "8", "--batch-size", "2", "--threads", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "the run was started with steps=4" in err and "resuming it with steps=8" in err
+    (parts / "resume.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable stage-1 resume file"):
+        pretrain_detector(PretrainConfig(out_dir=str(parts), **base), progress=False, resume=True)
