@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from jitgym.tracking.evaluation import TrackingResults, TrackingScores, trackeval
+from jitgym.tracking.evaluation import TrackingResults, TrackingScores, _json_safe, trackeval
 
 __all__ = [
     "BOOTSTRAP_METRICS",
@@ -104,15 +104,17 @@ class TrackerComparison:
         raise KeyError(f"no metric {name!r}; rows: {[r.metric for r in self.metrics]}")
 
     def to_dict(self) -> dict:
-        """JSON-ready summary."""
-        return {
-            "names": list(self.names),
-            "sequences": list(self.sequences),
-            "resamples": self.resamples,
-            "confidence": self.confidence,
-            "seed": self.seed,
-            "metrics": [asdict(m) for m in self.metrics],
-        }
+        """JSON-ready summary (NaN becomes None)."""
+        return _json_safe(
+            {
+                "names": list(self.names),
+                "sequences": list(self.sequences),
+                "resamples": self.resamples,
+                "confidence": self.confidence,
+                "seed": self.seed,
+                "metrics": [asdict(m) for m in self.metrics],
+            }
+        )
 
 
 def _check_pair(a: TrackingResults, b: TrackingResults) -> list[str]:
@@ -245,8 +247,12 @@ def paired_bootstrap(
     rows = []
     for m, higher in metrics.items():
         d = diffs[m][np.isfinite(diffs[m])]
-        better = d > 0 if higher else d < 0
-        low, high = (float(v) for v in np.percentile(d, [tail, 100.0 - tail]))
+        if d.size == 0:  # e.g. no high-shake boxes in any draw
+            low = high = a_better = math.nan
+        else:
+            low, high = (float(v) for v in np.percentile(d, [tail, 100.0 - tail]))
+            better = d > 0 if higher else d < 0
+            a_better = float(np.mean(better) + 0.5 * np.mean(d == 0))
         rows.append(
             MetricComparison(
                 metric=m,
@@ -256,7 +262,7 @@ def paired_bootstrap(
                 difference=full_a[m] - full_b[m],
                 low=low,
                 high=high,
-                a_better=float(np.mean(better) + 0.5 * np.mean(d == 0)),
+                a_better=a_better,
             )
         )
     return TrackerComparison(

@@ -191,10 +191,12 @@ def pretrain_detector(
     t0 = time.perf_counter()
     first_step = step
 
-    def this_segment() -> dict:
-        """Steps, seconds and hardware of this run so far."""
+    def all_segments() -> list[dict]:
+        """The earlier runs' segments and this run's so far (steps, seconds, hardware)."""
+        if step == first_step:
+            return list(segments)
         seconds = round(time.perf_counter() - t0, 1)
-        return {"steps": [first_step, step], "seconds": seconds, "hardware": hardware}
+        return [*segments, {"steps": [first_step, step], "seconds": seconds, "hardware": hardware}]
 
     def save_resume() -> None:
         tmp = resume_path.with_suffix(".tmp")
@@ -210,7 +212,7 @@ def pretrain_detector(
                 "torch_rng": torch.get_rng_state(),
                 "losses": losses,
                 "running_loss": running,
-                "segments": [*segments, this_segment()],
+                "segments": all_segments(),
             },
             tmp,
         )
@@ -250,7 +252,7 @@ def pretrain_detector(
             break
     bar.close()
     save_resume()
-    segments.append(this_segment())
+    segments = all_segments()
     path = out / "detector.pt"
     torch.save(
         {
