@@ -11,7 +11,10 @@ on the held-out test split and is scored with TrackEval (:mod:`jitgym.tracking.e
 Per row, under ``out/<slug>/``: ``last.pt`` (reused when it already holds ``steps`` steps of
 this row), ``pred/<seq>.txt`` and ``scores.json``. ``out/results.json`` holds every row, and
 the two markdown tables replace the part of ``docs`` between :data:`MARK_START` and
-:data:`MARK_END` (appended at the end when the markers are missing).
+:data:`MARK_END` (appended at the end when the markers are missing). With two or more test
+sequences, each row's MOTA and IDF1 difference to the baseline comes with its 95 % interval
+from a paired bootstrap over the sequences (:func:`~jitgym.tracking.comparison.paired_bootstrap`),
+so a table shows which differences the choice of test sequences could make.
 """
 
 from __future__ import annotations
@@ -237,7 +240,60 @@ def run_row(job: dict[str, Any]) -> dict[str, Any]:
         "high_shake_edge": None if results.jitter is None else results.jitter.edges[1],
         "shake_measure": None if results.jitter is None else results.jitter.measure,
         "scores": str(row_dir / "scores.json"),
+        "pred": str(pred),
     }
+
+
+VERSUS_METRICS = ("mota", "idf1")
+"""The metrics each row is compared on against the baseline (:func:`compare_with_baseline`)."""
+
+
+def compare_with_baseline(
+    rows: dict[str, dict[str, Any]],
+    test: str | Path,
+    sequences: list[str],
+    resamples: int = 2000,
+    seed: int = 0,
+) -> None:
+    """Add ``row["vs_baseline"]`` to every row but the baseline: per metric of
+    :data:`VERSUS_METRICS` the difference to the baseline, its 95 % interval and the share of
+    draws in which the row is better, from a paired bootstrap over ``sequences`` (the rows'
+    ``pred`` folders scored on ``test``). Nothing is added without a baseline row or with
+    fewer than two sequences (the bootstrap needs two)."""
+    from jitgym.tracking.comparison import paired_bootstrap
+    from jitgym.tracking.evaluation import evaluate
+
+    if "baseline" not in rows or len(sequences) < 2:
+        return
+    test = Path(test)
+    base = evaluate(test, Path(rows["baseline"]["pred"]), sequences)
+    for name, row in rows.items():
+        if name == "baseline":
+            continue
+        other = evaluate(test, Path(row["pred"]), sequences)
+        comparison = paired_bootstrap(
+            other, base, resamples=resamples, seed=seed, names=(name, "baseline")
+        )
+        row["vs_baseline"] = {
+            m: {
+                "difference": _finite(c.difference),
+                "low": _finite(c.low),
+                "high": _finite(c.high),
+                "better": _finite(c.a_better),
+            }
+            for m in VERSUS_METRICS
+            for c in [comparison.metric(m)]
+        }
+
+
+def _fmt_versus(row: dict[str, Any], metric: str) -> str:
+    """``+0.86 (−0.21 … +1.90)``, the row's difference to the baseline with its interval."""
+    versus = (row.get("vs_baseline") or {}).get(metric)
+    if versus is None or versus["difference"] is None:
+        return "n/a"
+    low, high = versus["low"], versus["high"]
+    interval = "" if low is None or high is None else f" ({low:+.2f} … {high:+.2f})"
+    return f"{versus['difference']:+.2f}{interval}"
 
 
 def _fmt(value: Any, digits: int = 2) -> str:
@@ -267,6 +323,7 @@ def format_tables(summary: dict[str, Any]) -> str:
         else "from scratch (no stage-1 detector)"
     )
     n = len(summary["sequences"])
+    versus = any(r.get("vs_baseline") for r in rows.values())
     lines = [
         MARK_START,
         "",
@@ -303,18 +360,33 @@ def format_tables(summary: dict[str, Any]) -> str:
             f"**{title}**",
             "",
             "| row | HOTA | MOTA | IDF1 | IDs | IDs/1k boxes high shake | recall | precision "
-            "| birth |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| birth |" + (" MOTA − baseline (95 %) | IDF1 − baseline (95 %) |" if versus else ""),
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+            + (" ---: | ---: |" if versus else ""),
         ]
         for name, label in present:
             r = rows[name]
+            extra = ""
+            if versus:
+                extra = (
+                    " — | — |"
+                    if name == "baseline"
+                    else f" {_fmt_versus(r, 'mota')} | {_fmt_versus(r, 'idf1')} |"
+                )
             lines.append(
                 f"| {label} | {_fmt(r['hota'])} | {_fmt(r['mota'])} | {_fmt(r['idf1'])} | "
                 f"{_fmt(r['ids'])} | {_fmt(r['ids_per_1k_high_shake'])} | "
                 f"{_fmt(r.get('recall'), 1)} | {_fmt(r.get('precision'), 1)} | "
-                f"{_fmt(r.get('birth_score'), 2)} |"
+                f"{_fmt(r.get('birth_score'), 2)} |" + extra
             )
         lines.append("")
+    if versus:
+        lines += [
+            "The last two columns: each row's difference to the baseline with its 95 % interval "
+            f"from a paired bootstrap over the {n} test sequences (`jitgym track compare`); "
+            "they cover which sequences the split holds, not training noise.",
+            "",
+        ]
     lines.append(MARK_END)
     return "\n".join(lines)
 
@@ -457,6 +529,7 @@ def run_ablation(
                 bar.set_postfix(done=futures[future])
                 bar.update()
     bar.close()
+    compare_with_baseline(done, test, seq_names)
     summary = {
         "steps": steps,
         "data_root": str(data_root),

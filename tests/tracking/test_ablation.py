@@ -3,6 +3,7 @@
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -11,12 +12,16 @@ from jitgym.tracking.ablation import (
     MARK_END,
     MARK_START,
     all_rows,
+    compare_with_baseline,
+    format_tables,
     resolve_rows,
     row_slug,
     run_ablation,
     select_sequences,
 )
+from jitgym.tracking.data.motchallenge import write_motchallenge_sequence
 from jitgym.tracking.data.synthetic import DatasetSpec, make_dataset
+from jitgym.tracking.evaluation import evaluate
 
 
 @pytest.fixture(scope="module")
@@ -152,3 +157,48 @@ def test_sequence_selection(tiny_data):
         select_sequences(test, 3)
     with pytest.raises(ValueError, match="not in"):
         select_sequences(test, "nope")
+
+
+def test_rows_against_the_baseline_carry_bootstrap_intervals(tmp_path, make_sequence):
+    from test_mot_evaluation import noisy_tracker_output, write_gt_as_results
+
+    rng = np.random.default_rng(2)
+    gt = tmp_path / "gt"
+    names = []
+    for k in range(3):
+        seq = make_sequence(f"s{k}", length=30, num_objects=3)
+        write_motchallenge_sequence(seq, gt / seq.name)
+        noisy_tracker_output(seq, rng, tmp_path / "baseline" / "pred" / f"{seq.name}.txt")
+        write_gt_as_results(seq, tmp_path / "dts" / "pred" / f"{seq.name}.txt")
+        names.append(seq.name)
+    rows = {}
+    for name, slug in (("baseline", "baseline"), ("+DTS", "dts")):
+        pred = tmp_path / slug / "pred"
+        res = evaluate(gt, pred)
+        high = res.jitter.bins[2]
+        rows[name] = {
+            "hota": res.combined.hota, "mota": res.combined.mota, "idf1": res.combined.idf1,
+            "ids": res.combined.id_switches, "recall": res.combined.recall,
+            "precision": res.combined.precision, "birth_score": 0.6,
+            "ids_per_1k_high_shake": high.id_switches_per_1000_gt,
+            "high_shake_edge": res.jitter.edges[1], "shake_measure": res.jitter.measure,
+            "pred": str(pred),
+        }  # fmt: skip
+    one = {k: dict(v) for k, v in rows.items()}
+    compare_with_baseline(one, gt, names[:1], resamples=200)  # one sequence: nothing to draw
+    assert not any("vs_baseline" in r for r in one.values())
+
+    compare_with_baseline(rows, gt, names, resamples=200)
+    assert "vs_baseline" not in rows["baseline"]
+    mota = rows["+DTS"]["vs_baseline"]["mota"]
+    assert mota["difference"] == pytest.approx(100.0 - rows["baseline"]["mota"])
+    assert 0 < mota["low"] <= mota["difference"] <= mota["high"] and mota["better"] == 1.0
+    summary = {
+        "rows": rows, "init_detector": None, "sequences": names, "steps": 2,
+        "data_root": "data", "test": str(gt), "frames": 90, "command": "jitgym track ablation",
+    }  # fmt: skip
+    text = format_tables(summary)
+    assert "| MOTA − baseline (95 %) | IDF1 − baseline (95 %) |" in text
+    assert f"| {mota['difference']:+.2f} ({mota['low']:+.2f} … {mota['high']:+.2f}) |" in text
+    assert "| 0.60 | — | — |" in text  # the baseline row
+    assert "paired bootstrap over the 3 test sequences" in text
