@@ -350,3 +350,26 @@ def test_detector_pretraining_resumes_exactly(tiny_data, tmp_path, capsys):
     (parts / "resume.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a readable stage-1 resume file"):
         pretrain_detector(PretrainConfig(out_dir=str(parts), **base), progress=False, resume=True)
+
+
+def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
+    from pathlib import Path
+
+    import jitgym
+    from jitgym.tracking.model.config import jittrack, motr_baseline
+    from jitgym.tracking.model.model import JitTrackModel
+    from jitgym.tracking.pretrain import detector_state, load_detector
+
+    path = Path(jitgym.__file__).parent / "assets" / "detectors" / "detector-v2.pt"
+    blob = torch.load(path, weights_only=True)
+    assert blob["meta"]["steps"] == blob["meta"]["pretrain_config"]["steps"] == 12000
+    for factory in (jittrack, motr_baseline):
+        model = JitTrackModel(factory())
+        meta = load_detector(model, path)
+        assert meta["steps"] == 12000
+        for k, v in detector_state(model).items():
+            assert torch.equal(v, blob["state_dict"][k]), k
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="not a readable detector checkpoint"):
+        load_detector(JitTrackModel(jittrack()), truncated)
