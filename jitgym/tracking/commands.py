@@ -66,6 +66,17 @@ def _threshold_pair(text: str) -> tuple[float, float]:
     return low, high
 
 
+def _add_split_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--gt`` (the ground-truth split) and ``--sequences`` (which of its sequences)."""
+    parser.add_argument("--gt", type=Path, required=True, help="MOTChallenge split folder")
+    parser.add_argument(
+        "--sequences",
+        type=_comma_list,
+        default=None,
+        help="comma-separated sequences to score (default: all in --gt)",
+    )
+
+
 def add_eval_command(track_subparsers: argparse._SubParsersAction) -> None:
     """Register ``track eval``."""
     parser = track_subparsers.add_parser(
@@ -78,14 +89,8 @@ def add_eval_command(track_subparsers: argparse._SubParsersAction) -> None:
             "boxes by camera shake when the sequences have shake.txt."
         ),
     )
-    parser.add_argument("--gt", type=Path, required=True, help="MOTChallenge split folder")
+    _add_split_arguments(parser)
     parser.add_argument("--pred", type=Path, required=True, help="folder of <seq>.txt results")
-    parser.add_argument(
-        "--sequences",
-        type=_comma_list,
-        default=None,
-        help="comma-separated sequences to score (default: all in --gt)",
-    )
     parser.add_argument(
         "--json", action="store_true", help="print the results as one JSON object on the last line"
     )
@@ -377,7 +382,7 @@ def add_compare_command(track_subparsers: argparse._SubParsersAction) -> None:
             "sequences the split holds, not training noise."
         ),
     )
-    parser.add_argument("--gt", type=Path, required=True, help="MOTChallenge split folder")
+    _add_split_arguments(parser)
     parser.add_argument(
         "--pred",
         type=Path,
@@ -387,12 +392,6 @@ def add_compare_command(track_subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--name", action="append", default=None, help="names of a and b (default: folder names)"
-    )
-    parser.add_argument(
-        "--sequences",
-        type=_comma_list,
-        default=None,
-        help="comma-separated sequences to score (default: all in --gt)",
     )
     parser.add_argument("--iou", type=float, default=0.5, help="IoU threshold (default 0.5)")
     parser.add_argument("--resamples", type=int, default=2000, help="bootstrap draws (>= 100)")

@@ -78,6 +78,18 @@ RESUMABLE_CHANGES = ("max_minutes", "threads", "log_every", "checkpoint_every", 
 would make the resumed run a different one)."""
 
 
+def _load_tagged(path: Path, fmt: str, what: str) -> dict:
+    """The dict saved at ``path`` whose ``"format"`` is ``fmt``; ValueError naming ``what``
+    the file should have been when it cannot be read or is something else."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+        raise ValueError(f"{path}: not a readable {what} ({exc})") from exc
+    if not isinstance(blob, dict) or blob.get("format") != fmt:
+        raise ValueError(f"{path}: not a jitgym {what} (jitgym track pretrain)")
+    return blob
+
+
 def detector_state(model: JitTrackModel) -> dict[str, torch.Tensor]:
     """The detector part of ``model``'s state dict."""
     return {k: v for k, v in model.state_dict().items() if k.startswith(DETECTOR_PREFIXES)}
@@ -90,12 +102,7 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
     :class:`ModelConfig` (the shapes would not fit).
     """
     path = Path(path)
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
-        raise ValueError(f"{path}: not a readable detector checkpoint ({exc})") from exc
-    if not isinstance(blob, dict) or blob.get("format") != "jitgym-detector":
-        raise ValueError(f"{path}: not a jitgym detector checkpoint (jitgym track pretrain)")
+    blob = _load_tagged(path, "jitgym-detector", "detector checkpoint")
     try:
         stored = model_config_from_dict(blob["model_config"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -114,12 +121,7 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
 
 def _load_resume(path: Path, cfg: PretrainConfig, model_config: ModelConfig) -> dict:
     """The state in ``path``, checked against the run being resumed."""
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
-        raise ValueError(f"{path}: not a readable stage-1 resume file ({exc})") from exc
-    if not isinstance(state, dict) or state.get("format") != "jitgym-pretrain-resume":
-        raise ValueError(f"{path}: not a stage-1 resume file (jitgym track pretrain)")
+    state = _load_tagged(path, "jitgym-pretrain-resume", "stage-1 resume file")
     stored = state["pretrain_config"]
     changed = sorted(
         k
