@@ -32,7 +32,7 @@ from jitgym.tracking.data.clips import ClipSamplerConfig, MotClipDataset
 from jitgym.tracking.data.motchallenge import read_motchallenge_split
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 from jitgym.tracking.model.clip_forward import forward_clip
-from jitgym.tracking.model.config import TrackerConfig, preset
+from jitgym.tracking.model.config import PRESETS, TrackerConfig, preset
 from jitgym.tracking.model.losses import ClipCriterion
 from jitgym.tracking.model.model import JitTrackModel
 
@@ -41,7 +41,7 @@ from jitgym.tracking.model.model import JitTrackModel
 class TrainConfig:
     """Everything a training run is built from (the YAML keys of ``--config``)."""
 
-    preset: str = "jittrack"  # "jittrack" | "motr-baseline" | an ablation row name
+    preset: str = "jittrack"  # "jittrack" | "motr-baseline" | an ablation or drift row name
     data_root: str = "data/jit"
     train_split: str = "train"
     out_dir: str = "runs/track/jittrack"
@@ -80,11 +80,16 @@ class TrainConfig:
             raise ValueError(f"max_minutes must be > 0, got {self.max_minutes!r}")
 
     def tracker_config(self) -> TrackerConfig:
-        from jitgym.tracking.model.config import ablation_rows, denoising_rows
+        from jitgym.tracking.model.config import ablation_rows, denoising_rows, drift_rows
 
-        rows = {**ablation_rows(), **denoising_rows()}
+        rows = {**ablation_rows(), **denoising_rows(), **drift_rows()}
         if self.preset in rows:
             return rows[self.preset]
+        if self.preset not in PRESETS:
+            raise ValueError(
+                f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)} or a row of "
+                f"{sorted(rows)}"
+            )
         return preset(self.preset)
 
     def clip_length_at(self, step: int) -> int:

@@ -13,7 +13,7 @@ from pathlib import Path
 def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train JitTrack or the MOTR baseline")
     p.add_argument("--config", help="YAML file of TrainConfig fields (flags below override)")
-    p.add_argument("--preset", help="jittrack | motr-baseline | an ablation row name")
+    p.add_argument("--preset", help="jittrack | motr-baseline | an ablation or drift row name")
     p.add_argument("--data-root", help="folder holding the split folders (default data/jit)")
     p.add_argument("--out-dir", help="run folder (checkpoints, TensorBoard, config)")
     p.add_argument("--total-steps", type=int)

@@ -131,6 +131,10 @@ def test_bad_train_config():
 
         shipped_checkpoint("yolo")
     assert np.isfinite(TrainConfig().lr)
+    with pytest.raises(ValueError, match="'yolo'.*jittrack-drift-mean1"):
+        TrainConfig(preset="yolo").tracker_config()
+    row = TrainConfig(preset="jittrack-drift-mean1").tracker_config()
+    assert row.drift_loss and row.loss.drift_mean_one and row.sqr and row.mar
 
 
 def test_detector_pretraining_feeds_stage_two(tiny_data, tmp_path):

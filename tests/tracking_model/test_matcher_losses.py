@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import pytest
 import torch
 
 from jitgym.tracking.model.box_ops import cxcywh_to_xyxy, elementwise_giou, pairwise_giou
@@ -123,3 +124,36 @@ def test_track_query_target_is_its_quality(monkeypatch) -> None:
     )
     losses_mod.ClipCriterion(hard).frame_loss(out, targets, torch.tensor([4]))
     torch.testing.assert_close(seen[1], torch.tensor([0.0, 1.0]))
+
+
+def test_mean_one_drift_weights_keep_the_ratios_and_average_one() -> None:
+    from jitgym.tracking.model.clip_forward import clip_targets
+    from jitgym.tracking.model.config import jittrack
+
+    w, h = jittrack().model.image_wh
+    # object 1 still, object 2 moves its own size per frame (W = 2), object 3 new in frame 1
+    clip = [
+        {"boxes": [[0.5, 0.5, 10 / w, 10 / h], [0.2, 0.2, 10 / w, 10 / h]], "ids": [1, 2]},
+        {
+            "boxes": [
+                [0.5, 0.5, 10 / w, 10 / h],
+                [0.2 + 10 / w, 0.2, 10 / w, 10 / h],
+                [0.8, 0.8, 0.1, 0.1],
+            ],
+            "ids": [1, 2, 3],
+        },
+    ]
+    plain = clip_targets(clip, jittrack(), torch.device("cpu"))
+    torch.testing.assert_close(
+        torch.cat([t.drift for t in plain]), torch.tensor([1.0, 1.0, 1.0, 2.0, 1.0])
+    )
+    cfg = jittrack()
+    cfg = cfg.replace(loss=dataclasses.replace(cfg.loss, drift_mean_one=True))
+    mean_one = clip_targets(clip, cfg, torch.device("cpu"))
+    torch.testing.assert_close(
+        torch.cat([t.drift for t in mean_one]), torch.tensor([1.0, 1.0, 1.0, 2.0, 1.0]) / 1.2
+    )
+    # an empty clip stays empty; the switch is checked
+    assert clip_targets([{"boxes": [], "ids": []}], cfg, torch.device("cpu"))[0].drift.numel() == 0
+    with pytest.raises(ValueError, match="drift_mean_one=1 must be a bool"):
+        dataclasses.replace(cfg.loss, drift_mean_one=1)

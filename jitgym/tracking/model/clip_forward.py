@@ -60,7 +60,8 @@ def clip_images(clip: Sequence[Frame], config: TrackerConfig, device: torch.devi
 def clip_targets(
     clip: Sequence[Frame], config: TrackerConfig, device: torch.device
 ) -> list[FrameTargets]:
-    """Ground truth of every frame, with drift weights when ``config.drift_loss``."""
+    """Ground truth of every frame, with drift weights when ``config.drift_loss`` (divided by
+    their mean over the clip's objects with ``config.loss.drift_mean_one``)."""
     wh = config.model.image_wh
     out: list[FrameTargets] = []
     prev_boxes = prev_ids = None
@@ -77,6 +78,10 @@ def clip_targets(
             w = torch.ones(boxes.shape[0], device=device)
         out.append(FrameTargets(boxes, ids, w))
         prev_boxes, prev_ids = boxes, ids
+    if config.drift_loss and config.loss.drift_mean_one:
+        weights = torch.cat([t.drift for t in out])
+        if weights.numel():
+            out = [FrameTargets(t.boxes, t.ids, t.drift / weights.mean()) for t in out]
     return out
 
 

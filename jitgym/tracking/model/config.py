@@ -278,6 +278,12 @@ class LossConfig:
     size in pixels (objects new in the clip get 1). Only with ``drift_loss``."""
     drift_cap: float = 2.0
     """Cap on the normalised displacement, so ``W_drift ∈ [1, 1 + α·cap]``."""
+    drift_mean_one: bool = False
+    """Divide each clip's ``W_drift`` by its mean over the clip's objects (every frame), so
+    the box terms keep the total weight they have without the drift loss and the weight only
+    moves toward the objects (and frames) that moved most. Off, ``W_drift`` averages about 2
+    on the training split (strides 1–3), which doubles the box terms against the
+    classification term. Only with ``drift_loss``."""
     track_quality_iou: float = 0.5
     """Quality-aware scores of track queries: a track query's classification target is
     ``min(IoU / track_quality_iou, 1)`` with the IoU of its (detached) box to its object, so a
@@ -297,6 +303,10 @@ class LossConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.name == "drift_mean_one":
+                if not isinstance(value, bool):
+                    raise ValueError(f"drift_mean_one={value!r} must be a bool")
+                continue
             _check_range(f.name, value, 0.0, 1e4)
         _check_range("focal_alpha", self.focal_alpha, 0.0, 1.0)
         _check_range("focal_gamma", self.focal_gamma, 0.0, 10.0)
@@ -849,6 +859,17 @@ def denoising_rows(model: ModelConfig | None = None) -> dict[str, TrackerConfig]
         "baseline": base,
         "+DTS": base.replace(denoising="gaussian"),
         "+MIDT": base.replace(denoising="motion"),
+    }
+
+
+def drift_rows(model: ModelConfig | None = None) -> dict[str, TrackerConfig]:
+    """Variants of JitTrack's drift loss (trainable by name like the ablation rows):
+    ``jittrack-drift-mean1`` is full JitTrack with ``LossConfig.drift_mean_one``."""
+    full = jittrack(model)
+    return {
+        "jittrack-drift-mean1": full.replace(
+            loss=dataclasses.replace(full.loss, drift_mean_one=True)
+        ),
     }
 
 
