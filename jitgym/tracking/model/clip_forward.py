@@ -79,9 +79,9 @@ def clip_targets(
         out.append(FrameTargets(boxes, ids, w))
         prev_boxes, prev_ids = boxes, ids
     if config.drift_loss and config.loss.drift_mean_one:
-        weights = torch.cat([t.drift for t in out])
-        if weights.numel():
-            out = [FrameTargets(t.boxes, t.ids, t.drift / weights.mean()) for t in out]
+        # NaN only when the clip has no objects, and then there is nothing to scale.
+        mean = torch.cat([t.drift for t in out]).mean()
+        out = [FrameTargets(t.boxes, t.ids, t.drift / mean) for t in out]
     return out
 
 
