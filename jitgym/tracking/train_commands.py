@@ -439,6 +439,60 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_set_runtime_command(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "set-runtime",
+        help="write a copy of a checkpoint with another run time (same weights, no optimiser "
+        "state), e.g. a new training under a shipped tracker's run time before fit-appearance",
+    )
+    p.add_argument("--checkpoint", required=True, help="shipped name or checkpoint path")
+    p.add_argument(
+        "--runtime-from",
+        metavar="TRACKER",
+        help="take the whole run time stored in this shipped name or checkpoint",
+    )
+    p.add_argument(
+        "--runtime",
+        metavar="JSON",
+        help="JSON object of RuntimeConfig fields to change (after --runtime-from)",
+    )
+    p.add_argument("--out", required=True, help="the checkpoint to write (not --checkpoint)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_set_runtime)
+
+
+def _set_runtime(args: argparse.Namespace) -> int:
+    from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+    from jitgym.tracking.shipped import SHIPPED_TRACKERS, shipped_checkpoint
+
+    def resolve(name: str) -> Path:
+        return shipped_checkpoint(name) if name in SHIPPED_TRACKERS else Path(name)
+
+    try:
+        if args.runtime_from is None and args.runtime is None:
+            raise ValueError("give --runtime-from TRACKER and / or --runtime JSON")
+        source, out = resolve(args.checkpoint), Path(args.out)
+        if out.resolve() == source.resolve():
+            raise ValueError(f"--out {out} is the --checkpoint itself; write a copy elsewhere")
+        changes = _runtime_changes(args.runtime)
+        loaded = load_checkpoint(source)
+        runtime = loaded.config.runtime
+        if args.runtime_from is not None:
+            runtime = load_checkpoint(resolve(args.runtime_from)).config.runtime
+        runtime = dataclasses.replace(runtime, **changes)  # validated here
+    except (ValueError, FileNotFoundError) as error:  # CheckpointError is a ValueError
+        print(f"jitgym track set-runtime: error: {error}", file=sys.stderr)
+        return 2
+    model = loaded.model
+    model.config = model.config.replace(runtime=runtime)
+    record = {"runtime_from": args.runtime_from, "changes": changes}
+    meta = {**loaded.meta, "set_runtime": [*loaded.meta.get("set_runtime", []), record]}
+    save_checkpoint(out, model, meta=meta)  # weights and provenance, no training state
+    result = {"checkpoint": str(source), "out": str(out), **record}
+    print(json.dumps(result) if args.json else f"wrote {out} ({record})")
+    return 0
+
+
 TRAIN_SUBCOMMANDS = (
     add_pretrain_command,
     add_train_command,
@@ -446,4 +500,5 @@ TRAIN_SUBCOMMANDS = (
     add_fit_association_command,
     add_fit_appearance_command,
     add_run_command,
+    add_set_runtime_command,
 )

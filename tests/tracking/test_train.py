@@ -377,3 +377,40 @@ def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
     truncated.write_bytes(path.read_bytes()[:1000])
     with pytest.raises(ValueError, match="not a readable detector checkpoint"):
         load_detector(JitTrackModel(jittrack()), truncated)
+
+
+def test_set_runtime_writes_a_copy_with_the_donors_runtime(tiny_data, tmp_path, capsys):
+    from jitgym.tracking.model.checkpoint import save_checkpoint
+
+    torch.set_num_threads(1)
+    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
+    loaded = load_checkpoint(ckpt)
+    donor_runtime = dataclasses.replace(
+        loaded.config.runtime, detection_check=True, report_detections=True, seen_weight=0.5
+    )
+    model = loaded.model
+    model.config = model.config.replace(runtime=donor_runtime)
+    donor = save_checkpoint(tmp_path / "donor.pt", model)
+    out = tmp_path / "copy.pt"
+    base = ["track", "set-runtime", "--checkpoint", str(ckpt), "--out", str(out), "--json"]
+    assert main(base + ["--runtime-from", str(donor), "--runtime", '{"birth_score": 0.9}']) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["changes"] == {"birth_score": 0.9}
+    copy = load_checkpoint(out)
+    assert copy.config.runtime == dataclasses.replace(donor_runtime, birth_score=0.9)
+    assert copy.config.replace(runtime=loaded.config.runtime) == loaded.config
+    original = load_checkpoint(ckpt)  # untouched, and the weights are the same
+    assert original.config.runtime == loaded.config.runtime
+    for name, tensor in original.model.state_dict().items():
+        assert torch.equal(tensor, copy.model.state_dict()[name]), name
+    assert copy.meta["set_runtime"][-1]["runtime_from"] == str(donor)
+    assert copy.extra == {}
+
+    assert main(["track", "set-runtime", "--checkpoint", str(ckpt), "--out", str(out)]) == 2
+    assert "give --runtime-from TRACKER and / or --runtime JSON" in capsys.readouterr().err
+    assert main(base[:-3] + ["--out", str(ckpt), "--runtime", '{"birth_score": 0.9}']) == 2
+    assert "is the --checkpoint itself" in capsys.readouterr().err
+    assert main(base + ["--runtime", '{"birth_score": 2}']) == 2
+    assert "birth_score=2 is outside the accepted range" in capsys.readouterr().err
+    assert main(base + ["--runtime-from", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt: no such file" in capsys.readouterr().err
