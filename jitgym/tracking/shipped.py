@@ -30,6 +30,13 @@ def shipped_checkpoint(name: str) -> Path:
     return path
 
 
+def tracker_path(name_or_path: str) -> Path:
+    """The checkpoint a shipped name (jittrack, motr-baseline) or a path names."""
+    return (
+        shipped_checkpoint(name_or_path) if name_or_path in SHIPPED_TRACKERS else Path(name_or_path)
+    )
+
+
 def load_tracker(name_or_path: str, threads: int | None = 2):
     """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path.
 
@@ -45,12 +52,7 @@ def load_tracker(name_or_path: str, threads: int | None = 2):
     keep_freed_memory()
     if threads is not None:
         torch.set_num_threads(threads)
-    path = (
-        Path(name_or_path)
-        if name_or_path not in SHIPPED_TRACKERS
-        else shipped_checkpoint(name_or_path)
-    )
-    return JitTrackTracker.from_checkpoint(path)
+    return JitTrackTracker.from_checkpoint(tracker_path(name_or_path))
 
 
 def frames_from_sequence(seq_dir: Path) -> Iterator[np.ndarray]:

@@ -463,22 +463,19 @@ def add_set_runtime_command(subparsers: argparse._SubParsersAction) -> None:
 
 def _set_runtime(args: argparse.Namespace) -> int:
     from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
-    from jitgym.tracking.shipped import SHIPPED_TRACKERS, shipped_checkpoint
-
-    def resolve(name: str) -> Path:
-        return shipped_checkpoint(name) if name in SHIPPED_TRACKERS else Path(name)
+    from jitgym.tracking.shipped import tracker_path
 
     try:
         if args.runtime_from is None and args.runtime is None:
             raise ValueError("give --runtime-from TRACKER and / or --runtime JSON")
-        source, out = resolve(args.checkpoint), Path(args.out)
+        source, out = tracker_path(args.checkpoint), Path(args.out)
         if out.resolve() == source.resolve():
             raise ValueError(f"--out {out} is the --checkpoint itself; write a copy elsewhere")
         changes = _runtime_changes(args.runtime)
         loaded = load_checkpoint(source)
         runtime = loaded.config.runtime
         if args.runtime_from is not None:
-            runtime = load_checkpoint(resolve(args.runtime_from)).config.runtime
+            runtime = load_checkpoint(tracker_path(args.runtime_from)).config.runtime
         runtime = dataclasses.replace(runtime, **changes)  # validated here
     except (ValueError, FileNotFoundError) as error:  # CheckpointError is a ValueError
         print(f"jitgym track set-runtime: error: {error}", file=sys.stderr)
