@@ -90,7 +90,8 @@ def test_track_run_writes_mot_rows_and_video(tiny_data, tmp_path, capsys):
     assert (tmp_path / "out" / "jit-train-000.mp4").stat().st_size > 0
 
 
-def test_track_run_takes_another_checkpoints_runtime_and_changes(tiny_data, tmp_path, capsys):
+def runtime_donor(tiny_data, tmp_path):
+    """A tiny trained checkpoint, and a copy of it saved with another run time (the donor)."""
     from jitgym.tracking.model.checkpoint import save_checkpoint
 
     torch.set_num_threads(1)
@@ -102,6 +103,11 @@ def test_track_run_takes_another_checkpoints_runtime_and_changes(tiny_data, tmp_
     model = loaded.model
     model.config = model.config.replace(runtime=donor_runtime)
     donor = save_checkpoint(tmp_path / "donor.pt", model)
+    return ckpt, load_checkpoint(ckpt), donor, donor_runtime
+
+
+def test_track_run_takes_another_checkpoints_runtime_and_changes(tiny_data, tmp_path, capsys):
+    ckpt, loaded, donor, donor_runtime = runtime_donor(tiny_data, tmp_path)
     seq = tiny_data / "train" / "jit-train-000"
     base = ["track", "run", "--seq", str(seq), "--tracker", str(ckpt), "--no-video", "--json"]
     out = ["--out", str(tmp_path / "out")]
@@ -380,17 +386,7 @@ def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
 
 
 def test_set_runtime_writes_a_copy_with_the_donors_runtime(tiny_data, tmp_path, capsys):
-    from jitgym.tracking.model.checkpoint import save_checkpoint
-
-    torch.set_num_threads(1)
-    ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
-    loaded = load_checkpoint(ckpt)
-    donor_runtime = dataclasses.replace(
-        loaded.config.runtime, detection_check=True, report_detections=True, seen_weight=0.5
-    )
-    model = loaded.model
-    model.config = model.config.replace(runtime=donor_runtime)
-    donor = save_checkpoint(tmp_path / "donor.pt", model)
+    ckpt, loaded, donor, donor_runtime = runtime_donor(tiny_data, tmp_path)
     out = tmp_path / "copy.pt"
     base = ["track", "set-runtime", "--checkpoint", str(ckpt), "--out", str(out), "--json"]
     assert main(base + ["--runtime-from", str(donor), "--runtime", '{"birth_score": 0.9}']) == 0
