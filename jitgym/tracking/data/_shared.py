@@ -1,4 +1,5 @@
-"""Helpers shared by the VisDrone and UAVDT readers (image folders of numbered frames)."""
+"""Helpers shared by the VisDrone and UAVDT readers (image folders of numbered frames, the
+sequence size with or without them)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,11 @@ import re
 from pathlib import Path
 
 import cv2
+import numpy as np
 
-__all__ = ["numbered_images", "image_size_wh"]
+from jitgym.tracking.data.textrows import NumericRows
+
+__all__ = ["numbered_images", "image_size_wh", "sequence_images", "check_frames_within"]
 
 
 def numbered_images(image_dir: Path, pattern: str) -> tuple[Path, ...]:
@@ -53,3 +57,41 @@ def image_size_wh(path: Path) -> tuple[int, int]:
     if image is None:
         raise ValueError(f"cannot decode image {path}")
     return int(image.shape[1]), int(image.shape[0])
+
+
+def sequence_images(
+    image_dir: Path,
+    pattern: str,
+    name: str,
+    require_images: bool,
+    image_size: tuple[int, int] | None,
+    last_frame: int,
+) -> tuple[tuple[Path, ...], int, int, int]:
+    """A sequence's frames, length and size: ``(image_paths, length, width, height)``.
+
+    With an image folder (or ``require_images``) the frames are its :func:`numbered_images` and
+    the size is the first image's. Without one the annotations are read alone: no paths, the
+    length is ``last_frame`` (the last annotated frame) and the size is ``image_size``.
+
+    Raises:
+        ValueError: there is no image folder and no ``image_size`` to fall back on.
+    """
+    if require_images or image_dir.is_dir():
+        paths = numbered_images(image_dir, pattern)
+        return (paths, len(paths), *image_size_wh(paths[0]))
+    if image_size is None:
+        raise ValueError(
+            f"{name}: no image folder {image_dir}; pass image_size=(width, height) to read "
+            "annotations without images"
+        )
+    width, height = image_size
+    return (), max(int(last_frame), 1), int(width), int(height)
+
+
+def check_frames_within(rows: NumericRows, frame: np.ndarray, length: int) -> None:
+    """Raise ``rows.error`` (a :class:`NumericRows` error naming the file and line) at the
+    first row whose frame number is beyond ``length`` images."""
+    beyond = np.flatnonzero(frame > length)
+    if beyond.size:
+        row = int(beyond[0])
+        raise rows.error(row, f"frame {int(frame[row])} is beyond the {length} images")

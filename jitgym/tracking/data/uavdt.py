@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jitgym.tracking.data._shared import image_size_wh, numbered_images
+from jitgym.tracking.data._shared import check_frames_within, sequence_images
 from jitgym.tracking.data.sequence import MotSequence, outside_regions_mask
 from jitgym.tracking.data.textrows import format_number, read_numeric_rows
 
@@ -122,25 +122,11 @@ def read_uavdt_sequence(
     if ignore_overlap is not None:
         keep &= outside_regions_mask(frame, box, ignore_frame, ignore_box, ignore_overlap)
 
-    image_dir = image_root / name
-    if require_images or image_dir.is_dir():
-        image_paths = numbered_images(image_dir, _IMAGE_PATTERN)
-        length = len(image_paths)
-        width, height = image_size_wh(image_paths[0])
-    else:
-        if image_size is None:
-            raise ValueError(
-                f"{name}: no image folder {image_dir}; pass image_size=(width, height) to read "
-                "annotations without images"
-            )
-        image_paths = ()
-        last = [int(frame.max()) if frame.size else 1, int(ignore_frame.max(initial=1))]
-        length = max(last)
-        width, height = image_size
-    beyond = np.flatnonzero(frame > length)
-    if beyond.size:
-        row = int(beyond[0])
-        raise rows.error(row, f"frame {int(frame[row])} is beyond the {length} images")
+    last_frame = max(int(frame.max(initial=1)), int(ignore_frame.max(initial=1)))
+    image_paths, length, width, height = sequence_images(
+        image_root / name, _IMAGE_PATTERN, name, require_images, image_size, last_frame
+    )
+    check_frames_within(rows, frame, length)
     if ignore_frame.size and ignore_frame.max() > length:
         raise ValueError(
             f"{ignore_path}: ignore-region frame {int(ignore_frame.max())} is beyond the "

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jitgym.tracking.data._shared import image_size_wh, numbered_images
+from jitgym.tracking.data._shared import check_frames_within, sequence_images
 from jitgym.tracking.data.sequence import MotSequence, outside_regions_mask
 from jitgym.tracking.data.textrows import format_number, read_numeric_rows
 
@@ -145,24 +145,15 @@ def read_visdrone_sequence(
             frame, box, frame[is_region], box[is_region], ignore_overlap
         )
 
-    image_dir = root / "sequences" / name
-    if require_images or image_dir.is_dir():
-        image_paths = numbered_images(image_dir, _IMAGE_PATTERN)
-        length = len(image_paths)
-        width, height = image_size_wh(image_paths[0])
-    else:
-        if image_size is None:
-            raise ValueError(
-                f"{name}: no image folder {image_dir}; pass image_size=(width, height) to read "
-                "annotations without images"
-            )
-        image_paths = ()
-        length = int(frame.max()) if frame.size else 1
-        width, height = image_size
-    beyond = np.flatnonzero(frame > length)
-    if beyond.size:
-        row = int(beyond[0])
-        raise rows.error(row, f"frame {int(frame[row])} is beyond the {length} images")
+    image_paths, length, width, height = sequence_images(
+        root / "sequences" / name,
+        _IMAGE_PATTERN,
+        name,
+        require_images,
+        image_size,
+        int(frame.max(initial=1)),
+    )
+    check_frames_within(rows, frame, length)
 
     visibility_lookup = np.array(
         [VISDRONE_OCCLUSION_VISIBILITY.get(level, 1.0) for level in range(3)], dtype=np.float32
