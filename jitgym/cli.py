@@ -125,7 +125,11 @@ def _cmd_bench_tracker(args: argparse.Namespace) -> int:
                     "a checkpoint file"
                 )
         timing = bench_tracker(
-            n_frames=args.frames, threads=args.threads, warmup=args.warmup, checkpoint=checkpoint
+            n_frames=args.frames,
+            threads=args.threads,
+            warmup=args.warmup,
+            checkpoint=checkpoint,
+            runs=args.runs,
         )
     except (FileNotFoundError, ValueError) as error:  # CheckpointError is a ValueError
         print(f"jitgym bench tracker: error: {error}", file=sys.stderr)
@@ -142,7 +146,8 @@ def _cmd_bench_tracker(args: argparse.Namespace) -> int:
     w, h = result["image_wh"]
     print(
         f"{args.tracker}: median {result['median_ms']:.2f} ms/frame at {w}x{h} "
-        f"(min {result['min_ms']:.2f}, p90 {result['p90_ms']:.2f}; {result['frames']} frames, "
+        f"(min {result['min_ms']:.2f}, p90 {result['p90_ms']:.2f}; {result['runs']} runs of "
+        f"{result['frames']} frames, "
         f"{result['threads']} threads, {result['parameters'] / 1e6:.2f} M parameters)"
     )
     return 0
@@ -199,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--threads", type=int, default=2, help="torch threads")
     bt.add_argument("--frames", type=int, default=30, help="timed frames")
     bt.add_argument("--warmup", type=int, default=5, help="untimed frames first")
+    bt.add_argument(
+        "--runs", type=int, default=5, help="timed runs in one process; median of their medians"
+    )
     bt.add_argument("--json", action="store_true")
     bt.set_defaults(func=_cmd_bench_tracker)
     bk = bsub.add_parser("soak", help="many resets and steps: RSS growth and exceptions")

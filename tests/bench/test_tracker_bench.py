@@ -26,7 +26,8 @@ def shipped(tmp_path, monkeypatch):
 
 def test_bench_tracker_json_reports_the_median_at_model_resolution(shipped, capsys):
     assert build_parser().parse_args(["bench", "tracker"]).tracker == "jittrack"
-    code = main(["bench", "tracker", "--frames", "3", "--warmup", "1", "--threads", "1", "--json"])
+    args = ["--frames", "3", "--warmup", "1", "--threads", "1", "--runs", "2", "--json"]
+    code = main(["bench", "tracker", *args])
     assert code == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["benchmark"] == "tracker" and result["tracker"] == "jittrack"
@@ -35,6 +36,7 @@ def test_bench_tracker_json_reports_the_median_at_model_resolution(shipped, caps
         assert key in result, key
     assert result["median_ms"] > 0 and result["min_ms"] <= result["median_ms"]
     assert result["frames"] == 3 and result["threads"] == 1
+    assert result["runs"] == 2 and len(result["run_medians_ms"]) == 2
     assert result["image_wh"] == [256, 144]
 
 

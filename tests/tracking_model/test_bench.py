@@ -22,3 +22,13 @@ def test_bench_tracker_reports_timings_and_restores_threads(appearance_dim) -> N
     assert result["frames"] == 3 and result["image_wh"] == [128, 64]
     assert 0 < result["min_ms"] <= result["median_ms"] <= result["p90_ms"]
     assert result["live_tracks_end"] == 4  # injected tracks stay alive for the whole run
+
+
+def test_bench_tracker_runs_give_the_median_of_their_medians() -> None:
+    result = bench_tracker(jittrack(tiny_model_config()), n_frames=3, threads=1, warmup=1, runs=3)
+    medians = result["run_medians_ms"]
+    assert result["runs"] == 3 and len(medians) == 3
+    assert result["median_ms"] == sorted(medians)[1]
+    assert 0 < result["min_ms"] <= min(medians)  # min over all 9 timed frames
+    with pytest.raises(ValueError, match="runs ≥ 1"):
+        bench_tracker(jittrack(tiny_model_config()), n_frames=3, runs=0)

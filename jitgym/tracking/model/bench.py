@@ -50,18 +50,22 @@ def bench_tracker(
     num_tracks: int = 8,
     checkpoint: str | Path | None = None,
     seed: int = 0,
+    runs: int = 1,
 ) -> dict[str, Any]:
     """Median / min / mean / p90 milliseconds per ``update`` at the model resolution.
 
     config: model to time with random weights (default :func:`jittrack`), ignored when
     ``checkpoint`` is given. threads: torch intra-op threads during the run (restored after).
     num_tracks: live track queries injected before timing (kept alive for the whole run).
-    Returns a JSON-ready dict.
+    runs: timed runs of ``n_frames`` in this process, each from a reset tracker with the same
+    frames and newly drawn injected tracks; ``median_ms`` is then the median of the runs'
+    medians (``run_medians_ms``), which is what the speed notes quote on a VM whose speed
+    drifts, and min / mean / p90 are over all timed frames. Returns a JSON-ready dict.
     """
-    if n_frames < 1 or warmup < 0 or threads < 1 or num_tracks < 0:
+    if n_frames < 1 or warmup < 0 or threads < 1 or num_tracks < 0 or runs < 1:
         raise ValueError(
-            f"need n_frames ≥ 1, warmup ≥ 0, threads ≥ 1, num_tracks ≥ 0; got {n_frames}, "
-            f"{warmup}, {threads}, {num_tracks}"
+            f"need n_frames ≥ 1, warmup ≥ 0, threads ≥ 1, num_tracks ≥ 0, runs ≥ 1; got "
+            f"{n_frames}, {warmup}, {threads}, {num_tracks}, {runs}"
         )
     malloc_tuned = keep_freed_memory()  # as load_tracker does for every tracker in use
     previous_threads = torch.get_num_threads()
@@ -82,31 +86,16 @@ def bench_tracker(
         frames = synthetic_frames(
             warmup + n_frames, cfg.model.image_width, cfg.model.image_height, 4, rng
         )
-        tracker.reset()
-        if num_tracks:
-            d = model.d_model
-            content = torch.from_numpy(rng.standard_normal((num_tracks, d)).astype(np.float32))
-            boxes = torch.from_numpy(
-                rng.uniform([0.2, 0.2, 0.05, 0.1], [0.8, 0.8, 0.1, 0.2], (num_tracks, 4)).astype(
-                    np.float32
-                )
-            )
-            tracker._live = _LiveTracks(
-                TrackQueries(content, boxes),
-                list(range(1, num_tracks + 1)),
-                [0] * num_tracks,
-                embedding=np.full((num_tracks, tracker.embedding_dim), np.nan),
-            )
-            tracker._next_id = num_tracks + 1
-        times_ms = []
-        for i, frame in enumerate(frames):
-            start = time.perf_counter()
-            tracker.update(frame)
-            if i >= warmup:
-                times_ms.append((time.perf_counter() - start) * 1e3)
+        run_medians, times_ms = [], []
+        for _ in range(runs):
+            run_times = _timed_run(tracker, frames, warmup, num_tracks, rng)
+            run_medians.append(statistics.median(run_times))
+            times_ms += run_times
         ordered = sorted(times_ms)
         return {
-            "median_ms": statistics.median(times_ms),
+            "median_ms": statistics.median(run_medians),
+            "run_medians_ms": run_medians,
+            "runs": runs,
             "min_ms": ordered[0],
             "mean_ms": statistics.fmean(times_ms),
             "p90_ms": ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))],
@@ -123,3 +112,37 @@ def bench_tracker(
         }
     finally:
         torch.set_num_threads(previous_threads)
+
+
+def _timed_run(
+    tracker: JitTrackTracker,
+    frames: list[np.ndarray],
+    warmup: int,
+    num_tracks: int,
+    rng: np.random.Generator,
+) -> list[float]:
+    """Milliseconds per ``update`` of the frames after the first ``warmup``, from a reset
+    tracker holding ``num_tracks`` injected live tracks."""
+    tracker.reset()
+    if num_tracks:
+        d = tracker.model.d_model
+        content = torch.from_numpy(rng.standard_normal((num_tracks, d)).astype(np.float32))
+        boxes = torch.from_numpy(
+            rng.uniform([0.2, 0.2, 0.05, 0.1], [0.8, 0.8, 0.1, 0.2], (num_tracks, 4)).astype(
+                np.float32
+            )
+        )
+        tracker._live = _LiveTracks(
+            TrackQueries(content, boxes),
+            list(range(1, num_tracks + 1)),
+            [0] * num_tracks,
+            embedding=np.full((num_tracks, tracker.embedding_dim), np.nan),
+        )
+        tracker._next_id = num_tracks + 1
+    times_ms = []
+    for i, frame in enumerate(frames):
+        start = time.perf_counter()
+        tracker.update(frame)
+        if i >= warmup:
+            times_ms.append((time.perf_counter() - start) * 1e3)
+    return times_ms
