@@ -100,7 +100,8 @@ if stage1 and Path(stage1).is_file() and not args.stage1_text:
     d_meta = torch.load(stage1, map_location="cpu", weights_only=True).get("meta", {})
     pc = d_meta.get("pretrain_config", {})
     stage1_text = (
-        f"`jitgym track pretrain --out {Path(stage1).parent} --steps {pc.get('steps')} "
+        f"`jitgym track pretrain --out {pc.get('out_dir', Path(stage1).parent)} "
+        f"--steps {pc.get('steps')} "
         f"--batch-size {pc.get('batch_size')} --threads {pc.get('threads')}` → `{stage1}` "
         f"(backbone, encoder, heatmap head; step {d_meta.get('steps')} after "
         f"{d_meta.get('elapsed_s', 0) / 60:.0f} min on {d_meta.get('hardware')})"
