@@ -109,21 +109,16 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_tracker(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from jitgym.tracking.model.bench import bench_tracker
-    from jitgym.tracking.shipped import SHIPPED_TRACKERS, shipped_checkpoint
+    from jitgym.tracking.shipped import SHIPPED_TRACKERS, tracker_path
 
     try:
-        if args.tracker in SHIPPED_TRACKERS:
-            checkpoint = shipped_checkpoint(args.tracker)
-        else:
-            checkpoint = Path(args.tracker)
-            if not checkpoint.is_file():
-                raise FileNotFoundError(
-                    f"{args.tracker!r} is neither a shipped tracker {list(SHIPPED_TRACKERS)} nor "
-                    "a checkpoint file"
-                )
+        checkpoint = tracker_path(args.tracker)  # a shipped name's file is checked there
+        if args.tracker not in SHIPPED_TRACKERS and not checkpoint.is_file():
+            raise FileNotFoundError(
+                f"{args.tracker!r} is neither a shipped tracker {list(SHIPPED_TRACKERS)} nor "
+                "a checkpoint file"
+            )
         timing = bench_tracker(
             n_frames=args.frames,
             threads=args.threads,
