@@ -63,6 +63,32 @@ def test_identities_persist_and_follow_a_translated_scene(
     assert sorted(owner.values()) == [1, 2, 3]
 
 
+def test_camera_motion_on_its_own_thread_gives_the_same_tracks(trained_tiny, monkeypatch) -> None:
+    runtime = dataclasses.replace(
+        RUNTIME, detection_check=True, camera_motion=True, report_detections=True
+    )
+    results = {}
+    for overlap in (False, True):
+        tracker = JitTrackTracker(trained_tiny.model, runtime)
+        tracker.overlap_camera_motion = overlap
+        results[overlap] = [
+            [(tr.id, tr.box_xywh_px.tolist(), tr.score) for tr in tracks]
+            for tracks, _ in run(tracker)
+        ]
+        assert (tracker._motion_worker is not None) == overlap
+    assert results[True] == results[False]
+    assert sum(len(tracks) for tracks in results[True]) == 3 * len(OFFSETS)
+
+    def broken(rgb):
+        raise RuntimeError("motion estimate failed")
+
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
+    monkeypatch.setattr(tracker._camera_motion, "update", broken)
+    image, _, _ = render(OFFSETS[0])
+    with pytest.raises(RuntimeError, match="motion estimate failed"):
+        tracker.update(rgb_uint8(image))  # the worker's error reaches the caller
+
+
 def test_boxes_are_in_input_pixels_for_any_input_size(trained_tiny) -> None:
     small = run(JitTrackTracker(trained_tiny.model, RUNTIME))
     large = run(JitTrackTracker(trained_tiny.model, RUNTIME), scale=2)

@@ -19,6 +19,7 @@ Ids come from a counter owned by the instance (1, 2, 3, …; never reused, resta
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -209,6 +210,11 @@ class JitTrackTracker:
         self._live = self._empty()
         self._forget_lost()
         self._camera_motion = CameraMotion()
+        self.overlap_camera_motion = True
+        """Estimate the camera motion on a second thread while the frame is encoded (the two
+        are independent; OpenCV and torch release the GIL). The outputs are the same either
+        way; the step is shorter when torch leaves a core free (``torch.set_num_threads(1)``)."""
+        self._motion_worker: ThreadPoolExecutor | None = None
         self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
         self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
         self._report_size: dict[int, tuple[float, float, int]] = {}
@@ -340,10 +346,17 @@ class JitTrackTracker:
         height, width = rgb.shape[:2]
         self._aspect = width / height
         self._rgb = rgb  # the frame being tracked (the colour cues read it)
-        if rc.camera_motion:
-            self._compensate_camera_motion(rgb)
-        self._age_lost_tracks()
+        motion = None
+        if rc.camera_motion and self.overlap_camera_motion:
+            if self._motion_worker is None:
+                self._motion_worker = ThreadPoolExecutor(1, thread_name_prefix="camera-motion")
+            motion = self._motion_worker.submit(self._camera_motion.update, rgb)
+        # The encoder reads only the image, so it runs before (or beside) the track updates.
         enc = self.model.encode(image)
+        if rc.camera_motion:
+            matrix = motion.result() if motion is not None else self._camera_motion.update(rgb)
+            self._compensate_camera_motion(matrix, width, height)
+        self._age_lost_tracks()
         # Births come from this pass's detection queries (MOTR) or from a track-free decoding
         # of the frame (the detection check), both decoded in one pass.
         if rc.detection_check:
@@ -722,12 +735,11 @@ class JitTrackTracker:
         app[fresh] = np.where(np.isnan(old), new, np.where(np.isnan(new), old, 0.5 * (old + new)))
         return app
 
-    def _compensate_camera_motion(self, rgb: np.ndarray) -> None:
+    def _compensate_camera_motion(self, matrix: np.ndarray, width: int, height: int) -> None:
         """Move the live reference boxes (and the remembered lost tracks' boxes) by the image
-        motion since the last frame (reference centres clipped to the image, sizes to
-        (1e-3, 1]: the decoder takes references inside it)."""
-        matrix = self._camera_motion.update(rgb)
-        height, width = rgb.shape[:2]
+        motion ``matrix`` (2, 3) since the last frame of a ``width`` × ``height`` image
+        (reference centres clipped to the image, sizes to (1e-3, 1]: the decoder takes
+        references inside it)."""
         # Not clipped: a person shaken out of view comes back.
         if self._lost_boxes.size:
             self._lost_boxes = warp_boxes(self._lost_boxes, matrix, width, height)
