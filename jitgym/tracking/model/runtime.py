@@ -213,7 +213,8 @@ class JitTrackTracker:
         self.overlap_camera_motion = True
         """Estimate the camera motion on a second thread while the frame is encoded (the two
         are independent; OpenCV and torch release the GIL). The outputs are the same either
-        way; the step is shorter when torch leaves a core free (``torch.set_num_threads(1)``)."""
+        way; with 1 or 2 torch threads the step was 3–9 % shorter (``docs/tracker.md``, Speed).
+        An instance's worker thread ends when the instance is collected."""
         self._motion_worker: ThreadPoolExecutor | None = None
         self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
         self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
