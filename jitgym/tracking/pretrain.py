@@ -40,6 +40,18 @@ from jitgym.tracking.model.model import JitTrackModel
 
 DETECTOR_PREFIXES = ("backbone.", "encoder.", "center_head.", "level_embed")
 """State-dict keys of the detector part (what stage 1 trains and stage 2 loads)."""
+DECODER_ONLY_FIELDS = (
+    "dec_layers",
+    "num_det_queries",
+    "heatmap_query_init",
+    "spatial_prior",
+    "heatmap_attention",
+    "dropout",
+    "appearance_dim",
+    "appearance_crop",
+)
+""":class:`ModelConfig` fields that shape only what stage 2 and later fits train, so a stage-1
+detector loads into a model that differs from it in these (a smaller decoder, say)."""
 
 
 @dataclass(frozen=True)
@@ -98,8 +110,9 @@ def detector_state(model: JitTrackModel) -> dict[str, torch.Tensor]:
 def load_detector(model: JitTrackModel, path: str | Path) -> dict:
     """Load stage-1 weights from ``path`` into ``model``; returns the file's metadata.
 
-    Raises ValueError when the file is not a detector checkpoint or was trained under another
-    :class:`ModelConfig` (the shapes would not fit).
+    Raises ValueError when the file is not a detector checkpoint or was trained under a
+    :class:`ModelConfig` that differs in more than :data:`DECODER_ONLY_FIELDS` (the shapes
+    would not fit).
     """
     path = Path(path)
     blob = _load_tagged(path, "jitgym-detector", "detector checkpoint")
@@ -107,10 +120,17 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
         stored = model_config_from_dict(blob["model_config"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: bad model config in the detector header ({exc})") from exc
-    if stored != model.config.model:
+    keep = {name: getattr(stored, name) for name in DECODER_ONLY_FIELDS}
+    if dataclasses.replace(model.config.model, **keep) != stored:
+        differ = sorted(
+            f.name
+            for f in dataclasses.fields(stored)
+            if getattr(stored, f.name) != getattr(model.config.model, f.name)
+            and f.name not in DECODER_ONLY_FIELDS
+        )
         raise ValueError(
-            f"{path}: trained for model config {blob['model_config']}, the model has "
-            f"{dataclasses.asdict(model.config.model)}"
+            f"{path}: trained for model config {blob['model_config']}, the model differs in "
+            f"detector fields {differ} (only {list(DECODER_ONLY_FIELDS)} may differ)"
         )
     missing = set(detector_state(model)) - set(blob["state_dict"])
     if missing:

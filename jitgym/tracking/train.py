@@ -32,7 +32,7 @@ from jitgym.tracking.data.clips import ClipSamplerConfig, MotClipDataset
 from jitgym.tracking.data.motchallenge import read_motchallenge_split
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 from jitgym.tracking.model.clip_forward import forward_clip
-from jitgym.tracking.model.config import PRESETS, TrackerConfig, preset
+from jitgym.tracking.model.config import PRESETS, ModelConfig, TrackerConfig, preset
 from jitgym.tracking.model.losses import ClipCriterion
 from jitgym.tracking.model.model import JitTrackModel
 
@@ -61,6 +61,11 @@ class TrainConfig:
     init_detector: str | None = None
     """Stage-1 weights (``jitgym track pretrain``'s ``detector.pt``) for the backbone, encoder
     and heatmap head; None trains everything from scratch."""
+    model: dict | None = None
+    """:class:`~jitgym.tracking.model.config.ModelConfig` fields that replace the preset's
+    defaults, e.g. ``{"dec_layers": 2}``; None keeps them. With ``init_detector`` only the
+    decoder-side fields (:data:`~jitgym.tracking.pretrain.DECODER_ONLY_FIELDS`) may differ
+    from the detector's."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.total_steps, int) and self.total_steps >= 1):
@@ -78,11 +83,28 @@ class TrainConfig:
             raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0, got {self.max_minutes!r}")
+        self.model_config()  # a bad override fails here, naming the field
+
+    def model_config(self) -> ModelConfig:
+        """The network sizes: :class:`ModelConfig`'s defaults with ``model`` applied."""
+        if self.model is None:
+            return ModelConfig()
+        if not isinstance(self.model, dict):
+            raise ValueError(f"model must be a dict of ModelConfig fields, got {self.model!r}")
+        known = {f.name for f in dataclasses.fields(ModelConfig)}
+        unknown = sorted(set(self.model) - known)
+        if unknown:
+            raise ValueError(
+                f"model: unknown ModelConfig fields {unknown}; accepted: {sorted(known)}"
+            )
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
+        return dataclasses.replace(ModelConfig(), **values)
 
     def tracker_config(self) -> TrackerConfig:
         from jitgym.tracking.model.config import ablation_rows, denoising_rows, drift_rows
 
-        rows = {**ablation_rows(), **denoising_rows(), **drift_rows()}
+        model = self.model_config()
+        rows = {**ablation_rows(model), **denoising_rows(model), **drift_rows(model)}
         if self.preset in rows:
             return rows[self.preset]
         if self.preset not in PRESETS:
@@ -90,7 +112,7 @@ class TrainConfig:
                 f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)} or a row of "
                 f"{sorted(rows)}"
             )
-        return preset(self.preset)
+        return preset(self.preset, model)
 
     def clip_length_at(self, step: int) -> int:
         frac = step / self.total_steps

@@ -22,6 +22,10 @@ def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--seed", type=int)
     p.add_argument("--init-detector", help="stage-1 detector.pt (jitgym track pretrain)")
+    p.add_argument(
+        "--model",
+        help="JSON of ModelConfig fields replacing the defaults, e.g. '{\"dec_layers\": 2}'",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT_DIR/last.pt")
     p.set_defaults(func=_train)
 
@@ -79,11 +83,20 @@ def _train(args: argparse.Namespace) -> int:
         "device": args.device,
         "seed": args.seed,
         "init_detector": args.init_detector,
+        "model": None,
     }
-    if args.config:
-        cfg = TrainConfig.from_file(args.config, **overrides)
-    else:
-        cfg = TrainConfig(**{k: v for k, v in overrides.items() if v is not None})
+    try:
+        if args.model is not None:
+            overrides["model"] = _json_object(
+                "--model", args.model, "a JSON object of ModelConfig field -> value"
+            )
+        if args.config:
+            cfg = TrainConfig.from_file(args.config, **overrides)
+        else:
+            cfg = TrainConfig(**{k: v for k, v in overrides.items() if v is not None})
+    except ValueError as error:
+        print(f"jitgym track train: error: {error}", file=sys.stderr)
+        return 2
     path = train(cfg, resume=args.resume)
     print(json.dumps({"checkpoint": str(path)}))
     return 0

@@ -366,7 +366,7 @@ def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
     from pathlib import Path
 
     import jitgym
-    from jitgym.tracking.model.config import jittrack, motr_baseline
+    from jitgym.tracking.model.config import ModelConfig, jittrack, motr_baseline
     from jitgym.tracking.model.model import JitTrackModel
     from jitgym.tracking.pretrain import detector_state, load_detector
 
@@ -383,6 +383,46 @@ def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
     truncated.write_bytes(path.read_bytes()[:1000])
     with pytest.raises(ValueError, match="not a readable detector checkpoint"):
         load_detector(JitTrackModel(jittrack()), truncated)
+    # A smaller decoder takes the same detector; a wider encoder does not.
+    small = JitTrackModel(jittrack(ModelConfig(dec_layers=2, num_det_queries=40)))
+    load_detector(small, path)
+    for k, v in detector_state(small).items():
+        assert torch.equal(v, blob["state_dict"][k]), k
+    assert len(small.decoder.layers) == 2 and small.det_content.num_embeddings == 40
+    with pytest.raises(ValueError, match=r"detector fields \['enc_layers'\]"):
+        load_detector(JitTrackModel(jittrack(ModelConfig(enc_layers=3))), path)
+
+
+def test_model_overrides_reach_the_trained_network(tiny_data, tmp_path, capsys):
+    cfg = TrainConfig(preset="+MIDT", model={"dec_layers": 2, "backbone_blocks": [1, 1, 1]})
+    built = cfg.tracker_config()
+    assert built.model.dec_layers == 2 and built.model.backbone_blocks == (1, 1, 1)
+    assert built.denoising == "motion" and not built.sqr
+    with pytest.raises(ValueError, match=r"unknown ModelConfig fields \['layers'\]"):
+        TrainConfig(model={"layers": 2})
+    with pytest.raises(ValueError, match="dec_layers=0 is outside"):
+        TrainConfig(model={"dec_layers": 0})
+    out = tmp_path / "run"
+    args = [
+        "track",
+        "train",
+        "--preset",
+        "motr-baseline",
+        "--data-root",
+        str(tiny_data),
+        "--out-dir",
+        str(out),
+        "--total-steps",
+        "1",
+        "--threads",
+        "1",
+    ]
+    assert main(args + ["--model", '{"dec_layers": 1, "num_det_queries": 20}']) == 0
+    model = load_checkpoint(out / "last.pt").model
+    assert len(model.decoder.layers) == 1 and model.det_content.num_embeddings == 20
+    capsys.readouterr()
+    assert main(args + ["--model", "[1]"]) == 2
+    assert "--model must be a JSON object of ModelConfig field -> value" in capsys.readouterr().err
 
 
 def test_set_runtime_writes_a_copy_with_the_donors_runtime(tiny_data, tmp_path, capsys):
