@@ -120,14 +120,13 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
         stored = model_config_from_dict(blob["model_config"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: bad model config in the detector header ({exc})") from exc
-    keep = {name: getattr(stored, name) for name in DECODER_ONLY_FIELDS}
-    if dataclasses.replace(model.config.model, **keep) != stored:
-        differ = sorted(
-            f.name
-            for f in dataclasses.fields(stored)
-            if getattr(stored, f.name) != getattr(model.config.model, f.name)
-            and f.name not in DECODER_ONLY_FIELDS
-        )
+    differ = [
+        f.name
+        for f in dataclasses.fields(stored)
+        if f.name not in DECODER_ONLY_FIELDS
+        and getattr(stored, f.name) != getattr(model.config.model, f.name)
+    ]
+    if differ:
         raise ValueError(
             f"{path}: trained for model config {blob['model_config']}, the model differs in "
             f"detector fields {differ} (only {list(DECODER_ONLY_FIELDS)} may differ)"

@@ -32,7 +32,13 @@ from jitgym.tracking.data.clips import ClipSamplerConfig, MotClipDataset
 from jitgym.tracking.data.motchallenge import read_motchallenge_split
 from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 from jitgym.tracking.model.clip_forward import forward_clip
-from jitgym.tracking.model.config import PRESETS, ModelConfig, TrackerConfig, preset
+from jitgym.tracking.model.config import (
+    PRESETS,
+    ModelConfig,
+    TrackerConfig,
+    model_config_from_dict,
+    preset,
+)
 from jitgym.tracking.model.losses import ClipCriterion
 from jitgym.tracking.model.model import JitTrackModel
 
@@ -91,14 +97,7 @@ class TrainConfig:
             return ModelConfig()
         if not isinstance(self.model, dict):
             raise ValueError(f"model must be a dict of ModelConfig fields, got {self.model!r}")
-        known = {f.name for f in dataclasses.fields(ModelConfig)}
-        unknown = sorted(set(self.model) - known)
-        if unknown:
-            raise ValueError(
-                f"model: unknown ModelConfig fields {unknown}; accepted: {sorted(known)}"
-            )
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
-        return dataclasses.replace(ModelConfig(), **values)
+        return model_config_from_dict({**dataclasses.asdict(ModelConfig()), **self.model})
 
     def tracker_config(self) -> TrackerConfig:
         from jitgym.tracking.model.config import ablation_rows, denoising_rows, drift_rows

@@ -398,7 +398,7 @@ def test_model_overrides_reach_the_trained_network(tiny_data, tmp_path, capsys):
     built = cfg.tracker_config()
     assert built.model.dec_layers == 2 and built.model.backbone_blocks == (1, 1, 1)
     assert built.denoising == "motion" and not built.sqr
-    with pytest.raises(ValueError, match=r"unknown ModelConfig fields \['layers'\]"):
+    with pytest.raises(ValueError, match=r"unknown model keys \['layers'\]"):
         TrainConfig(model={"layers": 2})
     with pytest.raises(ValueError, match="dec_layers=0 is outside"):
         TrainConfig(model={"dec_layers": 0})
