@@ -50,8 +50,9 @@ DECODER_ONLY_FIELDS = (
     "appearance_dim",
     "appearance_crop",
 )
-""":class:`ModelConfig` fields that shape only what stage 2 and later fits train, so a stage-1
-detector loads into a model that differs from it in these (a smaller decoder, say)."""
+""":class:`ModelConfig` fields that no detector weight depends on (the decoder's and the later
+heads' sizes, the cross-attention aids, dropout), so a stage-1 detector loads into a model that
+differs from it in these (a smaller decoder, say)."""
 
 
 @dataclass(frozen=True)
