@@ -125,8 +125,9 @@ def _cmd_bench_tracker(args: argparse.Namespace) -> int:
             warmup=args.warmup,
             checkpoint=checkpoint,
             runs=args.runs,
+            backend=args.backend,
         )
-    except (FileNotFoundError, ValueError) as error:  # CheckpointError is a ValueError
+    except (FileNotFoundError, ValueError, ImportError) as error:  # CheckpointError: ValueError
         print(f"jitgym bench tracker: error: {error}", file=sys.stderr)
         return 2
     result = {
@@ -143,7 +144,8 @@ def _cmd_bench_tracker(args: argparse.Namespace) -> int:
         f"{args.tracker}: median {result['median_ms']:.2f} ms/frame at {w}x{h} "
         f"(min {result['min_ms']:.2f}, p90 {result['p90_ms']:.2f}; {result['runs']} runs of "
         f"{result['frames']} frames, "
-        f"{result['threads']} threads, {result['parameters'] / 1e6:.2f} M parameters)"
+        f"{result['threads']} threads, {result['parameters'] / 1e6:.2f} M parameters, "
+        f"{result['backend']} backend)"
     )
     return 0
 
@@ -196,7 +198,13 @@ def build_parser() -> argparse.ArgumentParser:
     be.set_defaults(func=_cmd_bench_env)
     bt = bsub.add_parser("tracker", help="tracker inference: median ms per frame (update)")
     bt.add_argument("--tracker", default="jittrack", help="shipped name or checkpoint path")
-    bt.add_argument("--threads", type=int, default=2, help="torch threads")
+    bt.add_argument("--threads", type=int, default=2, help="torch (and ONNX Runtime) threads")
+    bt.add_argument(
+        "--backend",
+        default="auto",
+        choices=["auto", "onnx", "torch"],
+        help="the network's runner (auto: onnx when installed, as load_tracker does)",
+    )
     bt.add_argument("--frames", type=int, default=30, help="timed frames")
     bt.add_argument("--warmup", type=int, default=5, help="untimed frames first")
     bt.add_argument(

@@ -93,9 +93,9 @@ def _load_builtin() -> None:
 
 
 def _tracker_factory(name: str) -> Callable[..., PerceptionBackend]:
-    def factory(threads: int | None = None) -> PerceptionBackend:
+    def factory(threads: int | None = None, backend: str = "auto") -> PerceptionBackend:
         from jitgym.perception.tracker_backend import TrackerBackend
 
-        return TrackerBackend(name, threads=threads)
+        return TrackerBackend(name, threads=threads, backend=backend)
 
     return factory

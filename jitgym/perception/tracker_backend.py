@@ -13,14 +13,17 @@ from jitgym.tracking.model.track import Track
 class TrackerBackend:
     needs_image = True
 
-    def __init__(self, name: str, threads: int | None = None) -> None:
-        """threads: torch threads for the tracker; None keeps the process's setting (torch's
+    def __init__(self, name: str, threads: int | None = None, backend: str = "auto") -> None:
+        """threads: the tracker's CPU threads; None keeps the process's torch setting (torch's
         default, or ``OMP_NUM_THREADS``: the benchmark's workers run with 1 each, since two
-        processes with 2 threads each on 2 cores are several times slower than 1 each)."""
+        processes with 2 threads each on 2 cores are several times slower than 1 each).
+        backend: the network's runner, ``auto`` (ONNX Runtime when installed), ``onnx`` or
+        ``torch`` (:func:`~jitgym.tracking.shipped.load_tracker`); pass either through the
+        env's ``perception_kwargs``."""
         from jitgym.tracking.shipped import load_tracker
 
         self.name = name
-        self.tracker = load_tracker(name, threads=threads)
+        self.tracker = load_tracker(name, threads=threads, backend=backend)
         self.tracker.model.requires_grad_(False)  # frozen: inference only, in eval mode
 
     def reset(self, seed: int) -> None:

@@ -37,22 +37,31 @@ def tracker_path(name_or_path: str) -> Path:
     )
 
 
-def load_tracker(name_or_path: str, threads: int | None = 2):
+def load_tracker(name_or_path: str, threads: int | None = 2, backend: str = "auto"):
     """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path.
 
-    Process-wide settings made here: torch's intra-op threads (``threads``; None leaves them)
-    and glibc's heap thresholds (:func:`~jitgym.tracking.model.allocator.keep_freed_memory`,
-    off with ``JITGYM_MALLOC_TUNING=0``), which take about a fifth off a tracker step.
+    Process-wide settings made here: torch's intra-op threads (``threads``, one fewer with
+    the onnx backend, see :func:`~jitgym.tracking.model.runtime.torch_threads_beside_onnx`;
+    None leaves them) and glibc's heap thresholds
+    (:func:`~jitgym.tracking.model.allocator.keep_freed_memory`, off with
+    ``JITGYM_MALLOC_TUNING=0``), which take about a fifth off a tracker step.
+    backend: ``auto`` (ONNX Runtime when installed, as it is with the package), ``onnx`` or
+    ``torch``; see :class:`~jitgym.tracking.model.runtime.JitTrackTracker`.
     """
     import torch
 
     from jitgym.tracking.model.allocator import keep_freed_memory
-    from jitgym.tracking.model.runtime import JitTrackTracker
+    from jitgym.tracking.model.onnx_network import resolve_backend
+    from jitgym.tracking.model.runtime import JitTrackTracker, torch_threads_beside_onnx
 
     keep_freed_memory()
+    backend = resolve_backend(backend)
     if threads is not None:
-        torch.set_num_threads(threads)
-    return JitTrackTracker.from_checkpoint(tracker_path(name_or_path))
+        # With the graphs on ONNX Runtime torch runs only the small rest of a step, beside
+        # the camera-motion thread: one thread fewer for it too.
+        torch.set_num_threads(torch_threads_beside_onnx(threads) if backend == "onnx" else threads)
+    path = tracker_path(name_or_path)
+    return JitTrackTracker.from_checkpoint(path, backend=backend, threads=threads)
 
 
 def frames_from_sequence(seq_dir: Path) -> Iterator[np.ndarray]:

@@ -369,7 +369,13 @@ def add_run_command(subparsers: argparse._SubParsersAction) -> None:
         help="JSON object of RuntimeConfig fields to change, e.g. '{\"camera_motion\": false}'",
     )
     p.add_argument(
-        "--threads", type=int, default=2, help="torch threads (1 when other jobs share the CPU)"
+        "--threads", type=int, default=2, help="CPU threads (1 when other jobs share the CPU)"
+    )
+    p.add_argument(
+        "--backend",
+        default="auto",
+        choices=["auto", "onnx", "torch"],
+        help="the network's runner (auto: onnx when installed; see load_tracker)",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
@@ -401,11 +407,12 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         changes = _runtime_changes(args.runtime)
-        tracker = load_tracker(args.tracker, threads=args.threads)
+        tracker = load_tracker(args.tracker, threads=args.threads, backend=args.backend)
         if args.runtime_from is not None:
-            tracker.runtime = load_tracker(args.runtime_from, threads=None).runtime
+            donor = load_tracker(args.runtime_from, threads=None, backend="torch")
+            tracker.runtime = donor.runtime
         tracker.runtime = dataclasses.replace(tracker.runtime, **changes)  # validated here
-    except (ValueError, FileNotFoundError) as error:  # CheckpointError is a ValueError
+    except (ValueError, FileNotFoundError, ImportError) as error:  # CheckpointError: ValueError
         print(f"jitgym track run: error: {error}", file=sys.stderr)
         return 2
     out = Path(args.out)
@@ -442,6 +449,7 @@ def _run(args: argparse.Namespace) -> int:
     dt = time.perf_counter() - t0
     result = {
         "tracker": args.tracker,
+        "backend": tracker.backend,
         "runtime": dataclasses.asdict(tracker.runtime),
         "sequences": names,
         "frames": frames,

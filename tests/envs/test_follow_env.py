@@ -39,7 +39,16 @@ def test_default_perception_is_the_frozen_jittrack_tracker():
         assert env.observation_space.contains(obs)
         assert not term and not trunc
     assert u.backend.tracker.num_live_tracks > 0  # it found the people in view
+    assert u.backend.tracker.backend == "onnx"  # ONNX Runtime, installed with the package
     env.close()
+
+
+def test_perception_kwargs_choose_the_tracker_backend():
+    env = gym.make("jitgym/Follow-v0", perception_kwargs={"backend": "torch"})
+    assert env.unwrapped.backend.tracker.backend == "torch"
+    env.close()
+    with pytest.raises(ValueError, match="backend='tflite' is not one of"):
+        gym.make("jitgym/Follow-v0", perception_kwargs={"backend": "tflite"})
 
 
 def test_make_with_module_prefix_and_kwargs():

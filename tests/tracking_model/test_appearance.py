@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -191,6 +192,33 @@ def test_crop_head_needs_crops_and_gives_unit_embeddings() -> None:
         head(hidden, colours)
     with pytest.raises(ValueError, match="crops must be"):
         CropEncoder()(crops[:, :16])
+
+
+def test_crop_batch_stats_normalise_by_the_crops_and_store_nothing() -> None:
+    """``batch_stats``: the training-mode normalisation (the crops' own statistics) in eval
+    mode, with the running statistics neither read nor moved."""
+    torch.manual_seed(0)
+    enc = CropEncoder()
+    for m in enc.modules():  # fitted-looking running statistics, far from the batch's
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-2, 2)
+            m.running_var.uniform_(0.5, 4)
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    crops = torch.randint(0, 255, (5, CROP_HEIGHT, CROP_WIDTH, 3), dtype=torch.uint8)
+    enc.eval()
+    with torch.no_grad():
+        fitted, own = enc(crops), enc(crops, batch_stats=True)
+    assert all(torch.equal(v, enc.state_dict()[k]) for k, v in before.items())
+    assert not torch.allclose(fitted, own, atol=1e-3)
+    train_mode = copy.deepcopy(enc).train()
+    with torch.no_grad():
+        torch.testing.assert_close(own, train_mode(crops), rtol=1e-5, atol=1e-5)
+    # A crop's features now depend on the other crops of its frame.
+    with torch.no_grad():
+        alone = enc(crops[:2], batch_stats=True)
+    assert not torch.allclose(alone, own[:2], atol=1e-3)
+    with pytest.raises(ValueError, match="crop_batch_stats=1 must be a bool"):
+        dataclasses.replace(REPORT, crop_batch_stats=1)
 
 
 def test_trained_crop_head_tells_people_apart_by_their_crops() -> None:

@@ -88,14 +88,25 @@ class CropEncoder(nn.Module):
         self.features = nn.Sequential(*layers)
         self.out_features = self.BANDS * channels[-1]
 
-    def forward(self, crops: Tensor) -> Tensor:
+    def forward(self, crops: Tensor, batch_stats: bool = False) -> Tensor:
+        """Features (N, out_features) of uint8 crops (N, H, W, 3). ``batch_stats``: the batch
+        norms normalise by these crops' statistics (their scales and shifts kept, their running
+        statistics neither read nor updated), whatever the module's mode."""
         if crops.ndim != 4 or tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
             raise ValueError(
                 f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
                 f"{tuple(crops.shape)}"
             )
         x = (crops.permute(0, 3, 1, 2).float() / 255.0 - 0.45) / 0.25
-        f = self.features(x)
+        if not batch_stats:
+            f = self.features(x)
+        else:
+            f = x
+            for layer in self.features:
+                if isinstance(layer, nn.BatchNorm2d):
+                    f = F.batch_norm(f, None, None, layer.weight, layer.bias, True, 0.0, layer.eps)
+                else:
+                    f = layer(f)
         return F.adaptive_avg_pool2d(f, (self.BANDS, 1)).flatten(1)
 
 
@@ -136,7 +147,14 @@ class AppearanceHead(nn.Module):
         self.input_mean.copy_(rows.mean(0))
         self.input_std.copy_(rows.std(0).clamp_min(1e-6))
 
-    def forward(self, hidden: Tensor, colours: Tensor, crops: Tensor | None = None) -> Tensor:
+    def forward(
+        self,
+        hidden: Tensor,
+        colours: Tensor,
+        crops: Tensor | None = None,
+        crop_batch_stats: bool = False,
+    ) -> Tensor:
+        """Embeddings (N, dim); ``crop_batch_stats``: see :meth:`CropEncoder.forward`."""
         x = (self.inputs(hidden, colours) - self.input_mean) / self.input_std
         if self.crop is not None:
             if crops is None or crops.shape[0] != hidden.shape[0]:
@@ -145,7 +163,7 @@ class AppearanceHead(nn.Module):
                     f"this head reads box crops: pass crops ({hidden.shape[0]}, {CROP_HEIGHT}, "
                     f"{CROP_WIDTH}, 3) (box_crops), got {got}"
                 )
-            x = torch.cat((x, self.crop(crops.to(x.device))), dim=1)
+            x = torch.cat((x, self.crop(crops.to(x.device), crop_batch_stats)), dim=1)
         return F.normalize(self.net(x), dim=-1)
 
 

@@ -20,7 +20,8 @@ import torch
 from .allocator import keep_freed_memory
 from .config import TrackerConfig, jittrack
 from .model import JitTrackModel, TrackQueries
-from .runtime import JitTrackTracker, _LiveTracks
+from .onnx_network import resolve_backend
+from .runtime import JitTrackTracker, _LiveTracks, torch_threads_beside_onnx
 
 
 def synthetic_frames(
@@ -51,16 +52,21 @@ def bench_tracker(
     checkpoint: str | Path | None = None,
     seed: int = 0,
     runs: int = 1,
+    backend: str = "torch",
 ) -> dict[str, Any]:
     """Median / min / mean / p90 milliseconds per ``update`` at the model resolution.
 
     config: model to time with random weights (default :func:`jittrack`), ignored when
-    ``checkpoint`` is given. threads: torch intra-op threads during the run (restored after).
+    ``checkpoint`` is given. threads: the tracker's CPU threads, set as
+    :func:`~jitgym.tracking.shipped.load_tracker` sets them (torch's intra-op threads, one
+    fewer with the onnx backend; restored after).
     num_tracks: live track queries injected before timing (kept alive for the whole run).
     runs: timed runs of ``n_frames`` in this process, each from a reset tracker with the same
     frames and newly drawn injected tracks; ``median_ms`` is then the median of the runs'
     medians (``run_medians_ms``), which is what the speed notes quote on a VM whose speed
-    drifts, and min / mean / p90 are over all timed frames. Returns a JSON-ready dict.
+    drifts, and min / mean / p90 are over all timed frames. backend: the network's runner
+    (``torch``, ``onnx`` or ``auto``, see :class:`JitTrackTracker`; the ONNX graphs are
+    exported before the timing). Returns a JSON-ready dict.
     """
     if n_frames < 1 or warmup < 0 or threads < 1 or num_tracks < 0 or runs < 1:
         raise ValueError(
@@ -68,17 +74,20 @@ def bench_tracker(
             f"{n_frames}, {warmup}, {threads}, {num_tracks}, {runs}"
         )
     malloc_tuned = keep_freed_memory()  # as load_tracker does for every tracker in use
+    backend = resolve_backend(backend)
+    # Set as load_tracker sets them.
+    torch_threads = torch_threads_beside_onnx(threads) if backend == "onnx" else threads
     previous_threads = torch.get_num_threads()
-    torch.set_num_threads(threads)
+    torch.set_num_threads(torch_threads)
     try:
         if checkpoint is not None:
-            tracker = JitTrackTracker.from_checkpoint(checkpoint)
+            tracker = JitTrackTracker.from_checkpoint(checkpoint, backend=backend, threads=threads)
             model = tracker.model
         else:
             with torch.random.fork_rng(devices=[]):  # seeded init, global RNG left untouched
                 torch.manual_seed(seed)
                 model = JitTrackModel(config or jittrack())
-            tracker = JitTrackTracker(model)
+            tracker = JitTrackTracker(model, backend=backend, threads=threads)
         cfg = model.config
         # Injected tracks must survive the run: no deaths; untrained models give no births.
         tracker.runtime = dataclasses.replace(tracker.runtime, miss_tolerance=10_000)
@@ -102,6 +111,8 @@ def bench_tracker(
             "frames": n_frames,
             "warmup": warmup,
             "threads": threads,
+            "torch_threads": torch_threads,
+            "backend": tracker.backend,
             "malloc_tuned": malloc_tuned,
             "image_wh": list(cfg.model.image_wh),
             "live_tracks_end": tracker.num_live_tracks,

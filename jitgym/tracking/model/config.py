@@ -597,6 +597,11 @@ class RuntimeConfig:
     set fewer per frame (:meth:`~.model.JitTrackModel.decode_frame_checked`). The reported
     detections are unchanged; the track queries see detection queries that have not seen
     them, which training never showed them."""
+    crop_batch_stats: bool = False
+    """With an appearance head that reads box crops: its crop CNN's batch norms normalise by
+    the statistics of this frame's candidate crops instead of the running statistics of the
+    fit (the fitted scales and shifts kept; nothing stored changes), a per-frame
+    normalisation of the crops' look (lighting, blur). Off: the fitted statistics."""
 
     def __post_init__(self) -> None:
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
@@ -627,6 +632,8 @@ class RuntimeConfig:
             raise ValueError(f"report_detections={self.report_detections!r} must be a bool")
         if not isinstance(self.shared_detections, bool):
             raise ValueError(f"shared_detections={self.shared_detections!r} must be a bool")
+        if not isinstance(self.crop_batch_stats, bool):
+            raise ValueError(f"crop_batch_stats={self.crop_batch_stats!r} must be a bool")
         if self.shared_detections and not self.report_detections:
             raise ValueError(
                 "shared_detections=True needs report_detections=True (the track pass's own "

@@ -129,27 +129,64 @@ class _Frame:
         return self.track_content.shape[1]
 
 
+@dataclass
+class CheckedDecoding:
+    """The tensors of one checked decoding (:meth:`JitTrackModel.checked_decoding`): logits
+    (L, 1, Q), boxes (L, 1, Q, 4), hidden (1, Q, d) and input content (1, Q, d) over the query
+    rows ``[det, track, det']`` (``[det', track]`` with ``shared_detections``), the detection
+    references (1, n_det, 4), MAR's bias (M, 2) or None and SQR's dilution (n_det,) or None.
+
+    Tensors only, so that an exported graph (:mod:`.onnx_network`) returns the same record.
+    """
+
+    logits: Tensor
+    boxes: Tensor
+    hidden: Tensor
+    content: Tensor
+    det_ref: Tensor
+    motion_bias: Tensor | None
+    dilution: Tensor | None
+
+
 def _rows_output(
-    decoded: tuple[Tensor, Tensor, Tensor, Tensor],
+    decoded: CheckedDecoding,
     rows: slice,
-    frame: _Frame,
+    heat: HeatmapOutput,
     motion_bias: Tensor | None,
     dilution: Tensor | None,
 ) -> FrameOutput:
-    """The :class:`FrameOutput` of query rows ``rows`` of one decoder call (``decoded`` =
-    logits (L, 1, Q), boxes (L, 1, Q, 4), hidden (1, Q, d), input content (1, Q, d))."""
-    logits, boxes, hidden, content = decoded
+    """The :class:`FrameOutput` of query rows ``rows`` of one decoder call."""
     return FrameOutput(
-        logits=logits[:, 0, rows],
-        boxes=boxes[:, 0, rows],
-        hidden=hidden[0, rows],
-        query_content=content[0, rows],
-        num_det=frame.n_det,
-        det_ref=frame.det_ref[0],
+        logits=decoded.logits[:, 0, rows],
+        boxes=decoded.boxes[:, 0, rows],
+        hidden=decoded.hidden[0, rows],
+        query_content=decoded.content[0, rows],
+        num_det=decoded.det_ref.shape[1],
+        det_ref=decoded.det_ref[0],
         dn_boxes=None,
         motion_bias=motion_bias,
         dilution=dilution,
-        heatmap=frame.heat,
+        heatmap=heat,
+    )
+
+
+def checked_outputs(
+    decoded: CheckedDecoding, heat: HeatmapOutput, shared_detections: bool = False
+) -> tuple[FrameOutput, FrameOutput]:
+    """The pair :meth:`JitTrackModel.decode_frame_checked` returns, from its tensors: the
+    frame decoded with the track queries and without them (``heat``: the frame's heatmap)."""
+    n_det = decoded.det_ref.shape[1]
+    if shared_detections:
+        zeros = decoded.dilution
+        return (
+            _rows_output(decoded, slice(None), heat, decoded.motion_bias, zeros),
+            _rows_output(decoded, slice(0, n_det), heat, None, zeros),
+        )
+    split = decoded.content.shape[1] - n_det  # n_det + M: where the track-free copy starts
+    free_w = None if decoded.dilution is None else torch.zeros_like(decoded.dilution)
+    return (
+        _rows_output(decoded, slice(0, split), heat, decoded.motion_bias, decoded.dilution),
+        _rows_output(decoded, slice(split, None), heat, None, free_w),
     )
 
 
@@ -315,44 +352,51 @@ class JitTrackModel(nn.Module):
         fewer. For a run time that reads detections from the track-free half only.
         """
         frame = self._frame_inputs(enc, t, tracks)
+        decoded = self._checked(frame, shared_detections)
+        return checked_outputs(decoded, frame.heat, shared_detections)
+
+    def checked_decoding(
+        self,
+        memory: Tensor,
+        memory_pos: Tensor,
+        heat: HeatmapOutput,
+        tracks: TrackQueries,
+        shared_detections: bool = False,
+    ) -> CheckedDecoding:
+        """The tensors of :meth:`decode_frame_checked` for one frame, from tensors only: its
+        memory (1, S, d), the memory's position embedding (1, S, d), its heatmap and the
+        track queries. What :mod:`.onnx_network` exports; :func:`checked_outputs` turns the
+        record into the pair of outputs."""
+        enc = EncodedFrames(memory, memory_pos, self.token_xy, heat)
+        return self._checked(self._frame_inputs(enc, 0, tracks), shared_detections)
+
+    def _checked(self, frame: _Frame, shared_detections: bool) -> CheckedDecoding:
+        """One decoder pass over ``[det, track, det']`` (``det'`` the track-free copy, which
+        the mask keeps apart from the rest) or, with ``shared_detections``, over
+        ``[det', track]`` with the detection rows blind to the tracks. Row indices come from
+        the query count, so a traced graph keeps the track count free."""
+        n_det = frame.n_det
         if shared_detections:
-            return self._decode_shared(frame)
-        n_det, n_tr = frame.n_det, frame.num_tracks
-        det_content, free_content, dilution = frame.det_content, frame.det_content, None
-        if self.sqr is not None:
-            det_content, w = self.sqr.dilute(frame.q_sem, frame.track_content)
-            free_content, dilution = frame.q_sem, w[0]  # W_dil = 0 without tracks
-        content = torch.cat((det_content, frame.track_content, free_content), dim=1)
-        ref = torch.cat((frame.det_ref, frame.track_ref, frame.det_ref), dim=1)
-        group = torch.zeros(2 * n_det + n_tr, dtype=torch.bool, device=content.device)
-        group[n_det + n_tr :] = True
-        blocked = group[:, None] != group[None, :]
+            free = frame.q_sem if self.sqr is not None else frame.det_content
+            content = torch.cat((free, frame.track_content), dim=1)
+            ref = torch.cat((frame.det_ref, frame.track_ref), dim=1)
+            is_track = torch.arange(content.shape[1], device=content.device) >= n_det
+            blocked = ~is_track[:, None] & is_track[None, :]  # detection rows, track columns
+            dilution = None if self.sqr is None else free.new_zeros(n_det)
+        else:
+            det_content, free_content, dilution = frame.det_content, frame.det_content, None
+            if self.sqr is not None:
+                det_content, w = self.sqr.dilute(frame.q_sem, frame.track_content)
+                free_content, dilution = frame.q_sem, w[0]  # W_dil = 0 without tracks
+            content = torch.cat((det_content, frame.track_content, free_content), dim=1)
+            ref = torch.cat((frame.det_ref, frame.track_ref, frame.det_ref), dim=1)
+            rows = torch.arange(content.shape[1], device=content.device)
+            group = rows >= content.shape[1] - n_det  # the track-free copy
+            blocked = group[:, None] != group[None, :]
         self_bias = blocked_to_bias(blocked, content.dtype)
         logits, boxes, hidden = self.decoder(content, ref, frame.kv, self_bias, frame.heat_tokens)
-
-        decoded = (logits, boxes, hidden, content)
-        free_w = None if dilution is None else torch.zeros_like(dilution)
-        return (
-            _rows_output(decoded, slice(0, n_det + n_tr), frame, frame.motion_bias, dilution),
-            _rows_output(decoded, slice(n_det + n_tr, None), frame, None, free_w),
-        )
-
-    def _decode_shared(self, frame: _Frame) -> tuple[FrameOutput, FrameOutput]:
-        """The ``shared_detections`` decoding of :meth:`decode_frame_checked`."""
-        n_det, n_tr = frame.n_det, frame.num_tracks
-        free = frame.q_sem if self.sqr is not None else frame.det_content
-        content = torch.cat((free, frame.track_content), dim=1)
-        ref = torch.cat((frame.det_ref, frame.track_ref), dim=1)
-        is_track = torch.zeros(n_det + n_tr, dtype=torch.bool, device=content.device)
-        is_track[n_det:] = True
-        blocked = ~is_track[:, None] & is_track[None, :]  # detection rows, track columns
-        bias = blocked_to_bias(blocked, content.dtype)
-        logits, boxes, hidden = self.decoder(content, ref, frame.kv, bias, frame.heat_tokens)
-        zeros = None if self.sqr is None else free.new_zeros(n_det)
-        decoded = (logits, boxes, hidden, content)
-        return (
-            _rows_output(decoded, slice(None), frame, frame.motion_bias, zeros),
-            _rows_output(decoded, slice(0, n_det), frame, None, zeros),
+        return CheckedDecoding(
+            logits, boxes, hidden, content, frame.det_ref, frame.motion_bias, dilution
         )
 
     def _frame_inputs(self, enc: EncodedFrames, t: int, tracks: TrackQueries | None) -> _Frame:

@@ -42,6 +42,7 @@ from .box_ops import numpy_center_distance, numpy_iou_cxcywh
 from .camera_motion import CameraMotion, warp_boxes
 from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE, RuntimeConfig
 from .model import FrameOutput, JitTrackModel, TrackQueries
+from .onnx_network import OnnxNetwork, resolve_backend
 from .track import Track
 
 
@@ -186,16 +187,41 @@ def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
     return numpy_iou_cxcywh(boxes, boxes)
 
 
+def torch_threads_beside_onnx(threads: int) -> int:
+    """Torch's intra-op threads for a tracker on ``threads`` CPU threads with the onnx
+    backend: one fewer (at least one). Torch then runs only the small rest of a step, and the
+    camera-motion thread runs beside the encoder graph."""
+    if threads < 1:
+        raise ValueError(f"threads={threads} must be ≥ 1")
+    return max(1, threads - 1)
+
+
 class JitTrackTracker:
     """Runs a frozen :class:`JitTrackModel` on a stream of RGB frames.
 
     model: the network (put in eval mode here); runtime: birth / death / output thresholds
-    (default: the model config's ``runtime``).
+    (default: the model config's ``runtime``). backend: ``torch``, ``onnx`` or ``auto`` (onnx
+    when installed), see :attr:`backend`; threads: with ``onnx``, the CPU threads of a step
+    (:class:`~.onnx_network.OnnxNetwork`; None: torch's intra-op threads).
     """
 
-    def __init__(self, model: JitTrackModel, runtime: RuntimeConfig | None = None) -> None:
+    def __init__(
+        self,
+        model: JitTrackModel,
+        runtime: RuntimeConfig | None = None,
+        backend: str = "torch",
+        threads: int | None = None,
+    ) -> None:
         self.model = model.eval()
         self.runtime = runtime or model.config.runtime
+        self.backend = resolve_backend(backend)
+        """``torch`` (the module itself) or ``onnx``: the encoder and the checked decoding run
+        as ONNX Runtime graphs of the weights at construction (:mod:`.onnx_network`; a step
+        about 30 % shorter here, the same outputs to float rounding). The rest runs in torch
+        either way."""
+        self._network: JitTrackModel | OnnxNetwork = model
+        if self.backend == "onnx":
+            self._network = OnnxNetwork(model, threads or torch.get_num_threads())
         self._device = next(model.parameters()).device
         self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
         rc = self.runtime
@@ -268,11 +294,15 @@ class JitTrackTracker:
         path: str | Path,
         runtime: RuntimeConfig | None = None,
         map_location: str | torch.device = "cpu",
+        backend: str = "torch",
+        threads: int | None = None,
     ) -> JitTrackTracker:
-        """Tracker from a checkpoint written by :func:`~.checkpoint.save_checkpoint`."""
+        """Tracker from a checkpoint written by :func:`~.checkpoint.save_checkpoint`
+        (``backend``, ``threads``: as for the constructor)."""
         from .checkpoint import load_checkpoint
 
-        return cls(load_checkpoint(path, map_location=map_location).model, runtime)
+        model = load_checkpoint(path, map_location=map_location).model
+        return cls(model, runtime, backend=backend, threads=threads)
 
     def _forget_lost(self) -> None:
         self._lost_ids: list[int] = []
@@ -353,7 +383,7 @@ class JitTrackTracker:
                 self._motion_worker = ThreadPoolExecutor(1, thread_name_prefix="camera-motion")
             motion = self._motion_worker.submit(self._camera_motion.update, rgb)
         # The encoder reads only the image, so it runs before (or beside) the track updates.
-        enc = self.model.encode(image)
+        enc = self._network.encode(image)
         if rc.camera_motion:
             matrix = motion.result() if motion is not None else self._camera_motion.update(rgb)
             self._compensate_camera_motion(matrix, width, height)
@@ -361,7 +391,7 @@ class JitTrackTracker:
         # Births come from this pass's detection queries (MOTR) or from a track-free decoding
         # of the frame (the detection check), both decoded in one pass.
         if rc.detection_check:
-            out, src = self.model.decode_frame_checked(
+            out, src = self._network.decode_frame_checked(
                 enc, 0, self._live.queries, shared_detections=rc.shared_detections
             )
         else:
@@ -673,7 +703,8 @@ class JitTrackTracker:
         colours = torch.as_tensor(box_colours(self._rgb, boxes[rows]), device=hidden.device)
         head = self.model.appearance
         crops = torch.as_tensor(box_crops(self._rgb, boxes[rows])) if head.reads_crops else None
-        self._det_embedding[rows] = head(hidden, colours, crops).float().cpu().numpy()
+        embedding = head(hidden, colours, crops, crop_batch_stats=self.runtime.crop_batch_stats)
+        self._det_embedding[rows] = embedding.float().cpu().numpy()
 
     def _match_learned(
         self,
