@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from jitgym.tracking.model import onnx_network
+from jitgym.tracking.model.appearance import CROP_HEIGHT, CROP_WIDTH
 from jitgym.tracking.model.bench import bench_tracker, synthetic_frames
 from jitgym.tracking.model.config import jittrack
 from jitgym.tracking.model.model import JitTrackModel, TrackQueries
@@ -74,6 +75,21 @@ def test_checked_decoding_matches_the_module_for_any_track_count(shipped, shared
                         assert torch.allclose(b, a, atol=TOL), (n, name)
 
 
+@pytest.mark.parametrize("batch_stats", [False, True])
+def test_crop_features_match_the_module_for_any_crop_count(shipped, batch_stats) -> None:
+    tracker, net, _ = shipped
+    crop = tracker.model.appearance.crop
+    g = torch.Generator().manual_seed(4)
+    with torch.inference_mode():
+        for n in (1, 4, 13):
+            crops = torch.randint(0, 256, (n, CROP_HEIGHT, CROP_WIDTH, 3), generator=g)
+            crops = crops.to(torch.uint8)
+            ref = crop(crops, batch_stats)
+            assert torch.allclose(net.crop_features(crops, batch_stats), ref, atol=TOL), n
+    with pytest.raises(ValueError, match="crops must be"):
+        net.crop_features(crops[:, :8])
+
+
 def test_trackers_agree_over_the_first_frames() -> None:
     """The whole run time on either backend: the same ids and boxes (to 0.05 px) while no
     decision sits within float rounding of its threshold (the first frames here)."""
@@ -118,6 +134,8 @@ def test_bad_inputs_and_backends_are_refused(monkeypatch) -> None:
         net.encode(torch.rand(1, 3, 72, 128))
     with pytest.raises(ValueError, match="threads=0"):
         OnnxNetwork(net.model, threads=0)
+    with pytest.raises(ValueError, match="reads no box crops"):
+        net.crop_features(torch.zeros(1, CROP_HEIGHT, CROP_WIDTH, 3, dtype=torch.uint8))
     with pytest.raises(ValueError, match="backend='tensorrt' is not one of"):
         resolve_backend("tensorrt")
     monkeypatch.delenv(BACKEND_ENV, raising=False)

@@ -103,8 +103,11 @@ class CropEncoder(nn.Module):
         else:
             f = x
             for layer in self.features:
-                if isinstance(layer, nn.BatchNorm2d):
-                    f = F.batch_norm(f, None, None, layer.weight, layer.bias, True, 0.0, layer.eps)
+                if isinstance(layer, nn.BatchNorm2d):  # training-mode statistics, spelled out
+                    mean = f.mean((0, 2, 3), keepdim=True)  # so that it exports as plain ops
+                    var = f.var((0, 2, 3), unbiased=False, keepdim=True)
+                    scale = (layer.weight / torch.sqrt(var[0, :, 0, 0] + layer.eps))[:, None, None]
+                    f = (f - mean) * scale + layer.bias[:, None, None]
                 else:
                     f = layer(f)
         return F.adaptive_avg_pool2d(f, (self.BANDS, 1)).flatten(1)
@@ -153,8 +156,11 @@ class AppearanceHead(nn.Module):
         colours: Tensor,
         crops: Tensor | None = None,
         crop_batch_stats: bool = False,
+        crop_features: Tensor | None = None,
     ) -> Tensor:
-        """Embeddings (N, dim); ``crop_batch_stats``: see :meth:`CropEncoder.forward`."""
+        """Embeddings (N, dim); ``crop_batch_stats``: see :meth:`CropEncoder.forward`.
+        ``crop_features``: the crop CNN's output for ``crops`` computed elsewhere (the run
+        time's ONNX graph), used instead of running it here."""
         x = (self.inputs(hidden, colours) - self.input_mean) / self.input_std
         if self.crop is not None:
             if crops is None or crops.shape[0] != hidden.shape[0]:
@@ -163,7 +169,9 @@ class AppearanceHead(nn.Module):
                     f"this head reads box crops: pass crops ({hidden.shape[0]}, {CROP_HEIGHT}, "
                     f"{CROP_WIDTH}, 3) (box_crops), got {got}"
                 )
-            x = torch.cat((x, self.crop(crops.to(x.device), crop_batch_stats)), dim=1)
+            if crop_features is None:
+                crop_features = self.crop(crops.to(x.device), crop_batch_stats)
+            x = torch.cat((x, crop_features.to(x.device, x.dtype)), dim=1)
         return F.normalize(self.net(x), dim=-1)
 
 

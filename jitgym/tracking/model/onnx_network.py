@@ -1,7 +1,8 @@
 """The frozen network's per-frame passes on ONNX Runtime: the run time's fast path.
 
 Per frame the run time calls the network twice: :meth:`~.model.JitTrackModel.encode` on the
-image and :meth:`~.model.JitTrackModel.decode_frame_checked` with the live track queries.
+image and :meth:`~.model.JitTrackModel.decode_frame_checked` with the live track queries (and,
+with a crop appearance head, its crop CNN on the candidates' box crops).
 Eagerly, PyTorch dispatches about 3,000 small operators for the two (25 % of them views and
 copies), and at this network's size (1.2 M parameters, 256×144 input) their fixed cost is much
 of the frame. :class:`OnnxNetwork` exports both passes to ONNX graphs (torch's TorchScript-based
@@ -35,6 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from .appearance import CROP_HEIGHT, CROP_WIDTH
 from .heatmap import HeatmapOutput
 from .model import (
     CheckedDecoding,
@@ -154,6 +156,18 @@ class _DecodeGraph(nn.Module):
         return tuple(values[name] for name in self.present)
 
 
+class _CropGraph(nn.Module):
+    """The appearance head's crop CNN on uint8 crops (N, H, W, 3) → features (N, F)."""
+
+    def __init__(self, model: JitTrackModel, batch_stats: bool) -> None:
+        super().__init__()
+        self.crop = model.appearance.crop
+        self.batch_stats = batch_stats
+
+    def forward(self, crops: Tensor) -> Tensor:
+        return self.crop(crops, self.batch_stats)
+
+
 def _export(module: nn.Module, args: tuple[Tensor, ...], names: list[str], dynamic: dict) -> bytes:
     """ONNX bytes of ``module`` (in eval mode: the exporter restores the mode it finds, on
     the wrapped model too, and the run time's torch parts need eval mode)."""
@@ -192,7 +206,8 @@ def _session_options(threads: int, spin: bool) -> Any:
 
 
 class OnnxNetwork:
-    """``encode`` and ``decode_frame_checked`` of a frozen ``model`` on ONNX Runtime.
+    """``encode``, ``decode_frame_checked`` and the crop CNN (:meth:`crop_features`) of a
+    frozen ``model`` on ONNX Runtime.
 
     threads: the CPU threads of a step. The encoder graph runs on one fewer (at least one):
     the tracker estimates the camera motion beside it on another. The decoder graphs run on
@@ -231,8 +246,8 @@ class OnnxNetwork:
 
     # -- graphs ----------------------------------------------------------------------------
     def _session(self, name: str) -> tuple[Any, tuple[str, ...]]:
-        """The session of graph ``name`` (``encode`` or ``decode-{checked|shared}-{tracks|
-        empty}``), exported on first use."""
+        """The session of graph ``name`` (``encode``, ``decode-{checked|shared}-{tracks|
+        empty}`` or ``crop-{fitted|batch}``), exported on first use."""
         if name in self._sessions:
             return self._sessions[name]
         key = (self._key, name)
@@ -241,7 +256,7 @@ class OnnxNetwork:
         import onnxruntime as ort
 
         data, outputs = _EXPORTS[key]
-        options = self._options[name.split("-")[0]]
+        options = self._options["decode" if name.startswith("crop-") else name.split("-")[0]]
         session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
         self._sessions[name] = (session, outputs)
         return self._sessions[name]
@@ -253,6 +268,11 @@ class OnnxNetwork:
             if name == "encode":
                 outputs = ("memory", "logits", "log_size", "offset", "features")
                 return _export(_EncodeGraph(model), (image,), ["images"], {}), outputs
+            if name.startswith("crop-"):
+                crops = torch.randint(0, 256, (3, CROP_HEIGHT, CROP_WIDTH, 3), dtype=torch.uint8)
+                graph = _CropGraph(model, batch_stats=name == "crop-batch")
+                dynamic = {"crops": {0: "boxes"}}
+                return _export(graph, (crops,), ["crops"], dynamic), ("features",)
             _, kind, tracks = name.split("-")
             enc = model.encode(image)
             h = enc.heatmap
@@ -318,3 +338,22 @@ class OnnxNetwork:
             **{f: torch.from_numpy(values[f]) if f in values else None for f in _DECODING_FIELDS}
         )
         return checked_outputs(decoded, heat, shared_detections)
+
+    def crop_features(self, crops: Tensor, batch_stats: bool = False) -> Tensor:
+        """The appearance head's crop CNN on uint8 ``crops`` (N, H, W, 3) (:func:`~.appearance.
+        box_crops`): :meth:`~.appearance.CropEncoder.forward` with ``batch_stats``.
+
+        Raises:
+            ValueError: the model's head reads no crops, or ``crops`` has the wrong shape.
+        """
+        head = self.model.appearance
+        if head is None or not head.reads_crops:
+            raise ValueError("this model's appearance head reads no box crops")
+        if crops.ndim != 4 or tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
+            raise ValueError(
+                f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
+                f"{tuple(crops.shape)}"
+            )
+        session, _ = self._session("crop-batch" if batch_stats else "crop-fitted")
+        feed = {"crops": np.ascontiguousarray(crops.cpu().numpy(), dtype=np.uint8)}
+        return torch.from_numpy(session.run(None, feed)[0])

@@ -703,7 +703,11 @@ class JitTrackTracker:
         colours = torch.as_tensor(box_colours(self._rgb, boxes[rows]), device=hidden.device)
         head = self.model.appearance
         crops = torch.as_tensor(box_crops(self._rgb, boxes[rows])) if head.reads_crops else None
-        embedding = head(hidden, colours, crops, crop_batch_stats=self.runtime.crop_batch_stats)
+        batch_stats = self.runtime.crop_batch_stats
+        features = None
+        if crops is not None and isinstance(self._network, OnnxNetwork):
+            features = self._network.crop_features(crops, batch_stats)
+        embedding = head(hidden, colours, crops, batch_stats, crop_features=features)
         self._det_embedding[rows] = embedding.float().cpu().numpy()
 
     def _match_learned(
