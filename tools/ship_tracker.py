@@ -122,7 +122,9 @@ v18 = (
     or rt.revive_low_score < 1
 )
 version = (
-    "v1.9"
+    "v1.10"
+    if getattr(rt, "crop_batch_stats", False)
+    else "v1.9"
     if rt.revive_hidden
     else "v1.8"
     if v18
@@ -214,6 +216,12 @@ if getattr(rt, "report_detections", False):
         + (
             f"; appearance embeddings kept per track (momentum {rt.embedding_momentum:g})"
             if app_fit
+            else ""
+        )
+        + (
+            "; the crop CNN's batch norms normalise by each frame's candidate crops' "
+            "statistics, not the fit's running ones"
+            if getattr(rt, "crop_batch_stats", False)
             else ""
         )
         + (
