@@ -122,7 +122,9 @@ v18 = (
     or rt.revive_low_score < 1
 )
 version = (
-    "v1.10"
+    "v1.11"
+    if getattr(rt, "shared_detections", False)
+    else "v1.10"
     if getattr(rt, "crop_batch_stats", False)
     else "v1.9"
     if rt.revive_hidden
@@ -222,6 +224,12 @@ if getattr(rt, "report_detections", False):
             "; the crop CNN's batch norms normalise by each frame's candidate crops' "
             "statistics, not the fit's running ones"
             if getattr(rt, "crop_batch_stats", False)
+            else ""
+        )
+        + (
+            "; the track queries are decoded beside the track-free pass's detection queries "
+            "(one detection set per frame)"
+            if getattr(rt, "shared_detections", False)
             else ""
         )
         + (

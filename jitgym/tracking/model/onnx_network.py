@@ -13,14 +13,15 @@ exporter, in memory) and runs them on ONNX Runtime, which fuses and plans them o
   (:meth:`~.model.JitTrackModel.checked_decoding` returns the tensors
   :func:`~.model.checked_outputs` turns into the two outputs), so every switch (SQR, MAR,
   fine memory, heatmap queries, the shared detection set) is the torch path's. Outputs agree
-  to float rounding (about 1e-5; a test checks 1e-4 on a trained file over several track
-  counts).
+  to float rounding (within about 3e-5; a test checks 1e-4 on the shipped files over several
+  track counts).
 - **Frozen weights.** The graphs hold a copy of the weights taken at export; a change to the
   module afterwards is not seen. Trackers that train or fit their network use the torch path.
 - **Track counts.** The decoder graph has the track count as a free dimension; a frame with
-  no tracks (MAR and SQR's dilution skipped) has a graph of its own. Each decoder variant is
-  exported on first use (about 3 s), the encoder at construction (about 1.5 s); exports are
-  kept per process, keyed by the weights, so a second tracker on the same file starts at once.
+  no tracks (MAR and SQR's dilution skipped) has a graph of its own. Each decoder and crop
+  variant is exported on first use (about 1 s each), the encoder at construction (about 1.5
+  s); exports are kept for the life of the process, keyed by the weights, so a second tracker
+  on the same file starts at once.
 """
 
 from __future__ import annotations
