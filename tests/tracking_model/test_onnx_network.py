@@ -134,6 +134,8 @@ def test_bad_inputs_and_backends_are_refused(monkeypatch) -> None:
         net.encode(torch.rand(1, 3, 72, 128))
     with pytest.raises(ValueError, match="threads=0"):
         OnnxNetwork(net.model, threads=0)
+    with pytest.raises(ValueError, match="threads=0 must be ≥ 1"):
+        JitTrackTracker(net.model, backend="onnx", threads=0)
     with pytest.raises(ValueError, match="reads no box crops"):
         net.crop_features(torch.zeros(1, CROP_HEIGHT, CROP_WIDTH, 3, dtype=torch.uint8))
     with pytest.raises(ValueError, match="backend='tensorrt' is not one of"):

@@ -214,15 +214,25 @@ class JitTrackTracker:
     ) -> None:
         self.model = model.eval()
         self.runtime = runtime or model.config.runtime
+        self._device = next(model.parameters()).device
         self.backend = resolve_backend(backend)
-        """``torch`` (the module itself) or ``onnx``: the encoder and the checked decoding run
-        as ONNX Runtime graphs of the weights at construction (:mod:`.onnx_network`; a step
-        about 30 % shorter here, the same outputs to float rounding). The rest runs in torch
-        either way."""
+        """``torch`` (the module itself) or ``onnx``: the encoder, the checked decoding and the
+        crop CNN run as ONNX Runtime graphs of the weights at construction
+        (:mod:`.onnx_network`, CPU only; a step about 30 % shorter here, the same outputs to
+        float rounding). The rest runs in torch either way. ``auto`` on a GPU model is
+        ``torch``."""
+        if self.backend == "onnx" and self._device.type != "cpu":
+            if backend != "auto":
+                raise ValueError(
+                    f"backend='onnx' runs on the CPU; this model is on {self._device} "
+                    "(use backend='torch' or move the model to the CPU)"
+                )
+            self.backend = "torch"
+        if threads is not None and threads < 1:
+            raise ValueError(f"threads={threads} must be ≥ 1 (or None: torch's threads)")
         self._network: JitTrackModel | OnnxNetwork = model
         if self.backend == "onnx":
             self._network = OnnxNetwork(model, threads or torch.get_num_threads())
-        self._device = next(model.parameters()).device
         self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
         rc = self.runtime
         if self._emb_dim == 0 and self._matches_appearance:
