@@ -191,6 +191,11 @@ def _export(module: nn.Module, args: tuple[Tensor, ...], names: list[str], dynam
     return buffer.getvalue()
 
 
+def _array(tensor: Tensor, dtype: type) -> np.ndarray:
+    """A session input: ``tensor`` as a C-contiguous numpy array of ``dtype``."""
+    return np.ascontiguousarray(tensor.detach().cpu().numpy(), dtype=dtype)
+
+
 def _session_options(threads: int, spin: bool) -> Any:
     """Sequential execution on ``threads`` intra-op threads, all graph optimisations; pool
     threads spin during a run only with ``spin``, and never after it returns."""
@@ -301,7 +306,7 @@ class OnnxNetwork:
         if tuple(images.shape) != self._image_shape:
             raise ValueError(f"images must be {self._image_shape}, got {tuple(images.shape)}")
         session, _ = self._session("encode")
-        feed = {"images": np.ascontiguousarray(images.detach().cpu().numpy(), dtype=np.float32)}
+        feed = {"images": _array(images, np.float32)}
         memory, logits, log_size, offset, features = (
             torch.from_numpy(a) for a in session.run(None, feed)
         )
@@ -330,10 +335,7 @@ class OnnxNetwork:
         if with_tracks:
             arrays["track_content"] = tracks.content
             arrays["track_boxes"] = tracks.boxes
-        feed = {
-            k: np.ascontiguousarray(v.detach().cpu().numpy(), dtype=np.float32)
-            for k, v in arrays.items()
-        }
+        feed = {k: _array(v, np.float32) for k, v in arrays.items()}
         values = dict(zip(outputs, session.run(None, feed), strict=True))
         decoded = CheckedDecoding(
             **{f: torch.from_numpy(values[f]) if f in values else None for f in _DECODING_FIELDS}
@@ -356,5 +358,5 @@ class OnnxNetwork:
                 f"{tuple(crops.shape)}"
             )
         session, _ = self._session("crop-batch" if batch_stats else "crop-fitted")
-        feed = {"crops": np.ascontiguousarray(crops.cpu().numpy(), dtype=np.uint8)}
+        feed = {"crops": _array(crops, np.uint8)}
         return torch.from_numpy(session.run(None, feed)[0])
