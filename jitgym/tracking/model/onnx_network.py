@@ -262,7 +262,7 @@ class OnnxNetwork:
         import onnxruntime as ort
 
         data, outputs = _EXPORTS[key]
-        options = self._options["decode" if name.startswith("crop-") else name.split("-")[0]]
+        options = self._options["encode" if name == "encode" else "decode"]
         session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
         self._sessions[name] = (session, outputs)
         return self._sessions[name]
