@@ -169,6 +169,30 @@ class _CropGraph(nn.Module):
         return self.crop(crops, self.batch_stats)
 
 
+class _QueryGraph(nn.Module):
+    """QIM on the kept queries' decoder states and contents (1, K, d) → next contents."""
+
+    def __init__(self, model: JitTrackModel) -> None:
+        super().__init__()
+        self.qim = model.qim
+
+    def forward(self, hidden: Tensor, content: Tensor) -> Tensor:
+        return self.qim(hidden, content)
+
+
+class _EmbedGraph(nn.Module):
+    """The appearance head on decoder states (N, d), colours (N, 6; NaN: unknown) and, when it
+    reads them, uint8 box crops (N, H, W, 3) → unit embeddings (N, E)."""
+
+    def __init__(self, model: JitTrackModel, batch_stats: bool) -> None:
+        super().__init__()
+        self.head = model.appearance
+        self.batch_stats = batch_stats
+
+    def forward(self, hidden: Tensor, colours: Tensor, *crops: Tensor) -> Tensor:
+        return self.head(hidden, colours, crops[0] if crops else None, self.batch_stats)
+
+
 def _export(module: nn.Module, args: tuple[Tensor, ...], names: list[str], dynamic: dict) -> bytes:
     """ONNX bytes of ``module`` (in eval mode: the exporter restores the mode it finds, on
     the wrapped model too, and the run time's torch parts need eval mode)."""
@@ -274,6 +298,25 @@ class OnnxNetwork:
             if name == "encode":
                 outputs = ("memory", "logits", "log_size", "offset", "features")
                 return _export(_EncodeGraph(model), (image,), ["images"], {}), outputs
+            if name == "qim":
+                d = model.d_model
+                states = torch.randn(2, 1, 3, d, generator=torch.Generator().manual_seed(2))
+                dynamic = {"hidden": {1: "tracks"}, "content": {1: "tracks"}}
+                graph = _QueryGraph(model)
+                return _export(graph, tuple(states), ["hidden", "content"], dynamic), ("content",)
+            if name.startswith("embed-"):
+                head = model.appearance
+                hidden = torch.randn(3, model.d_model, generator=torch.Generator().manual_seed(3))
+                colours = torch.rand(3, 6, generator=torch.Generator().manual_seed(4))
+                colours[0, :3] = float("nan")  # traced through nan_to_num
+                args: tuple[Tensor, ...] = (hidden, colours)
+                names = ["hidden", "colours"]
+                if head.reads_crops:
+                    args += (torch.randint(0, 256, (3, CROP_HEIGHT, CROP_WIDTH, 3), dtype=torch.uint8),)
+                    names.append("crops")
+                graph = _EmbedGraph(model, batch_stats=name == "embed-batch")
+                dynamic = {n: {0: "boxes"} for n in names}
+                return _export(graph, args, names, dynamic), ("embedding",)
             if name.startswith("crop-"):
                 crops = torch.randint(0, 256, (3, CROP_HEIGHT, CROP_WIDTH, 3), dtype=torch.uint8)
                 graph = _CropGraph(model, batch_stats=name == "crop-batch")
@@ -341,6 +384,59 @@ class OnnxNetwork:
             **{f: torch.from_numpy(values[f]) if f in values else None for f in _DECODING_FIELDS}
         )
         return checked_outputs(decoded, heat, shared_detections)
+
+    def query_interaction(self, hidden: Tensor, content: Tensor) -> Tensor:
+        """``model.qim(hidden, content)`` of the kept queries (1, K, d) (K = 0: ``content``)."""
+        if hidden.shape[1] == 0:
+            return content
+        session, _ = self._session("qim")
+        feed = {"hidden": _array(hidden, np.float32), "content": _array(content, np.float32)}
+        return torch.from_numpy(session.run(None, feed)[0])
+
+    def propagate_pair(
+        self, out: FrameOutput, keep: Tensor, other: FrameOutput, keep_other: Tensor
+    ) -> TrackQueries:
+        """:meth:`JitTrackModel.propagate_pair` with QIM on ONNX Runtime."""
+        hidden = torch.cat((out.hidden[keep], other.hidden[keep_other]))[None]
+        content = torch.cat((out.query_content[keep], other.query_content[keep_other]))[None]
+        boxes = torch.cat((out.boxes[-1, keep], other.boxes[-1, keep_other]))
+        return TrackQueries(self.query_interaction(hidden, content)[0], boxes.detach())
+
+    def embed(
+        self,
+        hidden: Tensor,
+        colours: Tensor,
+        crops: Tensor | None = None,
+        batch_stats: bool = False,
+    ) -> Tensor:
+        """The appearance head (:meth:`~.appearance.AppearanceHead.forward`) of decoder states
+        ``hidden`` (N, d), box ``colours`` (N, 6; NaN: unknown) and, for a head that reads
+        them, uint8 ``crops`` (N, H, W, 3), crop CNN and MLP in one graph.
+
+        Raises:
+            ValueError: the model has no appearance head; crops missing for a head that reads
+                them, or shapes that do not fit.
+        """
+        head = self.model.appearance
+        if head is None:
+            raise ValueError("this model has no appearance head")
+        n = hidden.shape[0]
+        if hidden.ndim != 2 or tuple(colours.shape) != (n, 6):
+            raise ValueError(
+                f"hidden must be (N, d) and colours (N, 6); got {tuple(hidden.shape)} and "
+                f"{tuple(colours.shape)}"
+            )
+        feed = {"hidden": _array(hidden, np.float32), "colours": _array(colours, np.float32)}
+        if head.reads_crops:
+            if crops is None or tuple(crops.shape) != (n, CROP_HEIGHT, CROP_WIDTH, 3):
+                got = None if crops is None else tuple(crops.shape)
+                raise ValueError(
+                    f"this head reads box crops: pass crops ({n}, {CROP_HEIGHT}, {CROP_WIDTH}, "
+                    f"3) (box_crops), got {got}"
+                )
+            feed["crops"] = _array(crops, np.uint8)
+        session, _ = self._session("embed-batch" if batch_stats else "embed-fitted")
+        return torch.from_numpy(session.run(None, feed)[0])
 
     def crop_features(self, crops: Tensor, batch_stats: bool = False) -> Tensor:
         """The appearance head's crop CNN on uint8 ``crops`` (N, H, W, 3) (:func:`~.appearance.

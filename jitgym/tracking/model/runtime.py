@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -88,25 +89,56 @@ class _LiveTracks:
             raise ValueError(f"live-track state is not aligned: {sizes}")
 
 
-def box_colours(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+_PART_ROWS = ((0.2, 0.5), (0.55, 0.9))
+"""Rows of the upper (shirt) and lower (trousers) part of a person box, as shares of its
+height from the top (:func:`box_colours`)."""
+
+
+def colour_sums(rgb: np.ndarray) -> np.ndarray:
+    """Integral image (H + 1, W + 1, 3) of uint8 ``rgb``: entry (y, x) is the sum of the
+    pixels above and left of it (int32 is exact up to 8.4 M pixels)."""
+    return cv2.integral(np.ascontiguousarray(rgb))
+
+
+def box_colours(rgb: np.ndarray, boxes: np.ndarray, sums: np.ndarray | None = None) -> np.ndarray:
     """Mean colour (N, 6) in [0, 1] of the upper (shirt) and lower (trousers) part of each
     person box: rows 20–50 % and 55–90 % of the box height, the middle half of its width.
 
     rgb: uint8 (H, W, 3); boxes: (N, 4) normalised cxcywh. A part that falls outside the
-    image reads as NaN.
+    image reads as NaN. ``sums``: :func:`colour_sums` of ``rgb`` when several calls read one
+    frame. The pixel sums are exact integers, so the means are those of the pixels (to the
+    last bit of ``patch.mean``); the part edges are computed in the boxes' precision.
     """
     height, width = rgb.shape[:2]
-    out = np.full((len(boxes), 6), np.nan, dtype=np.float32)
-    for k, (cx, cy, w, h) in enumerate(np.reshape(boxes, (-1, 4))):
-        x0 = int(np.floor((cx - 0.25 * w) * width))
-        x1 = max(int(np.ceil((cx + 0.25 * w) * width)), x0 + 1)
-        top = cy - 0.5 * h
-        for part, (a, b) in enumerate(((0.2, 0.5), (0.55, 0.9))):
-            y0 = int(np.floor((top + a * h) * height))
-            y1 = max(int(np.ceil((top + b * h) * height)), y0 + 1)
-            patch = rgb[max(y0, 0) : max(min(y1, height), 0), max(x0, 0) : max(min(x1, width), 0)]
-            if patch.size:
-                out[k, 3 * part : 3 * part + 3] = patch.reshape(-1, 3).mean(0) / 255.0
+    b = np.reshape(boxes, (-1, 4))
+    if not np.issubdtype(b.dtype, np.floating):
+        b = b.astype(np.float64)
+    out = np.full((len(b), 6), np.nan, dtype=np.float32)
+    if len(b) == 0:
+        return out
+    if sums is None:
+        sums = colour_sums(rgb)
+    cx, cy, w, h = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    x0 = np.floor((cx - 0.25 * w) * width).astype(np.int64)
+    x1 = np.maximum(np.ceil((cx + 0.25 * w) * width).astype(np.int64), x0 + 1)
+    xa, xb = np.clip(x0, 0, width), np.clip(x1, 0, width)
+    top = cy - 0.5 * h
+    for part, (a, e) in enumerate(_PART_ROWS):
+        y0 = np.floor((top + a * h) * height).astype(np.int64)
+        y1 = np.maximum(np.ceil((top + e * h) * height).astype(np.int64), y0 + 1)
+        ya, yb = np.clip(y0, 0, height), np.clip(y1, 0, height)
+        ok = (yb > ya) & (xb > xa)
+        if not ok.any():
+            continue
+        ya, yb, xa_k, xb_k = ya[ok], yb[ok], xa[ok], xb[ok]
+        total = (
+            sums[yb, xb_k].astype(np.int64)
+            - sums[ya, xb_k]
+            - sums[yb, xa_k]
+            + sums[ya, xa_k]
+        )
+        count = ((yb - ya) * (xb_k - xa_k)).astype(np.float64)
+        out[ok, 3 * part : 3 * part + 3] = total / count[:, None] / 255.0
     return out
 
 
@@ -126,12 +158,17 @@ def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
 def _suppress(order: np.ndarray, boxes: np.ndarray, max_iou: float) -> np.ndarray:
     """Greedy NMS: of the indices ``order`` (best first) into ``boxes`` (N, 4 cxcywh), those
     not overlapping an earlier kept one by IoU > ``max_iou``."""
+    order = np.asarray(order, dtype=np.int64)
+    if order.size == 0:
+        return order
+    over = numpy_iou_cxcywh(boxes[order], boxes[order]) > max_iou  # symmetric, to the bit
+    suppressed = np.zeros(len(order), dtype=bool)
     kept: list[int] = []
-    for q in order:
-        if kept and numpy_iou_cxcywh(boxes[q : q + 1], boxes[kept]).max() > max_iou:
-            continue
-        kept.append(int(q))
-    return np.asarray(kept, dtype=np.int64)
+    for i in range(len(order)):
+        if not suppressed[i]:
+            kept.append(i)
+            suppressed |= over[i]
+    return order[kept]
 
 
 def _match_iou(
@@ -254,6 +291,7 @@ class JitTrackTracker:
         self._motion_worker: ThreadPoolExecutor | None = None
         self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
         self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
+        self._rgb_sums: np.ndarray | None = None
         self._report_size: dict[int, tuple[float, float, int]] = {}
         """Per reported id: its smoothed log width, log height and the frame they were last
         updated (``report_size_momentum``)."""
@@ -387,6 +425,7 @@ class JitTrackTracker:
         height, width = rgb.shape[:2]
         self._aspect = width / height
         self._rgb = rgb  # the frame being tracked (the colour cues read it)
+        self._rgb_sums = None  # its colour_sums, made on first use
         motion = None
         if rc.camera_motion and self.overlap_camera_motion:
             if self._motion_worker is None:
@@ -437,6 +476,12 @@ class JitTrackTracker:
         show = report_scores >= rc.output_score
         return self._report(ids, report_scores, report_boxes, show, width, height)
 
+    def _box_colours(self, boxes: np.ndarray) -> np.ndarray:
+        """:func:`box_colours` of ``boxes`` in the frame being tracked."""
+        if self._rgb_sums is None:
+            self._rgb_sums = colour_sums(self._rgb)
+        return box_colours(self._rgb, boxes, self._rgb_sums)
+
     def _advance(
         self,
         out: FrameOutput,
@@ -456,7 +501,7 @@ class JitTrackTracker:
         device = out.logits.device
         keep_t = torch.as_tensor([out.num_det + m for m in kept], dtype=torch.long, device=device)
         born_t = torch.as_tensor(born, dtype=torch.long, device=device)
-        queries = self.model.propagate_pair(out, keep_t, src, born_t)
+        queries = self._network.propagate_pair(out, keep_t, src, born_t)
         for k, m in enumerate(kept):
             if m in snap:
                 queries.boxes[k] = torch.as_tensor(snap[m], dtype=queries.boxes.dtype)
@@ -710,14 +755,14 @@ class JitTrackTracker:
         if not self._reads_embedding or rows.size == 0:
             return
         hidden = src.hidden[torch.as_tensor(rows, device=src.hidden.device)]
-        colours = torch.as_tensor(box_colours(self._rgb, boxes[rows]), device=hidden.device)
+        colours = torch.as_tensor(self._box_colours(boxes[rows]), device=hidden.device)
         head = self.model.appearance
         crops = torch.as_tensor(box_crops(self._rgb, boxes[rows])) if head.reads_crops else None
         batch_stats = self.runtime.crop_batch_stats
-        features = None
-        if crops is not None and isinstance(self._network, OnnxNetwork):
-            features = self._network.crop_features(crops, batch_stats)
-        embedding = head(hidden, colours, crops, batch_stats, crop_features=features)
+        if isinstance(self._network, OnnxNetwork):
+            embedding = self._network.embed(hidden, colours, crops, batch_stats)
+        else:
+            embedding = head(hidden, colours, crops, batch_stats)
         self._det_embedding[rows] = embedding.float().cpu().numpy()
 
     def _match_learned(
@@ -734,7 +779,7 @@ class JitTrackTracker:
         if not free or len(pool) == 0:
             return []
         colour = colour_distance(
-            box_colours(self._rgb, det_boxes[pool]), self._live.appearance[free]
+            self._box_colours(det_boxes[pool]), self._live.appearance[free]
         )
         features = match_features(
             track_boxes[free],
@@ -776,7 +821,7 @@ class JitTrackTracker:
         if not self._reads_colour:
             return app
         fresh = np.flatnonzero(np.asarray(misses) == 0)
-        new = box_colours(self._rgb, seen_boxes[fresh])
+        new = self._box_colours(seen_boxes[fresh])
         old = app[fresh]
         app[fresh] = np.where(np.isnan(old), new, np.where(np.isnan(new), old, 0.5 * (old + new)))
         return app
@@ -853,7 +898,7 @@ class JitTrackTracker:
             born_boxes = born_boxes.reshape(-1, 4)
             colour = None
             if self._reads_colour:
-                colour = colour_distance(box_colours(self._rgb, born_boxes), self._lost_appearance)
+                colour = colour_distance(self._box_colours(born_boxes), self._lost_appearance)
             if rc.revive_weights or self.revival_log is not None:
                 since = self.frame_index + 1 - self._lost_seen_frame
                 features = revival_features(
