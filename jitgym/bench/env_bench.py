@@ -31,16 +31,18 @@ def bench_env(
     for run in range(runs):
         env.reset(seed=seed + run)
         u.timing = dict.fromkeys(u.timing, 0.0)
+        spent = dict.fromkeys(u.timing, 0.0)  # summed over the run (a reset zeroes u.timing)
         t0 = time.perf_counter()
         n = 0
         for _ in range(steps):
             _, _, term, trunc, _ = env.step(rng.uniform(-0.3, 0.3, 4).astype(np.float32))
             n += 1
             if term or trunc:
+                spent = {k: v + u.timing[k] for k, v in spent.items()}
                 env.reset()
         dt = time.perf_counter() - t0
         rates.append(n / dt)
-        stages.append({k: 1e3 * v / n for k, v in u.timing.items()})
+        stages.append({k: 1e3 * (v + u.timing[k]) / n for k, v in spent.items()})
     env.close()
     sps = median(rates)
     return {

@@ -195,17 +195,17 @@ class Camera:
         Box parts are filled as the convex hull of their projected corners, the head as a disc.
         The raster covers the silhouette's own extent, so parts outside the image count too.
         """
-        polys = []
-        for part in person.parts():
-            world = part.center + (_UNIT_CORNERS * part.half_extents) @ part.rotation.T
-            uv, z = self.project(world, pose)
-            if np.any(z <= self.config.near_m):
-                return None, 0
-            polys.append(uv)
+        parts = person.parts()
         hc, hr = person.head()
-        uvh, zh = self.project(hc[None], pose)
-        if zh[0] <= self.config.near_m:
+        corners = [p.center + (_UNIT_CORNERS * p.half_extents) @ p.rotation.T for p in parts]
+        # One projection of every corner and the head centre (row for row the same numbers as
+        # one call per part: a test checks the boxes and counts).
+        uv, z = self.project(np.vstack(corners + [hc[None]]), pose)
+        if np.any(z <= self.config.near_m):
             return None, 0
+        n = len(_UNIT_CORNERS)
+        polys = [uv[n * k : n * (k + 1)] for k in range(len(parts))]
+        uvh, zh = uv[-1:], z[-1:]
         rad = self.K[0, 0] * hr / zh[0]
         allpts = np.vstack(polys + [uvh + [[-rad, -rad]], uvh + [[rad, rad]]])
         x0, y0 = np.floor(allpts.min(axis=0)).astype(int)
@@ -268,7 +268,10 @@ class Camera:
 
     def in_view(self, person: Person, pose: CameraPose) -> bool:
         """Cheap test: does the person's 3-D box overlap the image (all corners in front)?"""
-        b = self.box3d(person, pose)
+        return self._overlaps_image(self.box3d(person, pose))
+
+    def _overlaps_image(self, b: np.ndarray | None) -> bool:
+        """Whether a :meth:`box3d` box (None: behind the camera) overlaps the image."""
         if b is None:
             return False
         cfg = self.config
@@ -289,8 +292,9 @@ class Camera:
         for person in people:
             sel = vals == person.body_id
             n_vis = int(sel.sum())
+            box3d = self.box3d(person, pose)
             full, n_full = (
-                self.silhouette(person, pose) if self.in_view(person, pose) else (None, 0)
+                self.silhouette(person, pose) if self._overlaps_image(box3d) else (None, 0)
             )
             vis_box = None
             if n_vis:
@@ -307,7 +311,7 @@ class Camera:
                     person.role,
                     vis_box,
                     full,
-                    self.box3d(person, pose),
+                    box3d,
                     visibility,
                     depth,
                 )

@@ -55,3 +55,23 @@ def test_bench_env_takes_the_jittrack_perception(shipped, capsys):
     assert code == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["perception"] == "jittrack" and result["steps_per_s"] > 0
+
+
+def test_bench_env_stage_times_count_every_step_across_resets(monkeypatch):
+    """The env zeroes its stage timers at every reset; the bench sums them over the run."""
+    from jitgym.bench.env_bench import bench_env
+    from jitgym.envs.follow_env import FollowEnv
+
+    real_step = FollowEnv.step
+
+    def step(self, action):
+        obs, reward, _, trunc, info = real_step(self, action)
+        self.timing["task"] += 1.0  # one second of "task" per step, on top of the real time
+        self._steps_since_reset = getattr(self, "_steps_since_reset", 0) + 1
+        done = self._steps_since_reset % 2 == 0  # an episode end every second step
+        return obs, reward, done, trunc, info
+
+    monkeypatch.setattr(FollowEnv, "step", step)
+    result = bench_env(perception="oracle", runs=1, steps=7)
+    task_ms = result["ms_per_step_by_stage"]["task"]
+    assert 1000.0 <= task_ms < 1100.0, task_ms  # before the fix: ~1000 / 7 (the last step)

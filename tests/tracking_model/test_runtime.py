@@ -333,6 +333,54 @@ def test_box_colours_of_a_two_coloured_person() -> None:
     assert colour_distance(colours, half)[0, 0] == 0.0  # unknown shirt: only trousers count
 
 
+def _part_means_by_slicing(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """box_colours spelled out: the mean of each part's pixel slice (NaN when empty)."""
+    height, width = rgb.shape[:2]
+    out = np.full((len(boxes), 6), np.nan, dtype=np.float32)
+    for k, (cx, cy, w, h) in enumerate(boxes):
+        x0 = int(np.floor((cx - 0.25 * w) * width))
+        x1 = max(int(np.ceil((cx + 0.25 * w) * width)), x0 + 1)
+        for part, (a, b) in enumerate(((0.2, 0.5), (0.55, 0.9))):
+            y0 = int(np.floor((cy - 0.5 * h + a * h) * height))
+            y1 = max(int(np.ceil((cy - 0.5 * h + b * h) * height)), y0 + 1)
+            patch = rgb[max(y0, 0) : max(min(y1, height), 0), max(x0, 0) : max(min(x1, width), 0)]
+            if patch.size:
+                out[k, 3 * part : 3 * part + 3] = patch.reshape(-1, 3).mean(0) / 255.0
+    return out
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_box_colours_equal_the_slice_means_to_the_bit(dtype) -> None:
+    from jitgym.tracking.model.runtime import box_colours, colour_sums
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        height, width = rng.integers(8, 200, 2)
+        rgb = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+        n = int(rng.integers(0, 12))  # boxes partly or wholly outside the image too
+        boxes = np.concatenate([rng.uniform(-0.3, 1.3, (n, 2)), rng.uniform(0, 0.6, (n, 2))], 1)
+        boxes = boxes.astype(dtype)
+        expected = _part_means_by_slicing(rgb, boxes)
+        np.testing.assert_array_equal(box_colours(rgb, boxes), expected)
+        np.testing.assert_array_equal(box_colours(rgb, boxes, colour_sums(rgb)), expected)
+
+
+def test_suppress_is_greedy_nms_in_score_order() -> None:
+    from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
+    from jitgym.tracking.model.runtime import _suppress
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        n = int(rng.integers(0, 15))
+        boxes = np.concatenate([rng.uniform(0, 1, (n, 2)), rng.uniform(0.05, 0.4, (n, 2))], 1)
+        order = rng.permutation(n)
+        kept: list[int] = []
+        for q in order:  # keep a box unless an earlier kept one overlaps it by IoU > 0.5
+            if not kept or numpy_iou_cxcywh(boxes[q : q + 1], boxes[kept]).max() <= 0.5:
+                kept.append(int(q))
+        np.testing.assert_array_equal(_suppress(order, boxes, 0.5), kept)
+
+
 def test_report_detections_needs_the_detection_check() -> None:
     with pytest.raises(ValueError, match="report_detections=True needs detection_check"):
         RuntimeConfig(report_detections=True)
