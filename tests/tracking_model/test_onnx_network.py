@@ -90,6 +90,38 @@ def test_crop_features_match_the_module_for_any_crop_count(shipped, batch_stats)
         net.crop_features(crops[:, :8])
 
 
+@pytest.mark.parametrize("batch_stats", [False, True])
+def test_embedding_matches_the_appearance_head_for_any_box_count(shipped, batch_stats) -> None:
+    """Crop CNN and MLP in one graph, unknown colours (NaN) included."""
+    tracker, net, _ = shipped
+    head = tracker.model.appearance
+    g = torch.Generator().manual_seed(5)
+    with torch.inference_mode():
+        for n in (1, 4, 13):
+            hidden = torch.randn(n, tracker.model.d_model, generator=g)
+            colours = torch.rand(n, 6, generator=g)
+            colours[0, 3:] = float("nan")
+            crops = torch.randint(0, 256, (n, CROP_HEIGHT, CROP_WIDTH, 3), generator=g)
+            crops = crops.to(torch.uint8)
+            ref = head(hidden, colours, crops, batch_stats)
+            assert torch.allclose(net.embed(hidden, colours, crops, batch_stats), ref, atol=TOL)
+    with pytest.raises(ValueError, match="reads box crops"):
+        net.embed(hidden, colours)
+    with pytest.raises(ValueError, match="colours"):
+        net.embed(hidden, colours[:, :3], crops)
+
+
+def test_query_interaction_matches_qim_for_any_track_count(shipped) -> None:
+    tracker, net, _ = shipped
+    qim, d = tracker.model.qim, tracker.model.d_model
+    g = torch.Generator().manual_seed(6)
+    with torch.inference_mode():
+        for n in (0, 1, 9):
+            hidden, content = torch.randn(2, 1, n, d, generator=g)
+            ref = qim(hidden, content)
+            assert torch.allclose(net.query_interaction(hidden, content), ref, atol=TOL), n
+
+
 def test_trackers_agree_over_the_first_frames() -> None:
     """The whole run time on either backend: the same ids and boxes (to 0.05 px) while no
     decision sits within float rounding of its threshold (the first frames here)."""

@@ -1,8 +1,9 @@
 """The frozen network's per-frame passes on ONNX Runtime: the run time's fast path.
 
 Per frame the run time calls the network twice: :meth:`~.model.JitTrackModel.encode` on the
-image and :meth:`~.model.JitTrackModel.decode_frame_checked` with the live track queries (and,
-with a crop appearance head, its crop CNN on the candidates' box crops).
+image and :meth:`~.model.JitTrackModel.decode_frame_checked` with the live track queries; then
+the appearance head on the candidates (crop CNN and MLP, :meth:`OnnxNetwork.embed`) and QIM on
+the kept queries (:meth:`OnnxNetwork.propagate_pair`).
 Eagerly, PyTorch dispatches about 3,000 small operators for the two (25 % of them views and
 copies), and at this network's size (1.2 M parameters, 256×144 input) their fixed cost is much
 of the frame. :class:`OnnxNetwork` exports both passes to ONNX graphs (torch's TorchScript-based
@@ -17,9 +18,9 @@ exporter, in memory) and runs them on ONNX Runtime, which fuses and plans them o
   track counts).
 - **Frozen weights.** The graphs hold a copy of the weights taken at export; a change to the
   module afterwards is not seen. Trackers that train or fit their network use the torch path.
-- **Track counts.** The decoder graph has the track count as a free dimension; a frame with
-  no tracks (MAR and SQR's dilution skipped) has a graph of its own. Each decoder and crop
-  variant is exported on first use (about 1 s each), the encoder at construction (about 1.5
+- **Track counts.** The decoder, QIM and head graphs have the track (box) count as a free
+  dimension; a frame with no tracks (MAR and SQR's dilution skipped) has a decoder graph of
+  its own. Each variant is exported on first use (about 1 s each), the encoder at construction (about 1.5
   s); exports are kept for the life of the process, keyed by the weights, so a second tracker
   on the same file starts at once.
 """
