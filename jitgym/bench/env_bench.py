@@ -20,8 +20,9 @@ def bench_env(
     steps: int = 300,
     seed: int = 0,
 ) -> dict:
-    """Medians over ``runs`` of env steps/s (random actions in [-0.3, 0.3]) and the share of
-    each stage (physics, lidar, perception, fusion, task) in ms per step."""
+    """Medians over ``runs`` of env steps/s (random actions in [-0.3, 0.3]) and the time of
+    each stage (:data:`~jitgym.envs.follow_env.STAGES`: physics, lidar, render, truth,
+    perception, fusion, task) in ms per step, summed over the run's episodes."""
     import jitgym  # noqa: F401
 
     env = gym.make("jitgym/Follow-v0", scenario=scenario, perception=perception)

@@ -24,7 +24,10 @@ from jitgym.sim.simulator import SimConfig, Simulator
 from jitgym.tracking.model.track import Track
 from jitgym.viz import ROLE_COLORS, draw_box, put_text, upscale
 
-STAGES = ("physics", "lidar", "perception", "fusion", "task")
+STAGES = ("physics", "lidar", "render", "truth", "perception", "fusion", "task")
+"""Keys of :attr:`FollowEnv.timing`: seconds spent in each part of the steps since the last
+reset (``render``: the onboard camera; ``truth``: the per-person ground truth; ``perception``:
+the backend's ``update``)."""
 
 
 @dataclass(frozen=True)
@@ -286,9 +289,14 @@ class FollowEnv(gym.Env):
             rgb, seg = self.camera.render(
                 sim.client, true_pose, self.scenario.light_direction, self.scenario.light_ambient
             )
+            t1 = time.perf_counter()
+            self.timing["render"] += t1 - t0
             gts = self.camera.ground_truth(sim.people, true_pose, seg)
         else:
+            t1 = t0
             gts = self.camera.geometric_ground_truth(sim.client, sim.people, true_pose)
+        t0 = time.perf_counter()
+        self.timing["truth"] += t0 - t1
         self._last_rgb = rgb
         frame = Frame(sim.time, rgb, true_pose, gts)
         tracks = self.backend.update(frame)
