@@ -113,6 +113,15 @@ class CropEncoder(nn.Module):
         return F.adaptive_avg_pool2d(f, (self.BANDS, 1)).flatten(1)
 
 
+def _check_rows(hidden: Tensor, colours: Tensor) -> None:
+    """Raise ValueError unless ``hidden`` is (N, d) and ``colours`` (N, 6)."""
+    if hidden.ndim != 2 or tuple(colours.shape) != (hidden.shape[0], COLOUR_FEATURES):
+        raise ValueError(
+            f"hidden must be (N, d) and colours (N, {COLOUR_FEATURES}); got "
+            f"{tuple(hidden.shape)} and {tuple(colours.shape)}"
+        )
+
+
 class AppearanceHead(nn.Module):
     """``e = normalize(MLP((cat(h, c) − μ) / σ))``: a unit embedding (N, dim) of decoder states
     ``h`` (N, d_model) and box colours ``c`` (N, 6; NaN: unknown). μ, σ are the input's
@@ -135,13 +144,20 @@ class AppearanceHead(nn.Module):
         """Whether :meth:`forward` needs the box crops."""
         return self.crop is not None
 
+    def check_inputs(self, hidden: Tensor, colours: Tensor, crops: Tensor | None = None) -> None:
+        """Raise ValueError unless ``hidden`` is (N, d), ``colours`` (N, 6) and, for a head that
+        reads them, ``crops`` holds N crops (:func:`box_crops`)."""
+        _check_rows(hidden, colours)
+        if self.crop is not None and (crops is None or crops.shape[0] != hidden.shape[0]):
+            got = None if crops is None else tuple(crops.shape)
+            raise ValueError(
+                f"this head reads box crops: pass crops ({hidden.shape[0]}, {CROP_HEIGHT}, "
+                f"{CROP_WIDTH}, 3) (box_crops), got {got}"
+            )
+
     def inputs(self, hidden: Tensor, colours: Tensor) -> Tensor:
         """The raw input rows (N, d_model + 6), unknown colours replaced."""
-        if hidden.ndim != 2 or colours.shape != (hidden.shape[0], COLOUR_FEATURES):
-            raise ValueError(
-                f"hidden must be (N, d) and colours (N, {COLOUR_FEATURES}); got "
-                f"{tuple(hidden.shape)} and {tuple(colours.shape)}"
-            )
+        _check_rows(hidden, colours)
         colours = torch.nan_to_num(colours.to(hidden.dtype), nan=UNKNOWN_COLOUR_INPUT)
         return torch.cat((hidden, colours), dim=1)
 
@@ -156,22 +172,13 @@ class AppearanceHead(nn.Module):
         colours: Tensor,
         crops: Tensor | None = None,
         crop_batch_stats: bool = False,
-        crop_features: Tensor | None = None,
     ) -> Tensor:
-        """Embeddings (N, dim); ``crop_batch_stats``: see :meth:`CropEncoder.forward`.
-        ``crop_features``: the crop CNN's output for ``crops`` computed elsewhere (the run
-        time's ONNX graph), used instead of running it here."""
+        """Embeddings (N, dim); ``crop_batch_stats``: see :meth:`CropEncoder.forward`."""
+        self.check_inputs(hidden, colours, crops)
         x = (self.inputs(hidden, colours) - self.input_mean) / self.input_std
         if self.crop is not None:
-            if crops is None or crops.shape[0] != hidden.shape[0]:
-                got = None if crops is None else tuple(crops.shape)
-                raise ValueError(
-                    f"this head reads box crops: pass crops ({hidden.shape[0]}, {CROP_HEIGHT}, "
-                    f"{CROP_WIDTH}, 3) (box_crops), got {got}"
-                )
-            if crop_features is None:
-                crop_features = self.crop(crops.to(x.device), crop_batch_stats)
-            x = torch.cat((x, crop_features.to(x.device, x.dtype)), dim=1)
+            features = self.crop(crops.to(x.device), crop_batch_stats)
+            x = torch.cat((x, features.to(x.dtype)), dim=1)
         return F.normalize(self.net(x), dim=-1)
 
 

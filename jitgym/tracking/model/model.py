@@ -19,6 +19,7 @@ Query order in every output is ``[detection (num_det), track (M)]``. Boxes are n
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -454,11 +455,18 @@ class JitTrackModel(nn.Module):
         return TrackQueries(new_content, out.boxes[-1, keep].detach())
 
     def propagate_pair(
-        self, out: FrameOutput, keep: Tensor, other: FrameOutput, keep_other: Tensor
+        self,
+        out: FrameOutput,
+        keep: Tensor,
+        other: FrameOutput,
+        keep_other: Tensor,
+        interaction: Callable[[Tensor, Tensor], Tensor] | None = None,
     ) -> TrackQueries:
         """Like :meth:`propagate` over queries ``keep`` of ``out`` followed by ``keep_other``
-        of ``other`` (a second decoding of the same frame), updated together by QIM."""
+        of ``other`` (a second decoding of the same frame), updated together by QIM
+        (``interaction``: a stand-in for ``self.qim``, e.g. its ONNX Runtime graph)."""
         hidden = torch.cat((out.hidden[keep], other.hidden[keep_other]))[None]
         content = torch.cat((out.query_content[keep], other.query_content[keep_other]))[None]
         boxes = torch.cat((out.boxes[-1, keep], other.boxes[-1, keep_other]))
-        return TrackQueries(self.qim(hidden, content)[0], boxes.detach())
+        qim = self.qim if interaction is None else interaction
+        return TrackQueries(qim(hidden, content)[0], boxes.detach())

@@ -20,9 +20,9 @@ exporter, in memory) and runs them on ONNX Runtime, which fuses and plans them o
   module afterwards is not seen. Trackers that train or fit their network use the torch path.
 - **Track counts.** The decoder, QIM and head graphs have the track (box) count as a free
   dimension; a frame with no tracks (MAR and SQR's dilution skipped) has a decoder graph of
-  its own. Each variant is exported on first use (about 1 s each), the encoder at construction (about 1.5
-  s); exports are kept for the life of the process, keyed by the weights, so a second tracker
-  on the same file starts at once.
+  its own. Each variant is exported on first use (about 1 s each), the encoder at
+  construction (about 1.5 s); exports are kept for the life of the process, keyed by the
+  weights, so a second tracker on the same file starts at once.
 """
 
 from __future__ import annotations
@@ -237,8 +237,9 @@ def _session_options(threads: int, spin: bool) -> Any:
 
 
 class OnnxNetwork:
-    """``encode``, ``decode_frame_checked`` and the crop CNN (:meth:`crop_features`) of a
-    frozen ``model`` on ONNX Runtime.
+    """``encode``, ``decode_frame_checked``, the appearance head (:meth:`embed`; its crop CNN
+    alone: :meth:`crop_features`) and QIM (:meth:`propagate_pair`) of a frozen ``model`` on
+    ONNX Runtime.
 
     threads: the CPU threads of a step. The encoder graph runs on one fewer (at least one):
     the tracker estimates the camera motion beside it on another. The decoder graphs run on
@@ -313,7 +314,8 @@ class OnnxNetwork:
                 args: tuple[Tensor, ...] = (hidden, colours)
                 names = ["hidden", "colours"]
                 if head.reads_crops:
-                    args += (torch.randint(0, 256, (3, CROP_HEIGHT, CROP_WIDTH, 3), dtype=torch.uint8),)
+                    crops = torch.randint(0, 256, (3, CROP_HEIGHT, CROP_WIDTH, 3))
+                    args += (crops.to(torch.uint8),)
                     names.append("crops")
                 graph = _EmbedGraph(model, batch_stats=name == "embed-batch")
                 dynamic = {n: {0: "boxes"} for n in names}
@@ -398,10 +400,7 @@ class OnnxNetwork:
         self, out: FrameOutput, keep: Tensor, other: FrameOutput, keep_other: Tensor
     ) -> TrackQueries:
         """:meth:`JitTrackModel.propagate_pair` with QIM on ONNX Runtime."""
-        hidden = torch.cat((out.hidden[keep], other.hidden[keep_other]))[None]
-        content = torch.cat((out.query_content[keep], other.query_content[keep_other]))[None]
-        boxes = torch.cat((out.boxes[-1, keep], other.boxes[-1, keep_other]))
-        return TrackQueries(self.query_interaction(hidden, content)[0], boxes.detach())
+        return self.model.propagate_pair(out, keep, other, keep_other, self.query_interaction)
 
     def embed(
         self,
@@ -421,19 +420,13 @@ class OnnxNetwork:
         head = self.model.appearance
         if head is None:
             raise ValueError("this model has no appearance head")
-        n = hidden.shape[0]
-        if hidden.ndim != 2 or tuple(colours.shape) != (n, 6):
-            raise ValueError(
-                f"hidden must be (N, d) and colours (N, 6); got {tuple(hidden.shape)} and "
-                f"{tuple(colours.shape)}"
-            )
+        head.check_inputs(hidden, colours, crops)
         feed = {"hidden": _array(hidden, np.float32), "colours": _array(colours, np.float32)}
         if head.reads_crops:
-            if crops is None or tuple(crops.shape) != (n, CROP_HEIGHT, CROP_WIDTH, 3):
-                got = None if crops is None else tuple(crops.shape)
+            if tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
                 raise ValueError(
-                    f"this head reads box crops: pass crops ({n}, {CROP_HEIGHT}, {CROP_WIDTH}, "
-                    f"3) (box_crops), got {got}"
+                    f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
+                    f"{tuple(crops.shape)}"
                 )
             feed["crops"] = _array(crops, np.uint8)
         session, _ = self._session("embed-batch" if batch_stats else "embed-fitted")

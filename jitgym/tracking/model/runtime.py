@@ -131,12 +131,7 @@ def box_colours(rgb: np.ndarray, boxes: np.ndarray, sums: np.ndarray | None = No
         if not ok.any():
             continue
         ya, yb, xa_k, xb_k = ya[ok], yb[ok], xa[ok], xb[ok]
-        total = (
-            sums[yb, xb_k].astype(np.int64)
-            - sums[ya, xb_k]
-            - sums[yb, xa_k]
-            + sums[ya, xa_k]
-        )
+        total = sums[yb, xb_k].astype(np.int64) - sums[ya, xb_k] - sums[yb, xa_k] + sums[ya, xa_k]
         count = ((yb - ya) * (xb_k - xa_k)).astype(np.float64)
         out[ok, 3 * part : 3 * part + 3] = total / count[:, None] / 255.0
     return out
@@ -778,9 +773,7 @@ class JitTrackTracker:
         rc = self.runtime
         if not free or len(pool) == 0:
             return []
-        colour = colour_distance(
-            self._box_colours(det_boxes[pool]), self._live.appearance[free]
-        )
+        colour = colour_distance(self._box_colours(det_boxes[pool]), self._live.appearance[free])
         features = match_features(
             track_boxes[free],
             self._live.seen_boxes[free],
