@@ -66,6 +66,15 @@ def box_crops(rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return out
 
 
+def check_crops(crops: Tensor) -> None:
+    """Raise ValueError unless ``crops`` is (N, CROP_HEIGHT, CROP_WIDTH, 3) (:func:`box_crops`)."""
+    if crops.ndim != 4 or tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
+        raise ValueError(
+            f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
+            f"{tuple(crops.shape)}"
+        )
+
+
 class CropEncoder(nn.Module):
     """Crops (N, 32, 16, 3) uint8 → features (N, 4 · channels[-1]): five 3×3 conv + BatchNorm
     + ReLU blocks (two of them stride 2), then the mean over four horizontal bands (head and
@@ -92,11 +101,7 @@ class CropEncoder(nn.Module):
         """Features (N, out_features) of uint8 crops (N, H, W, 3). ``batch_stats``: the batch
         norms normalise by these crops' statistics (their scales and shifts kept, their running
         statistics neither read nor updated), whatever the module's mode."""
-        if crops.ndim != 4 or tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
-            raise ValueError(
-                f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
-                f"{tuple(crops.shape)}"
-            )
+        check_crops(crops)
         x = (crops.permute(0, 3, 1, 2).float() / 255.0 - 0.45) / 0.25
         if not batch_stats:
             f = self.features(x)

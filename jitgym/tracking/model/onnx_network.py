@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .appearance import CROP_HEIGHT, CROP_WIDTH
+from .appearance import CROP_HEIGHT, CROP_WIDTH, check_crops
 from .heatmap import HeatmapOutput
 from .model import (
     CheckedDecoding,
@@ -423,11 +423,7 @@ class OnnxNetwork:
         head.check_inputs(hidden, colours, crops)
         feed = {"hidden": _array(hidden, np.float32), "colours": _array(colours, np.float32)}
         if head.reads_crops:
-            if tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
-                raise ValueError(
-                    f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
-                    f"{tuple(crops.shape)}"
-                )
+            check_crops(crops)
             feed["crops"] = _array(crops, np.uint8)
         session, _ = self._session("embed-batch" if batch_stats else "embed-fitted")
         return torch.from_numpy(session.run(None, feed)[0])
@@ -442,11 +438,7 @@ class OnnxNetwork:
         head = self.model.appearance
         if head is None or not head.reads_crops:
             raise ValueError("this model's appearance head reads no box crops")
-        if crops.ndim != 4 or tuple(crops.shape[1:]) != (CROP_HEIGHT, CROP_WIDTH, 3):
-            raise ValueError(
-                f"crops must be (N, {CROP_HEIGHT}, {CROP_WIDTH}, 3) (box_crops), got "
-                f"{tuple(crops.shape)}"
-            )
+        check_crops(crops)
         session, _ = self._session("crop-batch" if batch_stats else "crop-fitted")
         feed = {"crops": _array(crops, np.uint8)}
         return torch.from_numpy(session.run(None, feed)[0])
