@@ -260,11 +260,19 @@ class Camera:
         return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float32)
 
     def box3d(self, person: Person, pose: CameraPose) -> np.ndarray | None:
-        uv, z = self.project(person.box3d_corners(), pose)
+        return self._box3d_and_depth(person, pose)[0]
+
+    def _box3d_and_depth(self, person: Person, pose: CameraPose) -> tuple[np.ndarray | None, float]:
+        """:meth:`box3d` and the optical depth of the point 1 m above the person's feet, from one
+        projection (row for row the numbers of two)."""
+        above = person.position[None] + [[0, 0, 1.0]]
+        uv, z = self.project(np.vstack((person.box3d_corners(), above)), pose)
+        depth = float(z[-1])
+        uv, z = uv[:-1], z[:-1]
         if np.any(z <= self.config.near_m):
-            return None
+            return None, depth
         lo, hi = uv.min(axis=0), uv.max(axis=0)
-        return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float32)
+        return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]], dtype=np.float32), depth
 
     def in_view(self, person: Person, pose: CameraPose) -> bool:
         """Cheap test: does the person's 3-D box overlap the image (all corners in front)?"""
@@ -292,7 +300,7 @@ class Camera:
         for person in people:
             sel = vals == person.body_id
             n_vis = int(sel.sum())
-            box3d = self.box3d(person, pose)
+            box3d, depth = self._box3d_and_depth(person, pose)
             full, n_full = (
                 self.silhouette(person, pose) if self._overlaps_image(box3d) else (None, 0)
             )
@@ -304,7 +312,6 @@ class Camera:
                     dtype=np.float32,
                 )
             visibility = min(1.0, n_vis / n_full) if n_full else 0.0
-            depth = float(self.project(person.position[None] + [[0, 0, 1.0]], pose)[1][0])
             out.append(
                 PersonGroundTruth(
                     person.body_id,

@@ -9,6 +9,7 @@ rasteriser uses them too, so geometry is defined once.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -82,6 +83,21 @@ class Appearance:
     def footprint_half(self) -> tuple[float, float]:
         """Half extents (forward, lateral) of the person's bounding box on the ground."""
         return (0.3 * self.height_m / 1.75, self.torso_half[1] + 2 * self.arm_half[1])
+
+    @functools.cached_property
+    def box3d_local(self) -> np.ndarray:
+        """(8, 3) corners of the upright bounding box in the person's frame (read-only)."""
+        fx, fy = self.footprint_half
+        local = np.array(
+            [
+                [sx * fx, sy * fy, z]
+                for sx in (-1, 1)
+                for sy in (-1, 1)
+                for z in (0.0, self.height_m)
+            ]
+        )
+        local.flags.writeable = False
+        return local
 
 
 class Path:
@@ -241,11 +257,7 @@ class Person:
     def box3d_corners(self) -> np.ndarray:
         """(8, 3) corners of the person's upright bounding box (heading-aligned), world."""
         ap = self.appearance
-        fx, fy = ap.footprint_half
-        local = np.array(
-            [[sx * fx, sy * fy, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, ap.height_m)]
-        )
-        return self.position + local @ self.yaw_matrix.T
+        return self.position + ap.box3d_local @ self.yaw_matrix.T
 
     def sample_points(self) -> np.ndarray:
         """(K, 3) world points on the figure used for geometric visibility (ray tests)."""

@@ -154,3 +154,24 @@ def test_large_silhouette_is_sampled_coarsely_and_agrees_with_its_parts():
     assert box[2] * box[3] > 128 * 128  # past the 4× sampling budget
     assert np.all(np.abs(box - parts) <= 2.0), (box, parts)
     assert 0.3 * box[2] * box[3] < n <= box[2] * box[3]
+
+
+def test_box3d_corners_span_the_footprint_and_height_and_the_depth_is_the_axis_distance():
+    person = _person_at(10.0, 0.0, math.pi / 2, t=0.0)  # walking along +y: forward is y
+    ap = person.appearance
+    fx, fy = ap.footprint_half
+    corners = person.box3d_corners()
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    assert np.allclose(hi - lo, [2 * fy, 2 * fx, ap.height_m])  # turned by the heading
+    assert np.allclose((lo + hi)[:2] / 2, person.position[:2]) and np.isclose(lo[2], 0.0)
+    with pytest.raises(ValueError):
+        ap.box3d_local[0, 0] = 1.0  # the cached corners are read-only
+    # Level camera at the origin, 1 m up (inside the person's height), looking along +x: the
+    # point 1 m above the feet of a person 10 m ahead is 10 m deep, and the box straddles the
+    # principal point.
+    cam = Camera(CameraConfig(pitch_down_deg=0.0, mount_offset_m=(0.0, 0.0, 0.0)))
+    pose = cam.pose(np.array([0.0, 0.0, 1.0]), np.eye(3))
+    box, depth = cam._box3d_and_depth(person, pose)
+    assert np.isclose(depth, person.position[0])
+    assert np.array_equal(box, cam.box3d(person, pose))
+    assert box[0] < 128 < box[0] + box[2] and box[1] < 72 < box[1] + box[3]
