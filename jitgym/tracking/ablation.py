@@ -337,6 +337,11 @@ def format_tables(summary: dict[str, Any]) -> str:
             else "each row's defaults"
         )
         + (
+            " with " + ", ".join(f"`{k}` = {v!r}" for k, v in summary["runtime_changes"].items())
+            if summary.get("runtime_changes")
+            else ""
+        )
+        + (
             f", except the birth score, chosen per row from {summary['tune_births']} on the "
             f"first {summary['tune_sequences']} sequences of `{summary['tune_val']}` (column "
             "birth)"
@@ -417,11 +422,40 @@ def _command(**kw: Any) -> str:
         parts += ["--rows", ",".join(kw["rows"])]
     if kw.get("runtime_from") is not None:
         parts += ["--runtime-from", str(kw["runtime_from"])]
+    if kw.get("runtime_changes"):
+        parts += ["--runtime", json.dumps(kw["runtime_changes"], separators=(", ", ": "))]
     if kw.get("tune_val") is not None:
         parts += ["--tune-val", str(kw["tune_val"])]
         parts += ["--tune-births", ",".join(f"{b:g}" for b in kw["tune_births"])]
         parts += ["--tune-sequences", str(kw["tune_sequences"])]
     return shlex.join(str(p) for p in parts)
+
+
+def _row_runtime(
+    runtime_from: str | Path | None, changes: dict[str, Any] | None
+) -> dict[str, Any] | None:
+    """The RuntimeConfig fields every row is scored with (None: each row's own defaults);
+    ValueError naming a field that RuntimeConfig lacks or a value it rejects."""
+    import dataclasses
+
+    from jitgym.tracking.model.config import RuntimeConfig
+
+    if runtime_from is None and not changes:
+        return None
+    base = RuntimeConfig()
+    if runtime_from is not None:
+        from jitgym.tracking.model.checkpoint import load_checkpoint
+
+        base = load_checkpoint(runtime_from).config.runtime
+    changes = dict(changes or {})
+    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
+    bad = sorted(set(changes) - known)
+    if bad:
+        raise ValueError(
+            f"runtime changes: unknown RuntimeConfig fields {bad}; accepted: {sorted(known)}"
+        )
+    changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
+    return dataclasses.asdict(dataclasses.replace(base, **changes))  # validated here
 
 
 def run_ablation(
@@ -437,6 +471,7 @@ def run_ablation(
     docs: str | Path | None = "docs/tracker.md",
     rows: list[str] | None = None,
     runtime_from: str | Path | None = None,
+    runtime_changes: dict[str, Any] | None = None,
     tune_val: str | Path | None = None,
     tune_births: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8),
     tune_sequences: int = 3,
@@ -446,7 +481,10 @@ def run_ablation(
 
     ``runtime_from``: a checkpoint whose run-time thresholds (birth / death / output scores,
     e.g. those ``jitgym track tune`` chose for a shipped tracker) every row is scored with, so
-    rows differ only in training; None: each row's own defaults.
+    rows differ only in training; None: each row's own defaults. ``runtime_changes``:
+    RuntimeConfig fields changed on top of that (or of the defaults) for every row, e.g. the
+    parts of a shipped run time that were fitted to one network (its learned revival score,
+    its appearance matching, which the rows' networks have no head for).
 
     ``workers > 1`` runs rows in that many spawned processes (each with ``threads`` torch
     threads); ``workers == 1`` runs them here, showing each training's progress bar.
@@ -469,13 +507,7 @@ def run_ablation(
     seq_names = select_sequences(test, sequences)
     if init_detector is not None and not Path(init_detector).is_file():
         raise FileNotFoundError(f"--init-detector {init_detector}: no such file")
-    runtime = None
-    if runtime_from is not None:
-        import dataclasses
-
-        from jitgym.tracking.model.checkpoint import load_checkpoint
-
-        runtime = dataclasses.asdict(load_checkpoint(runtime_from).config.runtime)
+    runtime = _row_runtime(runtime_from, runtime_changes)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     command = _command(
@@ -489,6 +521,7 @@ def run_ablation(
         out=str(out),
         rows=rows,
         runtime_from=runtime_from,
+        runtime_changes=runtime_changes,
         tune_val=tune_val,
         tune_births=tune_births,
         tune_sequences=tune_sequences,
@@ -542,6 +575,7 @@ def run_ablation(
         "command": command,
         "runtime": runtime,
         "runtime_from": None if runtime_from is None else str(runtime_from),
+        "runtime_changes": runtime_changes or None,
         "tune_val": None if tune_val is None else str(tune_val),
         "tune_births": None if tune_val is None else list(tune_births),
         "tune_sequences": None if tune_val is None else tune_sequences,
@@ -591,6 +625,13 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
         help="score every row with this checkpoint's run-time thresholds (e.g. a tuned one)",
     )
     p.add_argument(
+        "--runtime",
+        metavar="JSON",
+        default=None,
+        help="JSON object of RuntimeConfig fields changed for every row (after --runtime-from), "
+        'e.g. \'{"revive_weights": [], "match_appearance": 0}\'',
+    )
+    p.add_argument(
         "--tune-val",
         default=None,
         help="validation split on which each row's birth score is chosen before scoring",
@@ -620,6 +661,11 @@ def _run_ablation_command(args: argparse.Namespace) -> int:
         )
         return 2
     try:
+        changes = None
+        if args.runtime is not None:
+            from jitgym.tracking.train_commands import _json_object
+
+            changes = _json_object("--runtime", args.runtime)
         summary = run_ablation(
             data_root=args.data_root,
             test=args.test,
@@ -632,6 +678,7 @@ def _run_ablation_command(args: argparse.Namespace) -> int:
             docs=args.docs,
             rows=rows,
             runtime_from=args.runtime_from,
+            runtime_changes=changes,
             tune_val=args.tune_val,
             tune_births=births,
             tune_sequences=args.tune_sequences,

@@ -462,6 +462,14 @@ def test_appearance_matching_and_report_score_config_checks(trained_tiny) -> Non
         dataclasses.replace(REPORT, match_appearance=1.0, match_weights=(1.0,) * 8)
     with pytest.raises(ValueError, match=r"need a model with an appearance head"):
         JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, match_appearance=0.5))
+    # Assigning a run time later is checked the same way (the ablation and `track run
+    # --runtime` set it on a built tracker), and the rejected one is not kept.
+    tracker = JitTrackTracker(trained_tiny.model, REPORT)
+    with pytest.raises(ValueError, match=r"match_appearance_gate=0.5 need a model"):
+        tracker.runtime = dataclasses.replace(REPORT, match_appearance_gate=0.5)
+    assert tracker.runtime is REPORT
+    with pytest.raises(TypeError, match=r"runtime must be a RuntimeConfig, got dict"):
+        tracker.runtime = {"birth_score": 0.5}
 
 
 def test_report_score_hides_weak_matches_but_keeps_their_tracks(trained_tiny) -> None:

@@ -228,6 +228,11 @@ def torch_threads_beside_onnx(threads: int) -> int:
     return max(1, threads - 1)
 
 
+def _matches_appearance(rc: RuntimeConfig) -> bool:
+    """Whether ``rc``'s IoU-blend matching reads embeddings (``match_appearance`` or a gate)."""
+    return rc.match_appearance > 0 or rc.match_appearance_gate < 2
+
+
 class JitTrackTracker:
     """Runs a frozen :class:`JitTrackModel` on a stream of RGB frames.
 
@@ -245,6 +250,7 @@ class JitTrackTracker:
         threads: int | None = None,
     ) -> None:
         self.model = model.eval()
+        self._emb_dim = -1  # not yet known: the runtime setter checks the head further down
         self.runtime = runtime or model.config.runtime
         self._device = next(model.parameters()).device
         self.backend = resolve_backend(backend)
@@ -266,13 +272,7 @@ class JitTrackTracker:
         if self.backend == "onnx":
             self._network = OnnxNetwork(model, threads or torch.get_num_threads())
         self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
-        rc = self.runtime
-        if self._emb_dim == 0 and self._matches_appearance:
-            raise ValueError(
-                f"match_appearance={rc.match_appearance} / match_appearance_gate="
-                f"{rc.match_appearance_gate} need a model with an appearance head (this one has "
-                "none: fit one with `jitgym track fit-appearance`); off: 0 / 2"
-            )
+        self.runtime = self._runtime  # checked against the model now that its head is known
         self._det_embedding = np.zeros((0, self._emb_dim))
         self._next_id = 1
         self._live = self._empty()
@@ -302,6 +302,26 @@ class JitTrackTracker:
         pairs a revival decides between; :mod:`jitgym.tracking.association_fit` fits on them)."""
 
     @property
+    def runtime(self) -> RuntimeConfig:
+        """The run-time settings (birth / death / matching rules). Assigning a new
+        :class:`RuntimeConfig` takes effect from the next frame; one whose matching reads
+        appearance embeddings (``match_appearance`` > 0 or ``match_appearance_gate`` < 2)
+        raises ValueError on a model without an appearance head."""
+        return self._runtime
+
+    @runtime.setter
+    def runtime(self, value: RuntimeConfig) -> None:
+        if not isinstance(value, RuntimeConfig):
+            raise TypeError(f"runtime must be a RuntimeConfig, got {type(value).__name__}")
+        if self._emb_dim == 0 and _matches_appearance(value):
+            raise ValueError(
+                f"match_appearance={value.match_appearance} / match_appearance_gate="
+                f"{value.match_appearance_gate} need a model with an appearance head (this one "
+                "has none: fit one with `jitgym track fit-appearance`); off: 0 / 2"
+            )
+        self._runtime = value
+
+    @property
     def _reads_colour(self) -> bool:
         """Whether track colours are kept (a revival or matching rule, or a log, reads them)."""
         rc = self.runtime
@@ -315,8 +335,7 @@ class JitTrackTracker:
     @property
     def _matches_appearance(self) -> bool:
         """Whether the IoU-blend matching reads embeddings (``match_appearance`` or a gate)."""
-        rc = self.runtime
-        return rc.match_appearance > 0 or rc.match_appearance_gate < 2
+        return _matches_appearance(self.runtime)
 
     @property
     def _reads_embedding(self) -> bool:
