@@ -244,7 +244,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             if writer is not None:
                 for k, v in losses.items():
                     if k.startswith("loss") or k.startswith("num"):
-                        writer.add_scalar(f"train/{k}", float(v), state.step)
+                        writer.add_scalar(
+                            f"train/{k}", float(torch.as_tensor(v).detach()), state.step
+                        )
                 writer.add_scalar("train/lr", lr, state.step)
                 writer.add_scalar("train/clip_length", clip_len, state.step)
         if state.step % cfg.checkpoint_every == 0:
