@@ -40,6 +40,10 @@ def test_default_perception_is_the_frozen_jittrack_tracker():
         assert not term and not trunc
     assert u.backend.tracker.num_live_tracks > 0  # it found the people in view
     assert u.backend.tracker.backend == "onnx"  # ONNX Runtime, installed with the package
+    # Torch runs the step's rest on one thread fewer than the graphs, during the step only.
+    import torch
+
+    assert u.backend.tracker.torch_threads == max(1, torch.get_num_threads() - 1)
     env.close()
 
 

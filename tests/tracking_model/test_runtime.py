@@ -505,3 +505,33 @@ def assert_ids_after_swapping_seen_boxes(tracker: JitTrackTracker, swapped: bool
     owner = {1: 2, 2: 1, 3: 3} if swapped else {1: 1, 2: 2, 3: 3}
     for tid, box in second.items():
         np.testing.assert_allclose(box, first[owner[tid]], atol=1.0)
+
+
+def test_torch_threads_hold_for_the_step_only(trained_tiny, monkeypatch) -> None:
+    """``torch_threads`` sets torch's threads while a frame is tracked and restores the
+    process's setting after it (also when the step raises); the tracks do not change."""
+    import torch
+
+    before = torch.get_num_threads()
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 3)  # the process's setting
+    calls: list[int] = []
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    plain = JitTrackTracker(trained_tiny.model, REPORT)
+    scoped = JitTrackTracker(trained_tiny.model, REPORT)
+    scoped.torch_threads = 1
+    for (a, _), (b, _) in zip(run(plain), run(scoped), strict=True):
+        assert a == b
+    assert calls == [1, 3] * len(run(plain))  # once per scoped frame; none for the plain one
+    calls.clear()
+    with pytest.raises(ValueError, match="rgb must be a uint8"):
+        scoped.update(np.zeros((4, 4), dtype=np.uint8))
+    assert calls == [1, 3]  # restored after the failed step
+    calls.clear()
+    scoped.torch_threads = 3  # the process's own: nothing to set
+    run(scoped)
+    assert calls == []
+    for bad in (0, 1.5, "2"):
+        with pytest.raises(ValueError, match=r"torch_threads must be an int >= 1 or None"):
+            scoped.torch_threads = bad
+    monkeypatch.undo()
+    assert torch.get_num_threads() == before

@@ -292,6 +292,7 @@ class JitTrackTracker:
         updated (``report_size_momentum``)."""
         self.frame_index = 0
         """Frames processed since the last reset."""
+        self.torch_threads = None
         self.match_log: list[dict] | None = None
         """Set to a list to record, for every matching round with tracks and detections,
         ``{"frame", "track_ids" (M,), "boxes" (D, 4 cxcywh), "features" (M, D, F)}`` (the pairs
@@ -320,6 +321,21 @@ class JitTrackTracker:
                 "has none: fit one with `jitgym track fit-appearance`); off: 0 / 2"
             )
         self._runtime = value
+
+    @property
+    def torch_threads(self) -> int | None:
+        """Torch's intra-op threads during :meth:`update`, set for the step and restored after
+        it (the rest of the process keeps its own setting); None: the process's setting. The
+        env's tracker backend sets one thread beside the ONNX Runtime graphs, as
+        :func:`~jitgym.tracking.shipped.load_tracker` does process-wide for a tracker given
+        its threads."""
+        return self._torch_threads
+
+    @torch_threads.setter
+    def torch_threads(self, value: int | None) -> None:
+        if value is not None and not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"torch_threads must be an int >= 1 or None, got {value!r}")
+        self._torch_threads = value
 
     @property
     def _reads_colour(self) -> bool:
@@ -427,13 +443,24 @@ class JitTrackTracker:
             )
         return img
 
-    @torch.inference_mode()
     def update(self, rgb: np.ndarray) -> list[Track]:
         """Track one frame.
 
         rgb: uint8 (H, W, 3) RGB, any size (resized to the model input). Returns the reported
-        tracks with boxes in pixels of ``rgb`` (top-left x, y, width, height).
+        tracks with boxes in pixels of ``rgb`` (top-left x, y, width, height). Torch runs the
+        step on :attr:`torch_threads` threads when that is set.
         """
+        want, have = self.torch_threads, torch.get_num_threads()
+        if want is None or want == have:
+            return self._update(rgb)
+        torch.set_num_threads(want)
+        try:
+            return self._update(rgb)
+        finally:
+            torch.set_num_threads(have)
+
+    @torch.inference_mode()
+    def _update(self, rgb: np.ndarray) -> list[Track]:
         rc = self.runtime
         image = self._preprocess(rgb)  # validates rgb
         height, width = rgb.shape[:2]
