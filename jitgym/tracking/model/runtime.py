@@ -250,8 +250,8 @@ class JitTrackTracker:
         threads: int | None = None,
     ) -> None:
         self.model = model.eval()
-        self._emb_dim = -1  # not yet known: the runtime setter checks the head further down
-        self.runtime = runtime or model.config.runtime
+        self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
+        self.runtime = runtime or model.config.runtime  # checked against the head here
         self._device = next(model.parameters()).device
         self.backend = resolve_backend(backend)
         """``torch`` (the module itself) or ``onnx``: the encoder, the checked decoding and the
@@ -271,8 +271,6 @@ class JitTrackTracker:
         self._network: JitTrackModel | OnnxNetwork = model
         if self.backend == "onnx":
             self._network = OnnxNetwork(model, threads or torch.get_num_threads())
-        self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
-        self.runtime = self._runtime  # checked against the model now that its head is known
         self._det_embedding = np.zeros((0, self._emb_dim))
         self._next_id = 1
         self._live = self._empty()
