@@ -61,7 +61,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_bench_sim(args: argparse.Namespace) -> int:
     from jitgym.bench.sim_bench import bench_sim
 
-    _print_result(bench_sim(scenario=args.scenario, runs=args.runs), args.json)
+    _print_result(bench_sim(scenario=args.scenario, runs=args.runs, ground=args.ground), args.json)
     return 0
 
 
@@ -79,6 +79,7 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
         seed=args.seed,
         jitter=args.jitter,
         scenario=args.scenario,
+        ground=args.ground,
     )
     t0 = time.perf_counter()
     stats = make_dataset(spec, workers=args.workers)
@@ -101,7 +102,11 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
 
     _print_result(
         bench_env(
-            perception=args.perception, scenario=args.scenario, runs=args.runs, steps=args.steps
+            perception=args.perception,
+            scenario=args.scenario,
+            runs=args.runs,
+            steps=args.steps,
+            ground=args.ground,
         ),
         args.json,
     )
@@ -187,6 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
     bs = bsub.add_parser("sim", help="physics real-time factor, render and LiDAR cost")
     bs.add_argument("--scenario", default="occlusion")
     bs.add_argument("--runs", type=int, default=5)
+    bs.add_argument(
+        "--ground",
+        default="mesh",
+        choices=["mesh", "analytic"],
+        help="the ground rasterised by TinyRenderer or ray-cast (jitgym.sensors.ground)",
+    )
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=_cmd_bench_sim)
     be = bsub.add_parser("env", help="env steps/s with a per-stage breakdown")
@@ -194,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--scenario", default="occlusion")
     be.add_argument("--runs", type=int, default=5)
     be.add_argument("--steps", type=int, default=300)
+    be.add_argument(
+        "--ground",
+        default="analytic",
+        choices=["mesh", "analytic"],
+        help="the env's ground_render (analytic: ray-cast, the env's default)",
+    )
     be.add_argument("--json", action="store_true")
     be.set_defaults(func=_cmd_bench_env)
     bt = bsub.add_parser("tracker", help="tracker inference: median ms per frame (update)")
@@ -232,6 +249,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dm.add_argument("--frames", type=int, default=200, help="frames per sequence (10 fps)")
     dm.add_argument("--seed", type=int, default=0)
+    dm.add_argument(
+        "--ground",
+        default="mesh",
+        choices=["mesh", "analytic"],
+        help="the ground rasterised by TinyRenderer (as the shipped data) or ray-cast (as the env)",
+    )
     dm.add_argument("--jitter", default="mixed", choices=["none", "low", "medium", "high", "mixed"])
     dm.add_argument("--scenario", default="crowd")
     dm.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")

@@ -19,13 +19,17 @@ def bench_env(
     runs: int = 5,
     steps: int = 300,
     seed: int = 0,
+    ground: str = "analytic",
 ) -> dict:
     """Medians over ``runs`` of env steps/s (random actions in [-0.3, 0.3]) and the time of
     each stage (:data:`~jitgym.envs.follow_env.STAGES`: physics, lidar, render, truth,
-    perception, fusion, task) in ms per step, summed over the run's episodes."""
+    perception, fusion, task) in ms per step, summed over the run's episodes. ``ground``: the
+    env's ``ground_render``."""
     import jitgym  # noqa: F401
 
-    env = gym.make("jitgym/Follow-v0", scenario=scenario, perception=perception)
+    env = gym.make(
+        "jitgym/Follow-v0", scenario=scenario, perception=perception, ground_render=ground
+    )
     u = env.unwrapped
     rng = np.random.default_rng(seed)
     rates, stages = [], []
@@ -50,6 +54,7 @@ def bench_env(
         "benchmark": "env",
         "perception": perception,
         "scenario": scenario,
+        "ground": ground,
         "runs": runs,
         "steps_per_run": steps,
         "steps_per_s": round(sps, 1),

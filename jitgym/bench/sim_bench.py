@@ -10,7 +10,7 @@ from jitgym.bench.common import machine, median, peak_rss_mb
 from jitgym.sensors.camera import Camera, CameraConfig
 from jitgym.sensors.lidar import Lidar, LidarConfig
 from jitgym.sim.scenarios import make_scenario
-from jitgym.sim.simulator import Simulator
+from jitgym.sim.simulator import SimConfig, Simulator
 
 
 def bench_sim(
@@ -21,11 +21,13 @@ def bench_sim(
     width: int = 256,
     height: int = 144,
     rays: int = 2000,
+    ground: str = "mesh",
 ) -> dict:
     """Medians over ``runs`` of: physics+control real-time factor (no sensors), render ms per
     frame, LiDAR ms per scan; plus peak RSS. The drone flies a velocity pattern while people walk.
+    ``ground``: :attr:`~jitgym.sim.simulator.SimConfig.ground` (how the camera gets the ground).
     """
-    sim = Simulator()
+    sim = Simulator(SimConfig(ground=ground))
     rtf, render_ms, lidar_ms = [], [], []
     cam = Camera(CameraConfig(width=width, height=height))
     lidar = Lidar(LidarConfig(rays_per_scan=rays))
@@ -44,7 +46,13 @@ def bench_sim(
             sim.step()
             pos, rot = sim.drone.position, sim.drone.rotation
             t0 = time.perf_counter()
-            cam.render(sim.client, cam.pose(pos, rot), sc.light_direction, sc.light_ambient)
+            cam.render(
+                sim.client,
+                cam.pose(pos, rot),
+                sc.light_direction,
+                sc.light_ambient,
+                ground=sim.world.analytic_ground,
+            )
             r_ms.append(1e3 * (time.perf_counter() - t0))
             t0 = time.perf_counter()
             lidar.scan(sim.client, pos, rot, rng)
@@ -55,6 +63,7 @@ def bench_sim(
     return {
         "benchmark": "sim",
         "scenario": scenario,
+        "ground": ground,
         "runs": runs,
         "physics_hz": sim.config.physics_hz,
         "control_hz": sim.config.control_hz,

@@ -90,6 +90,10 @@ class FollowConfig:
     lock: LockConfig = field(default_factory=LockConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     render_mode: str | None = None
+    # How the onboard camera gets the ground (jitgym.sim.simulator.SimConfig.ground):
+    # "analytic" ray-casts it (a third of the render's cost; the same pixels but for about 1 in
+    # 3,000, at texel edges), "mesh" has TinyRenderer rasterise it, as the data sets were made.
+    ground_render: str = "analytic"
 
     def __post_init__(self) -> None:
         for name in self.scenarios:
@@ -103,6 +107,12 @@ class FollowConfig:
         if self.perception not in backend_names():
             raise ValueError(
                 f"perception must be one of {backend_names()}, got {self.perception!r}"
+            )
+        from jitgym.sensors.ground import GROUND_MODES
+
+        if self.ground_render not in GROUND_MODES:
+            raise ValueError(
+                f"ground_render must be one of {GROUND_MODES}, got {self.ground_render!r}"
             )
         if self.render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {self.render_mode!r}")

@@ -160,7 +160,11 @@ class FollowEnv(gym.Env):
             follow_height_m=cfg.follow_height_m,
         )
         if self.sim is None:
-            self.sim = Simulator(SimConfig(physics_hz=cfg.physics_hz, control_hz=cfg.control_hz))
+            self.sim = Simulator(
+                SimConfig(
+                    physics_hz=cfg.physics_hz, control_hz=cfg.control_hz, ground=cfg.ground_render
+                )
+            )
         sim = self.sim
         self._rng_sim = np.random.default_rng(int(seeds[1]))
         self._rng_sensors = np.random.default_rng(int(seeds[2]))
@@ -228,6 +232,7 @@ class FollowEnv(gym.Env):
                 self.scenario.light_direction,
                 self.scenario.light_ambient,
                 segmentation=False,
+                ground=sim.world.analytic_ground,
             )
         frame = upscale(rgb, 2)
         sd = self._sensor_data
@@ -287,7 +292,11 @@ class FollowEnv(gym.Env):
         rgb = None
         if self.backend.needs_image or self.render_mode == "rgb_array":
             rgb, seg = self.camera.render(
-                sim.client, true_pose, self.scenario.light_direction, self.scenario.light_ambient
+                sim.client,
+                true_pose,
+                self.scenario.light_direction,
+                self.scenario.light_ambient,
+                ground=sim.world.analytic_ground,
             )
             t1 = time.perf_counter()
             self.timing["render"] += t1 - t0

@@ -18,9 +18,13 @@ import cv2
 import numpy as np
 import pybullet as pb
 
+from jitgym.sensors.ground import AnalyticGround, shading_table
 from jitgym.sim.frames import camera_rotation, rotation_angle_between
 from jitgym.sim.people import Person
 
+# The light's diffuse and specular weights of every render (the ambient one is the scenario's).
+LIGHT_DIFFUSE = 0.6
+LIGHT_SPECULAR = 0.05
 _SILHOUETTE_SAMPLES = 4 * 4 * 128 * 128  # supersampled raster budget of one silhouette
 _UNIT_CORNERS = np.array(
     [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
@@ -118,6 +122,9 @@ class Camera:
         proj[9] += 1.0 / cfg.height
         self._proj = proj
         self._prev_rotation: np.ndarray | None = None
+        # Pixel centres in normalised image coordinates (the rays of the analytic ground).
+        self._ray_x = (np.arange(cfg.width) + 0.5 - self.K[0, 2]) / self.K[0, 0]
+        self._ray_y = (np.arange(cfg.height) + 0.5 - self.K[1, 2]) / self.K[1, 1]
 
     # ---- geometry ---------------------------------------------------------------------------
     def pose(self, position: np.ndarray, r_world_body: np.ndarray) -> CameraPose:
@@ -157,8 +164,14 @@ class Camera:
         light_direction=(0.3, 0.2, 1.0),
         light_ambient: float = 0.6,
         segmentation: bool = True,
+        ground: AnalyticGround | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """RGB uint8 (H, W, 3) and body-id segmentation int32 (H, W) (-1 = background/none)."""
+        """RGB uint8 (H, W, 3) and body-id segmentation int32 (H, W) (-1 = background/none).
+
+        ``ground``: the world's :class:`~jitgym.sensors.ground.AnalyticGround` when it was
+        built without a ground mesh (``World.analytic_ground``); it is drawn into the frame
+        where it is nearer than what TinyRenderer drew.
+        """
         cfg = self.config
         fwd = pose.rotation[:, 2]
         up = -pose.rotation[:, 1]
@@ -168,7 +181,7 @@ class Camera:
             cameraUpVector=up.tolist(),
         )
         flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
-        _, _, rgba, _, seg = client.getCameraImage(
+        _, _, rgba, depth, seg = client.getCameraImage(
             cfg.width,
             cfg.height,
             view,
@@ -177,16 +190,41 @@ class Camera:
             shadow=0,
             lightDirection=list(light_direction),
             lightAmbientCoeff=light_ambient,
-            lightDiffuseCoeff=0.6,
-            lightSpecularCoeff=0.05,
+            lightDiffuseCoeff=LIGHT_DIFFUSE,
+            lightSpecularCoeff=LIGHT_SPECULAR,
             flags=flags,
         )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
-        if not segmentation:
-            return np.ascontiguousarray(rgb), None
-        return np.ascontiguousarray(rgb), np.asarray(seg, dtype=np.int32).reshape(
-            cfg.height, cfg.width
+        rgb = np.ascontiguousarray(
+            np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
         )
+        mask = (
+            np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width) if segmentation else None
+        )
+        if ground is not None:
+            ground.draw(
+                rgb,
+                mask,
+                self.linear_depth(depth),
+                pose.position,
+                pose.rotation,
+                self._ray_x,
+                self._ray_y,
+                cfg.far_m,
+                shading_table(
+                    tuple(float(x) for x in light_direction),
+                    float(light_ambient),
+                    LIGHT_DIFFUSE,
+                    LIGHT_SPECULAR,
+                ),
+            )
+        return rgb, mask
+
+    def linear_depth(self, depth_buffer) -> np.ndarray:
+        """Optical depth (m) (H, W) from PyBullet's depth buffer (the far plane where empty)."""
+        cfg = self.config
+        d = np.asarray(depth_buffer, dtype=np.float64).reshape(cfg.height, cfg.width)
+        n, f = cfg.near_m, cfg.far_m
+        return f * n / (f - (f - n) * d)
 
     # ---- ground truth -----------------------------------------------------------------------
     def silhouette(self, person: Person, pose: CameraPose) -> tuple[np.ndarray | None, int]:

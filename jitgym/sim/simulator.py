@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jitgym.control.cascade import CascadeConfig, PX4Cascade
+from jitgym.sensors.ground import GROUND_MODES
 from jitgym.sim.disturbance import Disturbance, JitterConfig
 from jitgym.sim.frames import yaw_frame_matrix
 from jitgym.sim.quadrotor import Quadrotor, QuadrotorParams
@@ -48,9 +49,15 @@ class SimConfig:
     cascade: CascadeConfig = field(default_factory=CascadeConfig)
     crash_impact_speed_mps: float = 2.0  # touching down faster than this is a crash
     crash_tilt_deg: float = 80.0  # tilting past this is a crash (flip)
+    # How the camera gets the ground: "mesh" (TinyRenderer rasterises a textured mesh, as the
+    # synthetic data sets were made) or "analytic" (no visual mesh; the camera ray-casts it,
+    # jitgym.sensors.ground). The collision plane is the same either way.
+    ground: str = "mesh"
 
     def __post_init__(self) -> None:
         control_decimation(self.physics_hz, self.control_hz)
+        if self.ground not in GROUND_MODES:
+            raise ValueError(f"ground must be one of {GROUND_MODES}, got {self.ground!r}")
 
 
 @dataclass(frozen=True)
@@ -99,7 +106,9 @@ class Simulator:
     ) -> None:
         """Build ``scenario``'s world, hover the drone at its start pose, seed the disturbances."""
         self.scenario = scenario
-        self.world.build(scenario.obstacles, scenario.people(), scenario.ground_texture)
+        self.world.build(
+            scenario.obstacles, scenario.people(), scenario.ground_texture, self.config.ground
+        )
         self.time = 0.0
         self._step_count = 0
         self.collision = None

@@ -15,6 +15,7 @@ import numpy as np
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
+from jitgym.sensors.ground import GROUND_MODES, AnalyticGround
 from jitgym.sim.people import Person
 from jitgym.sim.quadrotor import QuadrotorParams
 
@@ -66,6 +67,8 @@ class World:
         self.params = params
         self._textures: dict[str, int] = {}
         self.ground_id = -1
+        # Set by build(ground="analytic"): the ground the camera draws by ray casting.
+        self.analytic_ground: AnalyticGround | None = None
         self.drone_id = -1
         self.obstacle_ids: list[int] = []
         self.people: list[Person] = []
@@ -82,21 +85,40 @@ class World:
         obstacles: tuple[ObstacleSpec, ...],
         people: list[Person],
         ground_texture: str = "grass",
+        ground: str = "mesh",
     ) -> None:
-        """Clear the client and create ground, obstacles, people and the drone body."""
+        """Clear the client and create ground, obstacles, people and the drone body.
+
+        ``ground``: ``"mesh"`` gives the ground a textured visual mesh that TinyRenderer draws;
+        ``"analytic"`` gives it none and sets :attr:`analytic_ground`, which the camera draws
+        by ray casting (:mod:`jitgym.sensors.ground`). The collision plane is the same.
+        """
         if ground_texture not in GROUND_TEXTURES:
             raise ValueError(
                 f"ground_texture must be one of {GROUND_TEXTURES}, got {ground_texture!r}"
             )
+        if ground not in GROUND_MODES:
+            raise ValueError(f"ground must be one of {GROUND_MODES}, got {ground!r}")
         c = self.client
         c.resetSimulation()
         self._textures = {}
         c.setGravity(0, 0, 0)  # the drone is integrated outside; nothing here is stepped
-        vis = c.createVisualShape(pb.GEOM_MESH, fileName=asset_path("ground.obj"))
         col = c.createCollisionShape(pb.GEOM_PLANE)
-        self.ground_id = c.createMultiBody(0, col, vis, [0, 0, 0])
-        tex = c.loadTexture(asset_path("textures", f"ground_{ground_texture}.png"))
-        c.changeVisualShape(self.ground_id, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1])
+        texture = asset_path("textures", f"ground_{ground_texture}.png")
+        if ground == "mesh":
+            vis = c.createVisualShape(pb.GEOM_MESH, fileName=asset_path("ground.obj"))
+            self.ground_id = c.createMultiBody(0, col, vis, [0, 0, 0])
+            tex = c.loadTexture(texture)
+            c.changeVisualShape(self.ground_id, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1])
+            self.analytic_ground = None
+        else:
+            # A body without a visual shape would be drawn from its collision shape (the plane);
+            # a one-millimetre speck 50 m under the ground stands in, always behind the ground.
+            vis = c.createVisualShape(
+                pb.GEOM_SPHERE, radius=1e-3, visualFramePosition=[0, 0, -50], rgbaColor=[0, 0, 0, 1]
+            )
+            self.ground_id = c.createMultiBody(0, col, vis, [0, 0, 0])
+            self.analytic_ground = AnalyticGround(texture, self.ground_id)
         self.obstacle_ids = [self._make_obstacle(o) for o in obstacles]
         self.people = people
         for person in people:

@@ -33,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from jitgym.sensors.camera import Camera, CameraConfig
+from jitgym.sensors.ground import GROUND_MODES
 from jitgym.sim.disturbance import JITTER_LEVELS
 from jitgym.sim.scenarios import make_scenario, scenario_config
 from jitgym.sim.simulator import SimConfig, Simulator
@@ -56,6 +57,9 @@ class DatasetSpec:
     width: int = 256
     height: int = 144
     jpeg_quality: int = 90
+    # How frames get the ground (SimConfig.ground): "mesh", as every shipped tracker's data
+    # was made, or "analytic", as the env renders it (jitgym.sensors.ground).
+    ground: str = "mesh"
 
     def __post_init__(self) -> None:
         if self.split not in SPLIT_KEYS:
@@ -69,6 +73,8 @@ class DatasetSpec:
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed!r}")
         scenario_config(self.scenario)  # raises for unknown names
+        if self.ground not in GROUND_MODES:
+            raise ValueError(f"ground must be one of {GROUND_MODES}, got {self.ground!r}")
 
 
 def sequence_name(split: str, index: int) -> str:
@@ -102,7 +108,7 @@ def flight(spec: DatasetSpec, index: int):
         path_length_m=max(20.0, 1.8 * spec.frames / 10.0 + 10.0),
     )
     scenario = make_scenario(cfg, int(rng.integers(2**31 - 1)))
-    sim = Simulator(SimConfig())
+    sim = Simulator(SimConfig(ground=spec.ground))
     cam = Camera(CameraConfig(width=spec.width, height=spec.height))
     try:
         sim.reset(scenario, rng)
@@ -122,7 +128,11 @@ def flight(spec: DatasetSpec, index: int):
             sim.step()
             pose = cam.pose(sim.drone.position, sim.drone.rotation)
             rgb, seg = cam.render(
-                sim.client, pose, scenario.light_direction, scenario.light_ambient
+                sim.client,
+                pose,
+                scenario.light_direction,
+                scenario.light_ambient,
+                ground=sim.world.analytic_ground,
             )
             shake = cam.shake(pose)
             yield t, rgb, seg, cam.ground_truth(sim.people, pose, seg), shake, sim
