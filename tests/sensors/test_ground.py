@@ -66,6 +66,16 @@ def test_analytic_ground_draws_the_mesh_pixels(texture):
                     )
                 )
             (rgb_m, seg_m), (rgb_a, seg_a) = frames
+            # Without a segmentation mask (the env's rgb_array render) the pixels are the same.
+            rgb_n, seg_n = cam.render(
+                s.client,
+                pose,
+                sc.light_direction,
+                sc.light_ambient,
+                segmentation=False,
+                ground=s.world.analytic_ground,
+            )
+            assert seg_n is None and np.array_equal(rgb_n, rgb_a)
             same_px.append(np.all(rgb_m == rgb_a, axis=-1).mean())
             same_id.append((seg_m == seg_a).mean())
             ground_share.append((seg_m == sims[0].world.ground_id).mean())
