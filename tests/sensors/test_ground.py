@@ -8,7 +8,7 @@ import pybullet as pb
 import pytest
 
 from jitgym.envs.config import FollowConfig
-from jitgym.sensors.camera import LIGHT_DIFFUSE, LIGHT_SPECULAR, Camera
+from jitgym.sensors.camera import LIGHT_DIFFUSE, LIGHT_SPECULAR, Camera, CameraConfig
 from jitgym.sensors.ground import GROUND_HALF_EXTENT_M, GROUND_TILE_M, shading_table
 from jitgym.sensors.lidar import Lidar
 from jitgym.sim.frames import quat_from_euler, quat_to_matrix
@@ -41,10 +41,15 @@ def _pair(texture: str, seed: int):
     return sc, sims
 
 
-@pytest.mark.parametrize("texture", GROUND_TEXTURES)
-def test_analytic_ground_draws_the_mesh_pixels(texture):
-    """On flown frames of each texture, ≥ 99.9 % of pixels and ≥ 99.99 % of ids are the same."""
-    cam = Camera()
+@pytest.mark.parametrize(
+    ("texture", "camera"),
+    [(t, CameraConfig()) for t in GROUND_TEXTURES]
+    + [("grass", CameraConfig(width=160, height=120, hfov_deg=70.0, pitch_down_deg=35.0))],
+)
+def test_analytic_ground_draws_the_mesh_pixels(texture, camera):
+    """On flown frames of each texture, ≥ 99.9 % of pixels and ≥ 99.99 % of ids are the same
+    (the default camera, and one of another size, field of view and pitch)."""
+    cam = Camera(camera)
     sc, sims = _pair(texture, 3)
     rng = np.random.default_rng(0)
     same_px, same_id, ground_share = [], [], []
