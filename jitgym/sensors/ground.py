@@ -18,8 +18,8 @@ same pixels by ray casting:
   (its depth buffer), nearer than the far plane and inside the mesh's extent.
 
 It differs from the rasterised ground only where float rounding puts a ray on the other side of
-a texel's edge (``tests/sensors/test_ground.py``: at least 99.9 % of the ground's pixels the
-same, on env frames of every ground texture).
+a texel's edge (``tests/sensors/test_ground.py``: at least 99.9 % of a frame's pixels and
+99.99 % of its segmentation the same, on flown frames of every ground texture).
 """
 
 from __future__ import annotations
