@@ -194,15 +194,17 @@ class Camera:
             lightSpecularCoeff=LIGHT_SPECULAR,
             flags=flags,
         )
-        rgb = np.ascontiguousarray(
-            np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
-        )
+        image = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)
         mask = (
             np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width) if segmentation else None
         )
         if ground is not None:
+            if not (image.flags.writeable and image.flags.c_contiguous):
+                image = image.copy()
+            if mask is not None and not mask.flags.writeable:
+                mask = mask.copy()
             ground.draw(
-                rgb,
+                image,
                 mask,
                 self.linear_depth(depth),
                 pose.position,
@@ -217,7 +219,7 @@ class Camera:
                     LIGHT_SPECULAR,
                 ),
             )
-        return rgb, mask
+        return np.ascontiguousarray(image[:, :, :3]), mask
 
     def linear_depth(self, depth_buffer) -> np.ndarray:
         """Optical depth (m) (H, W) from PyBullet's depth buffer (the far plane where empty)."""

@@ -60,7 +60,7 @@ class AnalyticGround:
         self.texels = np.ascontiguousarray(rgb[::-1])
         self.body_id = int(body_id)
         self._shaded_for: np.ndarray | None = None
-        self._shaded_texels = np.zeros((0, 3), dtype=np.uint8)
+        self._shaded_words = np.zeros(0, dtype=np.uint32)
 
     def hits(
         self,
@@ -101,7 +101,7 @@ class AnalyticGround:
 
     def draw(
         self,
-        rgb: np.ndarray,
+        rgba: np.ndarray,
         seg: np.ndarray | None,
         depth_m: np.ndarray,
         position: np.ndarray,
@@ -111,26 +111,33 @@ class AnalyticGround:
         far_m: float,
         table: np.ndarray,
     ) -> None:
-        """Fill the ground into ``rgb`` (H, W, 3) and ``seg`` (H, W) in place.
+        """Fill the ground into ``rgba`` (H, W, 4) uint8, C-contiguous, and ``seg`` (H, W).
 
         ``depth_m`` (H, W): the optical depth of what the frame already shows (the far plane
         where it shows nothing); ``table`` (3, 256): :func:`shading_table` of the frame's light;
-        the rest as in :meth:`hits`.
+        the rest as in :meth:`hits`. Pixels are written as whole RGBA words (alpha 255, as
+        TinyRenderer leaves it), about ten times faster than three bytes at a time.
         """
         mask, t, x, y = self.hits(position, rotation, ray_x, ray_y)
         with np.errstate(invalid="ignore"):
             mask &= (t <= far_m) & (t < depth_m)
-        rgb[mask] = self._shaded(table)[self.texels_at(x[mask], y[mask])]
+        idx = np.flatnonzero(mask)
+        texel = self.texels_at(x.reshape(-1).take(idx), y.reshape(-1).take(idx))
+        rgba.view(np.uint32).reshape(-1)[idx] = self._shaded(table)[texel]
         if seg is not None:
-            seg[mask] = self.body_id
+            seg.reshape(-1)[idx] = self.body_id
 
     def _shaded(self, table: np.ndarray) -> np.ndarray:
-        """(texels, 3) uint8: the texture under ``table``'s light, kept for the last table."""
+        """(texels,) uint32: the texture under ``table``'s light as RGBA words (alpha 255),
+        kept for the last table."""
         if self._shaded_for is not table:
             flat = self.texels.reshape(-1, 3)
-            self._shaded_texels = np.stack([table[c][flat[:, c]] for c in range(3)], axis=1)
+            words = np.full((len(flat), 4), 255, dtype=np.uint8)
+            for c in range(3):
+                words[:, c] = table[c][flat[:, c]]
+            self._shaded_words = words.view(np.uint32).reshape(-1)
             self._shaded_for = table
-        return self._shaded_texels
+        return self._shaded_words
 
 
 class _ShadingProbe:
