@@ -122,9 +122,10 @@ class Camera:
         proj[9] += 1.0 / cfg.height
         self._proj = proj
         self._prev_rotation: np.ndarray | None = None
-        # Pixel centres in normalised image coordinates (the rays of the analytic ground).
-        self._ray_x = (np.arange(cfg.width) + 0.5 - self.K[0, 2]) / self.K[0, 0]
-        self._ray_y = (np.arange(cfg.height) + 0.5 - self.K[1, 2]) / self.K[1, 1]
+        # Pixel centres in normalised image coordinates: the ray of pixel (row, col) is
+        # (ray_x[col], ray_y[row], 1) in the optical frame (the analytic ground casts them).
+        self.ray_x = (np.arange(cfg.width) + 0.5 - self.K[0, 2]) / self.K[0, 0]
+        self.ray_y = (np.arange(cfg.height) + 0.5 - self.K[1, 2]) / self.K[1, 1]
 
     # ---- geometry ---------------------------------------------------------------------------
     def pose(self, position: np.ndarray, r_world_body: np.ndarray) -> CameraPose:
@@ -209,15 +210,10 @@ class Camera:
                 self.linear_depth(depth),
                 pose.position,
                 pose.rotation,
-                self._ray_x,
-                self._ray_y,
+                self.ray_x,
+                self.ray_y,
                 cfg.far_m,
-                shading_table(
-                    tuple(float(x) for x in light_direction),
-                    float(light_ambient),
-                    LIGHT_DIFFUSE,
-                    LIGHT_SPECULAR,
-                ),
+                shading_table(tuple(float(x) for x in light_direction), float(light_ambient)),
             )
         return np.ascontiguousarray(image[:, :, :3]), mask
 

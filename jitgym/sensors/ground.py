@@ -141,68 +141,55 @@ class AnalyticGround:
 
 
 class _ShadingProbe:
-    """A private DIRECT client with the ground mesh under a ramp texture, for shading tables."""
-
-    width = height = 128
+    """A private DIRECT client with the ground mesh under a ramp texture, seen straight down by
+    a :class:`~jitgym.sensors.camera.Camera` (so it is rendered by the env camera's own call)."""
 
     def __init__(self) -> None:
+        from pybullet_utils.bullet_client import BulletClient
+
+        from jitgym.sensors.camera import Camera, CameraConfig
         from jitgym.sim.world import asset_path
 
-        self.client = pb.connect(pb.DIRECT)
+        self.client = c = BulletClient(connection_mode=pb.DIRECT)
         steps = np.arange(256, dtype=np.uint8).reshape(16, 16)
         ramp = np.kron(steps, np.ones((_RAMP_BLOCK, _RAMP_BLOCK), dtype=np.uint8))
         with tempfile.TemporaryDirectory() as tmp:
             path = str(Path(tmp) / "ramp.png")
             cv2.imwrite(path, ramp)
-            vis = pb.createVisualShape(
-                pb.GEOM_MESH, fileName=asset_path("ground.obj"), physicsClientId=self.client
-            )
-            body = pb.createMultiBody(0, -1, vis, [0, 0, 0], physicsClientId=self.client)
-            tex = pb.loadTexture(path, physicsClientId=self.client)
-            pb.changeVisualShape(
-                body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client
-            )
+            vis = c.createVisualShape(pb.GEOM_MESH, fileName=asset_path("ground.obj"))
+            body = c.createMultiBody(0, -1, vis, [0, 0, 0])
+            tex = c.loadTexture(path)
+            c.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1])
             self.ground = AnalyticGround(path, body)
         # Straight down at the middle of one texture tile, the whole tile in view.
-        f = self.width / 2.0
-        self.height_m = 0.55 * GROUND_TILE_M
-        centre = [GROUND_TILE_M / 2, GROUND_TILE_M / 2]
-        self.view = pb.computeViewMatrix([*centre, self.height_m], [*centre, 0.0], [0.0, 1.0, 0.0])
-        proj = list(pb.computeProjectionMatrixFOV(90.0, 1.0, 0.1, 10.0))
-        proj[8] += 1.0 / self.width
-        proj[9] += 1.0 / self.height
-        self.proj = proj
-        self.ray_x = (np.arange(self.width) + 0.5 - self.width / 2) / f
-        self.ray_y = (np.arange(self.height) + 0.5 - self.height / 2) / f
-        # Optical frame (x right, y down, z forward) of that view in the world.
-        self.rotation = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]).T
-        self.position = np.array([*centre, self.height_m])
-
-    def table(self, light_direction, ambient, diffuse, specular) -> np.ndarray:
-        _, _, rgba, _, _ = pb.getCameraImage(
-            self.width,
-            self.height,
-            self.view,
-            self.proj,
-            renderer=pb.ER_TINY_RENDERER,
-            shadow=0,
-            lightDirection=list(light_direction),
-            lightAmbientCoeff=ambient,
-            lightDiffuseCoeff=diffuse,
-            lightSpecularCoeff=specular,
-            flags=pb.ER_NO_SEGMENTATION_MASK,
-            physicsClientId=self.client,
+        self.camera = Camera(
+            CameraConfig(
+                width=128,
+                height=128,
+                hfov_deg=90.0,
+                pitch_down_deg=90.0,
+                mount_offset_m=(0.0, 0.0, 0.0),
+                far_m=10.0,
+            )
         )
-        img = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3]
-        mask, _, x, y = self.ground.hits(self.position, self.rotation, self.ray_x, self.ray_y)
-        grid = np.full((self.height, self.width), -1, dtype=np.int64)
+        middle = GROUND_TILE_M / 2
+        self.pose = self.camera.pose(np.array([middle, middle, 0.55 * GROUND_TILE_M]), np.eye(3))
+
+    def table(self, light_direction, ambient) -> np.ndarray:
+        img, _ = self.camera.render(
+            self.client, self.pose, light_direction, ambient, segmentation=False
+        )
+        cam, pose = self.camera, self.pose
+        mask, _, x, y = self.ground.hits(pose.position, pose.rotation, cam.ray_x, cam.ray_y)
+        h, w = mask.shape
+        grid = np.full((h, w), -1, dtype=np.int64)
         grid[mask] = self.ground.texels.reshape(-1, 3)[self.ground.texels_at(x[mask], y[mask]), 0]
         # Pixels well inside one ramp step: all 8 neighbours show the same value.
         core = grid[1:-1, 1:-1]
         same = core >= 0
         for dy in (-1, 0, 1):
             for dx in (-1, 0, 1):
-                same &= grid[1 + dy : self.height - 1 + dy, 1 + dx : self.width - 1 + dx] == core
+                same &= grid[1 + dy : h - 1 + dy, 1 + dx : w - 1 + dx] == core
         values = core[same]
         shown = img[1:-1, 1:-1][same]
         table = np.zeros((3, 256), dtype=np.uint8)
@@ -227,17 +214,12 @@ def _probe() -> _ShadingProbe:
 
 
 @lru_cache(maxsize=64)
-def shading_table(
-    light_direction: tuple[float, float, float],
-    ambient: float,
-    diffuse: float,
-    specular: float,
-) -> np.ndarray:
+def shading_table(light_direction: tuple[float, float, float], ambient: float) -> np.ndarray:
     """(3, 256) uint8: TinyRenderer's ground pixel value per texel value, channel by channel.
 
-    Measured by rendering a 256-step grey ramp on the ground mesh under this light (one
-    128×128 TinyRenderer frame in a private client, cached per light).
+    Measured by rendering a 256-step grey ramp on the ground mesh under this light with the
+    camera's own render call (one 128×128 frame in a private client, cached per light).
     """
-    table = _probe().table(light_direction, ambient, diffuse, specular)
+    table = _probe().table(light_direction, ambient)
     table.setflags(write=False)
     return table

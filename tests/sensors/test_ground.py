@@ -8,7 +8,7 @@ import pybullet as pb
 import pytest
 
 from jitgym.envs.config import FollowConfig
-from jitgym.sensors.camera import LIGHT_DIFFUSE, LIGHT_SPECULAR, Camera, CameraConfig
+from jitgym.sensors.camera import Camera, CameraConfig
 from jitgym.sensors.ground import GROUND_HALF_EXTENT_M, GROUND_TILE_M, shading_table
 from jitgym.sensors.lidar import Lidar
 from jitgym.sim.frames import quat_from_euler, quat_to_matrix
@@ -119,13 +119,13 @@ def test_analytic_ground_hides_what_is_below_it():
 def test_shading_table_follows_the_light():
     """The measured table is monotone, and a brighter ambient term brightens the ground."""
     light = (0.3, 0.2, 1.0)
-    dim = shading_table(light, 0.3, LIGHT_DIFFUSE, LIGHT_SPECULAR).astype(int)
-    bright = shading_table(light, 0.7, LIGHT_DIFFUSE, LIGHT_SPECULAR).astype(int)
+    dim = shading_table(light, 0.3).astype(int)
+    bright = shading_table(light, 0.7).astype(int)
     assert dim.shape == (3, 256)
     assert np.all(np.diff(dim, axis=1) >= 0) and np.all(np.diff(bright, axis=1) >= 0)
     assert np.all(bright >= dim) and bright[:, 200].min() > dim[:, 200].max()
     assert dim[0, 0] == 0
-    assert not shading_table(light, 0.3, LIGHT_DIFFUSE, LIGHT_SPECULAR).flags.writeable
+    assert not shading_table(light, 0.3).flags.writeable
 
 
 def test_lidar_meets_the_analytic_ground():
