@@ -108,12 +108,9 @@ class FollowConfig:
             raise ValueError(
                 f"perception must be one of {backend_names()}, got {self.perception!r}"
             )
-        from jitgym.sensors.ground import GROUND_MODES
+        from jitgym.sensors.ground import check_ground_mode
 
-        if self.ground_render not in GROUND_MODES:
-            raise ValueError(
-                f"ground_render must be one of {GROUND_MODES}, got {self.ground_render!r}"
-            )
+        check_ground_mode(self.ground_render, "ground_render")
         if self.render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {self.render_mode!r}")
         for name, lo, hi in (

@@ -38,6 +38,14 @@ GROUND_HALF_EXTENT_M = 60.0
 GROUND_TILE_M = 4.0
 GROUND_MODES = ("mesh", "analytic")
 
+
+def check_ground_mode(value: str, name: str = "ground") -> str:
+    """``value`` if it is one of :data:`GROUND_MODES`; else ValueError naming ``name``."""
+    if value not in GROUND_MODES:
+        raise ValueError(f"{name} must be one of {GROUND_MODES}, got {value!r}")
+    return value
+
+
 _RAMP_BLOCK = 8  # texels per ramp step: 16 × 16 steps of 8 × 8 texels in a 128 × 128 texture
 
 

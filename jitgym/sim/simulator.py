@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jitgym.control.cascade import CascadeConfig, PX4Cascade
-from jitgym.sensors.ground import GROUND_MODES
+from jitgym.sensors.ground import check_ground_mode
 from jitgym.sim.disturbance import Disturbance, JitterConfig
 from jitgym.sim.frames import yaw_frame_matrix
 from jitgym.sim.quadrotor import Quadrotor, QuadrotorParams
@@ -56,8 +56,7 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         control_decimation(self.physics_hz, self.control_hz)
-        if self.ground not in GROUND_MODES:
-            raise ValueError(f"ground must be one of {GROUND_MODES}, got {self.ground!r}")
+        check_ground_mode(self.ground)
 
 
 @dataclass(frozen=True)

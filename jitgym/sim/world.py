@@ -15,7 +15,7 @@ import numpy as np
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
-from jitgym.sensors.ground import GROUND_MODES, AnalyticGround
+from jitgym.sensors.ground import AnalyticGround, check_ground_mode
 from jitgym.sim.people import Person
 from jitgym.sim.quadrotor import QuadrotorParams
 
@@ -97,8 +97,7 @@ class World:
             raise ValueError(
                 f"ground_texture must be one of {GROUND_TEXTURES}, got {ground_texture!r}"
             )
-        if ground not in GROUND_MODES:
-            raise ValueError(f"ground must be one of {GROUND_MODES}, got {ground!r}")
+        check_ground_mode(ground)
         c = self.client
         c.resetSimulation()
         self._textures = {}

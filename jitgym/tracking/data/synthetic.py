@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from jitgym.sensors.camera import Camera, CameraConfig
-from jitgym.sensors.ground import GROUND_MODES
+from jitgym.sensors.ground import check_ground_mode
 from jitgym.sim.disturbance import JITTER_LEVELS
 from jitgym.sim.scenarios import make_scenario, scenario_config
 from jitgym.sim.simulator import SimConfig, Simulator
@@ -73,8 +73,7 @@ class DatasetSpec:
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed!r}")
         scenario_config(self.scenario)  # raises for unknown names
-        if self.ground not in GROUND_MODES:
-            raise ValueError(f"ground must be one of {GROUND_MODES}, got {self.ground!r}")
+        check_ground_mode(self.ground)
 
 
 def sequence_name(split: str, index: int) -> str:
