@@ -36,7 +36,7 @@ from jitgym.tracking.data.motchallenge import read_motchallenge_split
 from jitgym.tracking.model.clip_forward import clip_images
 from jitgym.tracking.model.config import ModelConfig, TrackerConfig, model_config_from_dict
 from jitgym.tracking.model.heatmap import heatmap_loss
-from jitgym.tracking.model.model import JitTrackModel
+from jitgym.tracking.model.model import JitTrackModel, check_backbone_precision
 
 DETECTOR_PREFIXES = ("backbone.", "encoder.", "center_head.", "level_embed")
 """State-dict keys of the detector part (what stage 1 trains and stage 2 loads)."""
@@ -72,8 +72,12 @@ class PretrainConfig:
     max_minutes: float | None = None
     log_every: int = 25
     checkpoint_every: int = 500
+    backbone_precision: str = "float32"
+    """``"float32"`` or ``"bfloat16"`` (mixed precision in the CNN backbone only, see
+    :data:`~jitgym.tracking.model.model.BACKBONE_PRECISIONS`)."""
 
     def __post_init__(self) -> None:
+        check_backbone_precision(self.backbone_precision)
         for name in ("steps", "batch_size", "threads", "log_every", "checkpoint_every"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
@@ -142,7 +146,8 @@ def load_detector(model: JitTrackModel, path: str | Path) -> dict:
 def _load_resume(path: Path, cfg: PretrainConfig, model_config: ModelConfig) -> dict:
     """The state in ``path``, checked against the run being resumed."""
     state = _load_tagged(path, "jitgym-pretrain-resume", "stage-1 resume file")
-    stored = state["pretrain_config"]
+    # Files written before the precision switch ran the backbone in float32.
+    stored = {"backbone_precision": "float32", **state["pretrain_config"]}
     changed = sorted(
         k
         for k, v in dataclasses.asdict(cfg).items()
@@ -191,6 +196,7 @@ def pretrain_detector(
     )
     torch.manual_seed(cfg.seed)
     model = JitTrackModel(tracker_config).train()
+    model.backbone_autocast = check_backbone_precision(cfg.backbone_precision)
     params = [p for n, p in model.named_parameters() if n.startswith(DETECTOR_PREFIXES)]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sequences = read_motchallenge_split(Path(cfg.data_root) / cfg.train_split)

@@ -40,7 +40,7 @@ from jitgym.tracking.model.config import (
     preset,
 )
 from jitgym.tracking.model.losses import ClipCriterion
-from jitgym.tracking.model.model import JitTrackModel
+from jitgym.tracking.model.model import JitTrackModel, check_backbone_precision
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,10 @@ class TrainConfig:
     init_detector: str | None = None
     """Stage-1 weights (``jitgym track pretrain``'s ``detector.pt``) for the backbone, encoder
     and heatmap head; None trains everything from scratch."""
+    backbone_precision: str = "float32"
+    """``"float32"`` or ``"bfloat16"`` (mixed precision in the CNN backbone only, see
+    :data:`~jitgym.tracking.model.model.BACKBONE_PRECISIONS`); the checkpoint's weights are
+    float32 either way and the run time runs them in float32."""
     model: dict | None = None
     """:class:`~jitgym.tracking.model.config.ModelConfig` fields that replace the preset's
     defaults, e.g. ``{"dec_layers": 2}``; None keeps them. With ``init_detector`` only the
@@ -85,6 +89,7 @@ class TrainConfig:
             raise ValueError(
                 f"clip_schedule must start at 0.0 and increase, got {self.clip_schedule}"
             )
+        check_backbone_precision(self.backbone_precision)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
         if self.max_minutes is not None and not self.max_minutes > 0:
@@ -172,6 +177,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         model = model.to(device)
         extra = None
     model.train()
+    model.backbone_autocast = check_backbone_precision(cfg.backbone_precision)
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed + 1)
     if extra is not None:

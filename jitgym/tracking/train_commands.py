@@ -23,6 +23,11 @@ def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--init-detector", help="stage-1 detector.pt (jitgym track pretrain)")
     p.add_argument(
+        "--backbone-precision",
+        choices=["float32", "bfloat16"],
+        help="run the CNN backbone in bfloat16 mixed precision (default float32)",
+    )
+    p.add_argument(
         "--model",
         help="JSON of ModelConfig fields replacing the defaults, e.g. '{\"dec_layers\": 2}'",
     )
@@ -42,6 +47,13 @@ def add_pretrain_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--backbone-precision",
+        choices=["float32", "bfloat16"],
+        default="float32",
+        help="run the CNN backbone in bfloat16 mixed precision (about 1.25x faster on an "
+        "AVX-512 BF16 CPU)",
+    )
+    p.add_argument(
         "--resume",
         action="store_true",
         help="continue the run in OUT/resume.pt (written every 500 steps and when it stops)",
@@ -60,6 +72,7 @@ def _pretrain(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         threads=args.threads,
         seed=args.seed,
+        backbone_precision=args.backbone_precision,
     )
     try:
         path = pretrain_detector(cfg, resume=args.resume)
@@ -83,6 +96,7 @@ def _train(args: argparse.Namespace) -> int:
         "device": args.device,
         "seed": args.seed,
         "init_detector": args.init_detector,
+        "backbone_precision": args.backbone_precision,
         "model": None,
     }
     try:

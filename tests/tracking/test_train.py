@@ -450,3 +450,56 @@ def test_set_runtime_writes_a_copy_with_the_donors_runtime(tiny_data, tmp_path, 
     assert "birth_score=2 is outside the accepted range" in capsys.readouterr().err
     assert main(base + ["--runtime-from", str(tmp_path / "none.pt")]) == 2
     assert "none.pt: no such file" in capsys.readouterr().err
+
+
+def test_bfloat16_backbone_trains_both_stages_and_is_recorded(tiny_data, tmp_path, capsys):
+    from jitgym.tracking.pretrain import PretrainConfig, pretrain_detector
+
+    torch.set_num_threads(1)
+    with pytest.raises(ValueError, match="backbone_precision must be one of.*'half'"):
+        PretrainConfig(backbone_precision="half")
+    with pytest.raises(ValueError, match="backbone_precision must be one of.*'fp16'"):
+        TrainConfig(backbone_precision="fp16")
+    base = dict(data_root=str(tiny_data), steps=2, batch_size=2, threads=1)
+    det = pretrain_detector(
+        PretrainConfig(out_dir=str(tmp_path / "det"), backbone_precision="bfloat16", **base),
+        progress=False,
+    )
+    blob = torch.load(det, weights_only=True)
+    assert blob["meta"]["pretrain_config"]["backbone_precision"] == "bfloat16"
+    assert np.isfinite(blob["meta"]["final_loss"])
+    assert all(v.dtype == torch.float32 for v in blob["state_dict"].values())
+    # Resuming it in float32 would make another run: refused by name.
+    with pytest.raises(ValueError, match="backbone_precision='bfloat16'"):
+        pretrain_detector(
+            PretrainConfig(out_dir=str(tmp_path / "det"), **base),
+            progress=False,
+            resume=True,
+        )
+    # Stage 2 from it, with the flag on the command line.
+    out = tmp_path / "s2"
+    args = [
+        "track",
+        "train",
+        "--preset",
+        "jittrack",
+        "--data-root",
+        str(tiny_data),
+        "--out-dir",
+        str(out),
+        "--total-steps",
+        "2",
+        "--threads",
+        "1",
+        "--init-detector",
+        str(det),
+        "--backbone-precision",
+        "bfloat16",
+    ]
+    assert main(args) == 0
+    loaded = load_checkpoint(out / "last.pt")
+    assert loaded.meta["train_config"]["backbone_precision"] == "bfloat16"
+    assert loaded.meta["step"] == 2
+    with pytest.raises(SystemExit):
+        main([*args[:-1], "float16"])
+    assert "invalid choice: 'float16'" in capsys.readouterr().err

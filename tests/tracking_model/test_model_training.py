@@ -169,3 +169,41 @@ def test_shared_detections_keep_the_track_free_half_exact() -> None:
     assert track_rows.shape == (3, 4) and bool(torch.isfinite(track_rows).all())
     # the track rows see other detection queries than in training, so they differ a little
     assert not torch.allclose(out.hidden[out.num_det :], with_tracks.hidden[out.num_det :])
+
+
+def test_bfloat16_backbone_is_mixed_precision_and_still_overfits() -> None:
+    from jitgym.tracking.model.model import BACKBONE_PRECISIONS, check_backbone_precision
+
+    assert check_backbone_precision("float32") is None
+    assert check_backbone_precision("bfloat16") is torch.bfloat16
+    with pytest.raises(ValueError, match=r"one of \['float32', 'bfloat16'\], got 'float16'"):
+        check_backbone_precision("float16")
+    assert BACKBONE_PRECISIONS == ("float32", "bfloat16")
+    clip = moving_clip(start=(0, 0), velocity=(3, 1), length=2)
+    config = jittrack(tiny_model_config())
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = JitTrackModel(config).eval()
+    images = clip_images(clip, config, torch.device("cpu"))
+    with torch.no_grad():
+        exact = model.encode(images)
+        model.backbone_autocast = torch.bfloat16
+        mixed = model.encode(images)
+    # The features leave the backbone as float32, rounded through bfloat16 (8 bits of
+    # mantissa: a relative error of a few 1e-3, not zero).
+    assert mixed.memory.dtype == torch.float32 and mixed.heatmap.logits.dtype == torch.float32
+    err = (mixed.memory - exact.memory).norm() / exact.memory.norm()
+    assert 1e-4 < float(err) < 3e-2, float(err)
+    # The weights stay float32 and the tracker still learns a clip.
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
+    gen = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(40):
+        loss = forward_clip(model, clip, generator=gen)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert np.isfinite(losses).all() and losses[0] / np.mean(losses[-5:]) >= 3.0

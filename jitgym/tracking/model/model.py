@@ -191,6 +191,23 @@ def checked_outputs(
     )
 
 
+BACKBONE_PRECISIONS = ("float32", "bfloat16")
+"""What a training run may run the CNN backbone in (``backbone_precision`` of
+:class:`~jitgym.tracking.pretrain.PretrainConfig` and :class:`~jitgym.tracking.train.TrainConfig`):
+float32, or bfloat16 mixed precision (``torch.autocast``; on this project's 2-core AVX-512 BF16
+CPU a stage-1 step is about 1.25x and a stage-2 step about 1.1x faster)."""
+
+
+def check_backbone_precision(value: object) -> torch.dtype | None:
+    """The autocast dtype for ``value`` (None for float32); ValueError naming the accepted
+    values for anything else."""
+    if value not in BACKBONE_PRECISIONS:
+        raise ValueError(
+            f"backbone_precision must be one of {list(BACKBONE_PRECISIONS)}, got {value!r}"
+        )
+    return torch.bfloat16 if value == "bfloat16" else None
+
+
 class JitTrackModel(nn.Module):
     """JitTrack / MOTR network; every paper component switched by ``config``."""
 
@@ -203,6 +220,11 @@ class JitTrackModel(nn.Module):
         self.token_hw = (m.image_height // 16, m.image_width // 16)
         self.heat_hw = (m.image_height // 8, m.image_width // 8)
         self.backbone = Backbone(m.backbone_channels, d, m.backbone_blocks)
+        self.backbone_autocast: torch.dtype | None = None
+        """A training setting, not stored: when a dtype (``torch.bfloat16``), :meth:`encode`
+        runs the CNN backbone under ``torch.autocast`` in it and hands float32 features on
+        (mixed precision: the weights, the encoder, the heads and the losses stay float32).
+        None (the default, and what the run time uses) runs it in float32."""
         self.encoder = Encoder(m.enc_layers, d, m.num_heads, m.ffn_dim, m.dropout)
         heat_dim = max(d // 2, 16)
         self.center_head = CenterHead(
@@ -265,7 +287,12 @@ class JitTrackModel(nn.Module):
                 f"images must be (T, 3, {m.image_height}, {m.image_width}), got "
                 f"{tuple(images.shape)}"
             )
-        f4, f8, f16 = self.backbone(images)
+        if self.backbone_autocast is None:
+            f4, f8, f16 = self.backbone(images)
+        else:
+            with torch.autocast(images.device.type, dtype=self.backbone_autocast):
+                features = self.backbone(images)
+            f4, f8, f16 = (f.float() for f in features)
         tokens = f16.flatten(2).transpose(1, 2)  # (T, S16, d), row-major
         n16 = self.num_coarse_tokens
         pos16 = self.token_pos[:, :n16] + self.level_embed[0]
