@@ -74,7 +74,7 @@ class PretrainConfig:
     checkpoint_every: int = 500
     backbone_precision: str = "float32"
     """``"float32"`` or ``"bfloat16"`` (mixed precision in the CNN backbone only, see
-    :data:`~jitgym.tracking.model.model.BACKBONE_PRECISIONS`)."""
+    :data:`~jitgym.tracking.model.config.BACKBONE_PRECISIONS`)."""
 
     def __post_init__(self) -> None:
         check_backbone_precision(self.backbone_precision)

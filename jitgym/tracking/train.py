@@ -69,7 +69,7 @@ class TrainConfig:
     and heatmap head; None trains everything from scratch."""
     backbone_precision: str = "float32"
     """``"float32"`` or ``"bfloat16"`` (mixed precision in the CNN backbone only, see
-    :data:`~jitgym.tracking.model.model.BACKBONE_PRECISIONS`); the checkpoint's weights are
+    :data:`~jitgym.tracking.model.config.BACKBONE_PRECISIONS`); the checkpoint's weights are
     float32 either way and the run time runs them in float32."""
     model: dict | None = None
     """:class:`~jitgym.tracking.model.config.ModelConfig` fields that replace the preset's

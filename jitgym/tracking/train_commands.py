@@ -10,6 +10,18 @@ import time
 from pathlib import Path
 
 
+def _add_backbone_precision(p: argparse.ArgumentParser, default: str | None) -> None:
+    from jitgym.tracking.model.config import BACKBONE_PRECISIONS
+
+    p.add_argument(
+        "--backbone-precision",
+        choices=BACKBONE_PRECISIONS,
+        default=default,
+        help="bfloat16: run the CNN backbone in bfloat16 mixed precision (1.26x per stage-1 "
+        "step on an AVX-512 BF16 CPU; default float32)",
+    )
+
+
 def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train JitTrack or the MOTR baseline")
     p.add_argument("--config", help="YAML file of TrainConfig fields (flags below override)")
@@ -22,11 +34,7 @@ def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--seed", type=int)
     p.add_argument("--init-detector", help="stage-1 detector.pt (jitgym track pretrain)")
-    p.add_argument(
-        "--backbone-precision",
-        choices=["float32", "bfloat16"],
-        help="run the CNN backbone in bfloat16 mixed precision (default float32)",
-    )
+    _add_backbone_precision(p, default=None)
     p.add_argument(
         "--model",
         help="JSON of ModelConfig fields replacing the defaults, e.g. '{\"dec_layers\": 2}'",
@@ -46,13 +54,7 @@ def add_pretrain_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-minutes", type=float)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--backbone-precision",
-        choices=["float32", "bfloat16"],
-        default="float32",
-        help="run the CNN backbone in bfloat16 mixed precision (about 1.25x faster on an "
-        "AVX-512 BF16 CPU)",
-    )
+    _add_backbone_precision(p, default="float32")
     p.add_argument(
         "--resume",
         action="store_true",

@@ -34,6 +34,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+BACKBONE_PRECISIONS = ("float32", "bfloat16")
+"""What a training run may run the CNN backbone in (``backbone_precision`` of
+:class:`~jitgym.tracking.pretrain.PretrainConfig` and :class:`~jitgym.tracking.train.TrainConfig`,
+checked by :func:`~jitgym.tracking.model.model.check_backbone_precision`): float32, or bfloat16
+mixed precision (``torch.autocast``; on this project's 2-core AVX-512 BF16 CPU a stage-1 step is
+1.26x and a stage-2 step 1.11x faster)."""
+
 DenoisingKind = Literal["none", "gaussian", "motion"]
 DENOISING_KINDS: tuple[str, ...] = ("none", "gaussian", "motion")
 

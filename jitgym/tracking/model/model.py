@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from .appearance import AppearanceHead
 from .backbone import Backbone, Encoder
-from .config import TrackerConfig
+from .config import BACKBONE_PRECISIONS, TrackerConfig
 from .decoder import Decoder
 from .denoising import DenoisingQueries, build_attention_mask
 from .heatmap import CenterHead, HeatmapOutput, topk_boxes
@@ -189,13 +189,6 @@ def checked_outputs(
         _rows_output(decoded, slice(0, split), heat, decoded.motion_bias, decoded.dilution),
         _rows_output(decoded, slice(split, None), heat, None, free_w),
     )
-
-
-BACKBONE_PRECISIONS = ("float32", "bfloat16")
-"""What a training run may run the CNN backbone in (``backbone_precision`` of
-:class:`~jitgym.tracking.pretrain.PretrainConfig` and :class:`~jitgym.tracking.train.TrainConfig`):
-float32, or bfloat16 mixed precision (``torch.autocast``; on this project's 2-core AVX-512 BF16
-CPU a stage-1 step is about 1.25x and a stage-2 step about 1.1x faster)."""
 
 
 def check_backbone_precision(value: object) -> torch.dtype | None:
