@@ -140,6 +140,44 @@ class TrainConfig:
         return cls(**data)
 
 
+RESUMABLE_CHANGES = (
+    "total_steps",
+    "max_minutes",
+    "threads",
+    "device",
+    "log_every",
+    "checkpoint_every",
+    "out_dir",
+    "init_detector",
+)
+""":class:`TrainConfig` fields a resumed stage-2 run may change (``total_steps`` extends or
+shortens the run, and ``init_detector`` is not read again: the weights come from ``last.pt``);
+any other change is refused, since it would make the resumed run a different one. The tracker
+config (preset and model sizes) is checked by :func:`load_checkpoint` itself."""
+
+
+def _check_resume(path: Path, stored: dict | None, cfg: TrainConfig) -> None:
+    """Refuse to resume the run in ``path`` (whose ``meta["train_config"]`` is ``stored``)
+    with other settings than :data:`RESUMABLE_CHANGES`."""
+    # Checkpoints written before the precision switch ran the backbone in float32; the JSON
+    # round trip makes tuples and lists (clip_schedule) compare equal.
+    stored = json.loads(json.dumps({"backbone_precision": "float32", **(stored or {})}))
+    wanted = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    changed = sorted(
+        k
+        for k, v in wanted.items()
+        if k not in RESUMABLE_CHANGES and k in stored and stored[k] != v
+    )
+    if changed:
+        raise ValueError(
+            f"{path}: the run was started with "
+            + ", ".join(f"{k}={stored[k]!r}" for k in changed)
+            + "; resuming it with "
+            + ", ".join(f"{k}={wanted[k]!r}" for k in changed)
+            + f" would make another run (only {', '.join(RESUMABLE_CHANGES)} may change)"
+        )
+
+
 @dataclass
 class TrainState:
     step: int = 0
@@ -164,6 +202,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     tracker_cfg = cfg.tracker_config()
     if resume and last.exists():
         loaded = load_checkpoint(last, expected_config=tracker_cfg, map_location=device)
+        _check_resume(last, loaded.meta.get("train_config"), cfg)
         model = loaded.model.to(device)
         extra = loaded.extra
         state = TrainState(step=int(extra["step"]), elapsed_s=float(extra["elapsed_s"]))

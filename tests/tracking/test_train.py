@@ -62,6 +62,17 @@ def test_tiny_training_checkpoint_and_resume(tiny_data, tmp_path):
     )
     assert changed
     assert json.loads((tmp_path / "run" / "train_config.json").read_text())["total_steps"] == 6
+    # Resuming with settings that would make another run is refused, naming them; the
+    # checkpoint is left as it was.
+    for change, shown in (
+        ({"lr": 1e-3}, "lr=0.0002"),
+        ({"backbone_precision": "bfloat16"}, "backbone_precision='float32'"),
+        ({"clip_schedule": ((0.0, 2), (0.5, 3))}, "clip_schedule="),
+    ):
+        other = TrainConfig(**{**more.__dict__, **change})
+        with pytest.raises(ValueError, match=f"run was started with {shown}.*another run"):
+            train(other, resume=True, progress=False)
+    assert load_checkpoint(path).meta["step"] == 6
 
 
 def test_track_run_writes_mot_rows_and_video(tiny_data, tmp_path, capsys):
