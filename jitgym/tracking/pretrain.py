@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from jitgym.tracking.data.clips import ClipSamplerConfig, MotClipDataset
 from jitgym.tracking.data.motchallenge import read_motchallenge_split
+from jitgym.tracking.model.checkpoint import check_resume_settings
 from jitgym.tracking.model.clip_forward import clip_images
 from jitgym.tracking.model.config import ModelConfig, TrackerConfig, model_config_from_dict
 from jitgym.tracking.model.heatmap import heatmap_loss
@@ -148,19 +149,7 @@ def _load_resume(path: Path, cfg: PretrainConfig, model_config: ModelConfig) -> 
     state = _load_tagged(path, "jitgym-pretrain-resume", "stage-1 resume file")
     # Files written before the precision switch ran the backbone in float32.
     stored = {"backbone_precision": "float32", **state["pretrain_config"]}
-    changed = sorted(
-        k
-        for k, v in dataclasses.asdict(cfg).items()
-        if k not in RESUMABLE_CHANGES and stored.get(k) != v
-    )
-    if changed:
-        raise ValueError(
-            f"{path}: the run was started with "
-            + ", ".join(f"{k}={stored.get(k)!r}" for k in changed)
-            + "; resuming it with "
-            + ", ".join(f"{k}={getattr(cfg, k)!r}" for k in changed)
-            + f" would make another run (only {', '.join(RESUMABLE_CHANGES)} may change)"
-        )
+    check_resume_settings(path, stored, dataclasses.asdict(cfg), RESUMABLE_CHANGES)
     if state["model_config"] != dataclasses.asdict(model_config):
         raise ValueError(
             f"{path}: started for model config {state['model_config']}, resuming with "

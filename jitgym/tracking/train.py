@@ -30,7 +30,11 @@ from tqdm import tqdm
 
 from jitgym.tracking.data.clips import ClipSamplerConfig, MotClipDataset
 from jitgym.tracking.data.motchallenge import read_motchallenge_split
-from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+from jitgym.tracking.model.checkpoint import (
+    check_resume_settings,
+    load_checkpoint,
+    save_checkpoint,
+)
 from jitgym.tracking.model.clip_forward import forward_clip
 from jitgym.tracking.model.config import (
     PRESETS,
@@ -159,23 +163,11 @@ config (preset and model sizes) is checked by :func:`load_checkpoint` itself."""
 def _check_resume(path: Path, stored: dict | None, cfg: TrainConfig) -> None:
     """Refuse to resume the run in ``path`` (whose ``meta["train_config"]`` is ``stored``)
     with other settings than :data:`RESUMABLE_CHANGES`."""
-    # Checkpoints written before the precision switch ran the backbone in float32; the JSON
-    # round trip makes tuples and lists (clip_schedule) compare equal.
-    stored = json.loads(json.dumps({"backbone_precision": "float32", **(stored or {})}))
-    wanted = json.loads(json.dumps(dataclasses.asdict(cfg)))
-    changed = sorted(
-        k
-        for k, v in wanted.items()
-        if k not in RESUMABLE_CHANGES and k in stored and stored[k] != v
-    )
-    if changed:
-        raise ValueError(
-            f"{path}: the run was started with "
-            + ", ".join(f"{k}={stored[k]!r}" for k in changed)
-            + "; resuming it with "
-            + ", ".join(f"{k}={wanted[k]!r}" for k in changed)
-            + f" would make another run (only {', '.join(RESUMABLE_CHANGES)} may change)"
-        )
+    wanted = dataclasses.asdict(cfg)
+    # Checkpoints written before the precision switch ran the backbone in float32; fields
+    # older checkpoints do not record are not checked.
+    stored = {**wanted, "backbone_precision": "float32", **(stored or {})}
+    check_resume_settings(path, stored, wanted, RESUMABLE_CHANGES)
 
 
 @dataclass

@@ -15,6 +15,7 @@ weights were altered or partly written is caught even if it unpickles.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -179,3 +180,27 @@ def _config_diff(expected: dict[str, Any], found: dict[str, Any], prefix: str = 
         elif a != b:
             out.append(f"{prefix}{key}: expected {a!r}, found {b!r}")
     return out
+
+
+def check_resume_settings(
+    path: str | Path, stored: dict[str, Any], wanted: dict[str, Any], may_change: tuple[str, ...]
+) -> None:
+    """Refuse to resume the run saved in ``path``, started with the settings ``stored``, with
+    the settings ``wanted`` when they differ in any field but ``may_change``: the resumed run
+    would be another one. Values compare after a JSON round trip (tuples equal lists); a field
+    of ``wanted`` missing from ``stored`` counts as changed.
+
+    Raises:
+        ValueError: naming each changed field with its old and new value.
+    """
+    old = json.loads(json.dumps(stored))
+    new = json.loads(json.dumps(wanted))
+    changed = sorted(k for k, v in new.items() if k not in may_change and old.get(k) != v)
+    if changed:
+        raise ValueError(
+            f"{path}: the run was started with "
+            + ", ".join(f"{k}={old.get(k)!r}" for k in changed)
+            + "; resuming it with "
+            + ", ".join(f"{k}={new[k]!r}" for k in changed)
+            + f" would make another run (only {', '.join(may_change)} may change)"
+        )
