@@ -35,6 +35,11 @@ parser.add_argument(
     "--stage1-text",
     help="the stage-1 line of the card, where the detector checkpoint is not on this machine",
 )
+parser.add_argument(
+    "--stage2-context",
+    default="",
+    help="how stage 2 shared the machine, e.g. 'alone on the machine'",
+)
 args = parser.parse_args()
 
 ck = load_checkpoint(args.checkpoint)
@@ -299,6 +304,12 @@ if app_fit:
         f"{ver['auc_embedding']:.3f} for the embedding against {ver['auc_colour']:.3f} for the "
         "v1.4 colour distance."
     )
+stage2_flags = f" --seed {tc['seed']}" + (
+    f" --backbone-precision {tc['backbone_precision']}"
+    if tc.get("backbone_precision", "float32") != "float32"
+    else ""
+) + (f" --max-minutes {tc['max_minutes']}" if tc.get("max_minutes") is not None else "")
+stage2_context = f", {args.stage2_context}" if args.stage2_context else ""
 card = f"""# Model card: `{args.name}`
 
 - **What**: {what}, {params / 1e6:.2f} M parameters, input 256×144.
@@ -308,9 +319,9 @@ card = f"""# Model card: `{args.name}`
   jitter mixed); {meta["data"]["sequences"]} sequences read.
 - **Stage 1** (shared by both shipped trackers): {stage1_text}.
 - **Stage 2**: `jitgym track train --preset {tc["preset"]} --out-dir {tc["out_dir"]}
-  --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}
-  --max-minutes {tc["max_minutes"]}`; step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min
-  on {meta["hardware"]} ({meta["device"]}), side by side with the other preset's training.{app_text}
+  --total-steps {tc["total_steps"]} --threads {tc["threads"]} --init-detector {stage1}{stage2_flags}`;
+  step {meta["step"]} after {meta["elapsed_s"] / 60:.1f} min
+  on {meta["hardware"]} ({meta["device"]}){stage2_context}.{app_text}
 - **Runtime**: {runtime_text}{"" if not tuning else f" — chosen by `jitgym track tune` on {tuning['sequences']} sequences of `{tuning['val']}`{tuned_from} (MOTA + IDF1; the test split is never used)"}.{(" " + args.runtime_note) if args.runtime_note else ""}
 {det_text}
 - **Test**: {args.test_desc}

@@ -373,7 +373,10 @@ def test_detector_pretraining_resumes_exactly(tiny_data, tmp_path, capsys):
         pretrain_detector(PretrainConfig(out_dir=str(parts), **base), progress=False, resume=True)
 
 
-def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
+@pytest.mark.parametrize(
+    ("name", "precision"), [("detector-v2", "float32"), ("detector-v5", "bfloat16")]
+)
+def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path, name, precision):
     from pathlib import Path
 
     import jitgym
@@ -381,9 +384,10 @@ def test_shipped_stage_one_detector_loads_into_both_presets(tmp_path):
     from jitgym.tracking.model.model import JitTrackModel
     from jitgym.tracking.pretrain import detector_state, load_detector
 
-    path = Path(jitgym.__file__).parent / "assets" / "detectors" / "detector-v2.pt"
+    path = Path(jitgym.__file__).parent / "assets" / "detectors" / f"{name}.pt"
     blob = torch.load(path, weights_only=True)
     assert blob["meta"]["steps"] == blob["meta"]["pretrain_config"]["steps"] == 12000
+    assert blob["meta"]["pretrain_config"].get("backbone_precision", "float32") == precision
     for factory in (jittrack, motr_baseline):
         model = JitTrackModel(factory())
         meta = load_detector(model, path)
