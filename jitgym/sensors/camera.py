@@ -235,7 +235,7 @@ class Camera:
         hc, hr = person.head()
         corners = [p.center + (_UNIT_CORNERS * p.half_extents) @ p.rotation.T for p in parts]
         # One projection of every corner and the head centre: row for row the same numbers as
-        # one call per part (the same truth to the bit on 720 env frames, session 22).
+        # one call per part (the same truth to the bit on 720 env frames).
         uv, z = self.project(np.vstack(corners + [hc[None]]), pose)
         if np.any(z <= self.config.near_m):
             return None, 0

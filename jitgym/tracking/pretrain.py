@@ -14,7 +14,7 @@ the detector modules, with the model config it was trained under and the trainin
 Every ``checkpoint_every`` steps, and when the run ends or stops at ``max_minutes``, it also
 writes ``resume.pt`` (weights, optimiser, both random generators, the losses so far), so that
 ``--resume`` continues a stopped run exactly where it stopped: the same batches, the same
-learning rates, the same weights as one uninterrupted run. A run that spans sessions records
+learning rates, the same weights as one uninterrupted run. A run resumed in several parts records
 each part's steps, seconds and hardware in the detector's ``meta["segments"]``.
 """
 

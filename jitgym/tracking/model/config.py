@@ -142,7 +142,7 @@ class ModelConfig:
     """Output channels of the stride-2, stride-4 and stride-8 CNN stages (stride 16 is d_model)."""
     backbone_blocks: tuple[int, int, int] = (2, 3, 1)
     """Residual blocks after the stride-4, stride-8 and stride-16 downsampling convolutions.
-    v1 checkpoints (sessions 1-5) have (1, 1, 1): a header without this key loads as that
+    checkpoints of tracker networks 1 have (1, 1, 1): a header without this key loads as that
     (:data:`LEGACY_DEFAULTS`)."""
     d_model: int = 96
     """Transformer width (query and token dimension)."""
@@ -298,7 +298,7 @@ class LossConfig:
     a confident score (MOTR's hard target 1). 0 gives the hard target. Detection queries keep
     the hard target."""
     free_det_weight: float = 1.0
-    """Weight of the track-free detection loss (recipe v2, not in the paper or MOTR): every
+    """Weight of the track-free detection loss (networks 2 and later, not in the paper or MOTR): every
     clip frame that has track queries is decoded a second time without them, and that pass's
     detection queries are matched (Hungarian) to *all* the frame's objects and trained with the
     same focal / L1 / GIoU terms (drift-weighted with ``drift_loss``). The v1.2 run time
