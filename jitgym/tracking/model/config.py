@@ -298,7 +298,7 @@ class LossConfig:
     a confident score (MOTR's hard target 1). 0 gives the hard target. Detection queries keep
     the hard target."""
     free_det_weight: float = 1.0
-    """Weight of the track-free detection loss (networks 2 and later, not in the paper or MOTR): every
+    """Weight of the track-free detection loss (not in the paper or MOTR): every
     clip frame that has track queries is decoded a second time without them, and that pass's
     detection queries are matched (Hungarian) to *all* the frame's objects and trained with the
     same focal / L1 / GIoU terms (drift-weighted with ``drift_loss``). The v1.2 run time
