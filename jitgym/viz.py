@@ -17,6 +17,13 @@ ROLE_COLORS = {  # RGB
 }
 
 
+def _text(rgb: np.ndarray, text: str, org: tuple[int, int], color, font_scale: float) -> None:
+    """``text`` with its baseline's left end at ``org``, over a dark outline so that it reads on
+    sky and sand alike."""
+    for c, thickness in (((0, 0, 0), 2), (tuple(int(v) for v in color), 1)):
+        cv2.putText(rgb, text, org, cv2.FONT_HERSHEY_SIMPLEX, font_scale, c, thickness, cv2.LINE_AA)
+
+
 def draw_box(
     rgb: np.ndarray,
     box_xywh: np.ndarray,
@@ -24,23 +31,25 @@ def draw_box(
     label: str | None = None,
     thickness: int = 1,
     scale: int = 1,
+    label_below: str | None = None,
 ) -> None:
-    """Draw ``box_xywh`` (pixels of the unscaled frame) on ``rgb`` (H·scale, W·scale, 3)."""
+    """Draw ``box_xywh`` (pixels of the unscaled frame) on ``rgb`` (H·scale, W·scale, 3).
+
+    ``label`` is written above the box's top-left corner, ``label_below`` under its bottom-left
+    corner, so that two labels of one box never overprint each other (each moves inside the
+    frame where the box touches its edge)."""
     x, y, w, h = (float(v) * scale for v in box_xywh)
     p0 = (int(round(x)), int(round(y)))
     p1 = (int(round(x + w)) - 1, int(round(y + h)) - 1)
     cv2.rectangle(rgb, p0, p1, tuple(int(c) for c in color), thickness)
+    font_scale = 0.3 * scale
+    height = rgb.shape[0]
     if label:
-        cv2.putText(
-            rgb,
-            label,
-            (p0[0], max(p0[1] - 3, 8)),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.3 * scale,
-            tuple(int(c) for c in color),
-            1,
-            cv2.LINE_AA,
-        )
+        (_, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
+        _text(rgb, label, (p0[0], max(p0[1] - 3, th + 2)), color, font_scale)
+    if label_below:
+        (_, th), base = cv2.getTextSize(label_below, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
+        _text(rgb, label_below, (p0[0], min(p1[1] + 3 + th, height - base - 1)), color, font_scale)
 
 
 def upscale(rgb: np.ndarray, scale: int) -> np.ndarray:
@@ -50,16 +59,14 @@ def upscale(rgb: np.ndarray, scale: int) -> np.ndarray:
 
 
 def put_text(rgb: np.ndarray, text: str, row: int = 0) -> None:
-    cv2.putText(
-        rgb,
-        text,
-        (4, 12 + 14 * row),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.4,
-        (255, 255, 255),
-        1,
-        cv2.LINE_AA,
-    )
+    """A white status line (``row`` 0 at the top) on a darkened band, readable on the sky."""
+    org = (4, 12 + 14 * row)
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+    y0, y1 = max(org[1] - th - 2, 0), min(org[1] + base + 1, rgb.shape[0])
+    x0, x1 = max(org[0] - 2, 0), min(org[0] + tw + 2, rgb.shape[1])
+    band = rgb[y0:y1, x0:x1]
+    band[...] = (band.astype(np.uint16) * 2 // 5).astype(np.uint8)
+    cv2.putText(rgb, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
 
 
 class VideoWriter:

@@ -237,16 +237,19 @@ class FollowEnv(gym.Env):
         frame = upscale(rgb, 2)
         sd = self._sensor_data
         if sd is not None:
+            locked_id = None if sd.locked is None else sd.locked.id
             for t in sd.tracks:
-                draw_box(frame, t.box_xywh_px, ROLE_COLORS["track"], str(t.id), scale=2)
-            if sd.locked is not None:
+                if t.id != locked_id:
+                    draw_box(frame, t.box_xywh_px, ROLE_COLORS["track"], str(t.id), scale=2)
+            if sd.locked is not None:  # its id above the box, the lock label under it
                 draw_box(
                     frame,
                     sd.locked.box_xywh_px,
                     ROLE_COLORS["locked"],
-                    f"LOCK {sd.locked.id}",
+                    str(sd.locked.id),
                     thickness=2,
                     scale=2,
+                    label_below="LOCK",
                 )
         tr = self._truth
         if tr is not None:
