@@ -9,9 +9,10 @@ The baseline and +MIDT are the same configs in both tables, so they are trained 
 Every row gets the same stage-2 budget (``steps``) from the same stage-1 detector, then runs
 on the held-out test split and is scored with TrackEval (:mod:`jitgym.tracking.evaluation`).
 Per row, under ``out/<slug>/``: ``last.pt`` (reused when it already holds ``steps`` steps of
-this row), ``pred/<seq>.txt`` and ``scores.json``. ``out/results.json`` holds every row, and
-the two markdown tables replace the part of ``docs`` between :data:`MARK_START` and
-:data:`MARK_END` (appended at the end when the markers are missing). With two or more test
+this row), ``pred/<seq>.txt`` and ``scores.json``. ``out/results.json`` holds every row and
+``out/tables.md`` the two markdown tables; with ``docs`` (a markdown file the user names) the
+tables also replace the part of that file between :data:`MARK_START` and :data:`MARK_END`
+(appended at the end when the markers are missing). With two or more test
 sequences, each row's MOTA and IDF1 difference to the baseline comes with its 95 % interval
 from a paired bootstrap over the sequences (:func:`~jitgym.tracking.comparison.paired_bootstrap`),
 so a table shows which differences the choice of test sequences could make.
@@ -468,7 +469,7 @@ def run_ablation(
     threads: int = 1,
     workers: int = 2,
     out: str | Path = "runs/ablation",
-    docs: str | Path | None = "docs/tracker.md",
+    docs: str | Path | None = None,
     rows: list[str] | None = None,
     runtime_from: str | Path | None = None,
     runtime_changes: dict[str, Any] | None = None,
@@ -477,7 +478,8 @@ def run_ablation(
     tune_sequences: int = 3,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Train, track and score every requested row; write ``out/results.json`` and the tables.
+    """Train, track and score every requested row; write ``out/results.json`` and the tables
+    (``out/tables.md``, and the marked section of ``docs`` when given).
 
     ``runtime_from``: a checkpoint whose run-time thresholds (birth / death / output scores,
     e.g. those ``jitgym track tune`` chose for a shipped tracker) every row is scored with, so
@@ -586,11 +588,14 @@ def run_ablation(
         },
         "rows": {name: done[name] for name in names},
         "results": str(out / "results.json"),
+        "tables_md": str(out / "tables.md"),
         "docs": None if docs is None else str(docs),
     }
     (out / "results.json").write_text(json.dumps(summary, indent=2))
+    tables = format_tables(summary)
+    (out / "tables.md").write_text(tables + "\n")
     if docs is not None:
-        write_docs(Path(docs), format_tables(summary))
+        write_docs(Path(docs), tables)
     return summary
 
 
@@ -602,7 +607,8 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Train every ablation row (baseline, +MIDT, +SQR, +MAR; baseline, +DTS, +MIDT; the "
             "shared rows once) for the same number of stage-2 steps, run it on the test split, "
-            "score it with TrackEval and write OUT/results.json and the markdown tables."
+            "score it with TrackEval and write OUT/results.json and the markdown tables "
+            "(OUT/tables.md; --docs FILE also puts them between the ablation markers of FILE)"
         ),
     )
     p.add_argument("--data-root", default="data/jit", help="folder holding the train split")
@@ -615,7 +621,12 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads per training")
     p.add_argument("--workers", type=int, default=2, help="rows trained in parallel processes")
     p.add_argument("--out", default="runs/ablation", help="run folder (one subfolder per row)")
-    p.add_argument("--docs", default="docs/tracker.md", help="markdown file for the tables")
+    p.add_argument(
+        "--docs",
+        default=None,
+        help="also write the tables into this markdown file, between its ablation markers "
+        "(e.g. docs/paper.md); default: only OUT/tables.md",
+    )
     p.add_argument(
         "--rows", default=None, help="comma-separated subset of rows (names or table labels)"
     )
@@ -688,7 +699,10 @@ def _run_ablation_command(args: argparse.Namespace) -> int:
         print(f"jitgym track ablation: error: {error}", file=sys.stderr)
         return 2
     print(format_tables(summary))
-    print(f"wrote {summary['results']}" + (f" and {summary['docs']}" if summary["docs"] else ""))
+    written = [summary["results"], summary["tables_md"]] + (
+        [summary["docs"]] if summary["docs"] else []
+    )
+    print("wrote " + ", ".join(written))
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -1,4 +1,4 @@
-"""`jitgym track ablation` on a tiny synthetic set: results, docs section, checkpoint reuse."""
+"""`jitgym track ablation` on a tiny synthetic set: results, tables, docs section, reuse."""
 
 import json
 import math
@@ -76,6 +76,10 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
     assert saved["tables"]["table2"] == [["baseline", "baseline"], ["+DTS", "+DTS"]]
 
     text = docs.read_text()
+    tables = (out / "tables.md").read_text()
+    assert summary["tables_md"] == str(out / "tables.md")
+    assert tables.startswith(MARK_START) and tables.endswith(MARK_END + "\n")
+    assert tables.rstrip("\n") in text  # the run folder's tables are the ones put into docs
     assert text.startswith("# Tracker\n\nbefore\n\n" + MARK_START)
     assert text.endswith(MARK_END + "\n\nafter\n")
     assert "old table" not in text and text.count(MARK_START) == 1
@@ -110,8 +114,11 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
         runtime=RuntimeConfig(birth_score=0.001, death_score=0.0005, output_score=0.001)
     )
     save_checkpoint(tmp_path / "tuned.pt", tuned.model)
+    before = docs.read_text()
     shared = run_ablation(**{**kwargs, "runtime_from": tmp_path / "tuned.pt", "docs": None})
-    assert shared["runtime"]["birth_score"] == 0.001
+    assert docs.read_text() == before  # without docs only the run folder is written
+    assert "--runtime-from" in (out / "tables.md").read_text()
+    assert shared["docs"] is None and shared["runtime"]["birth_score"] == 0.001
     assert "--runtime-from" in shared["command"]
     # An untrained model scores near its 0.01 prior: only the shared low thresholds report boxes.
     assert any(shared["rows"][n]["mota"] != pytest.approx(saved["rows"][n]["mota"]) for n in ckpts)
@@ -226,3 +233,14 @@ def test_rows_against_the_baseline_carry_bootstrap_intervals(tmp_path, make_sequ
     assert f"| {mota['difference']:+.2f} ({mota['low']:+.2f} … {mota['high']:+.2f}) |" in text
     assert "| 0.60 | — | — |" in text  # the baseline row
     assert "paired bootstrap over the 3 test sequences" in text
+
+
+def test_the_command_writes_into_no_docs_file_unless_asked():
+    import argparse
+
+    from jitgym.tracking.ablation import add_ablation_command
+
+    parser = argparse.ArgumentParser()
+    add_ablation_command(parser.add_subparsers())
+    assert parser.parse_args(["ablation"]).docs is None
+    assert parser.parse_args(["ablation", "--docs", "docs/paper.md"]).docs == "docs/paper.md"
