@@ -12,6 +12,7 @@ from jitgym.sensors.odometry import OdometryConfig
 from jitgym.sim.scenarios import scenario_names
 
 RENDER_MODES = (None, "rgb_array")
+RAY_CASTERS = ("bullet", "analytic")
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,10 @@ class FollowConfig:
     # "analytic" ray-casts it (a third of the render's cost; the same pixels but for about 1 in
     # 3,000, at texel edges), "mesh" has TinyRenderer rasterise it, as the data sets were made.
     ground_render: str = "analytic"
+    # What casts the LiDAR and visibility rays: "bullet" (PyBullet rayTestBatch) or "analytic"
+    # (jitgym.sensors.raycast: closed-form casting against the same primitives, compiled with
+    # numba; the batched vector env's caster, agreeing with Bullet to its float precision).
+    ray_caster: str = "bullet"
 
     def __post_init__(self) -> None:
         for name in self.scenarios:
@@ -111,6 +116,8 @@ class FollowConfig:
         from jitgym.sensors.ground import check_ground_mode
 
         check_ground_mode(self.ground_render, "ground_render")
+        if self.ray_caster not in RAY_CASTERS:
+            raise ValueError(f"ray_caster must be one of {RAY_CASTERS}, got {self.ray_caster!r}")
         if self.render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {self.render_mode!r}")
         for name, lo, hi in (

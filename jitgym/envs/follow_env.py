@@ -170,6 +170,11 @@ class FollowEnv(gym.Env):
         self._rng_sensors = np.random.default_rng(int(seeds[2]))
         start_rng = np.random.default_rng(int(seeds[3]))
         sim.reset(self.scenario, self._rng_sim)
+        if cfg.ray_caster == "analytic":
+            from jitgym.sensors.raycast import RayScene
+
+            self._ray_scene = RayScene()
+            self._ray_scene.build(sim.world, self.scenario.obstacles)
         pos = np.array(self.scenario.drone_start_position)
         pos[:2] += start_rng.uniform(-1, 1, 2) * cfg.start_position_noise_m
         yaw = self.scenario.drone_start_yaw + math.radians(
@@ -280,10 +285,13 @@ class FollowEnv(gym.Env):
         drone = sim.drone
         true_pose = self.camera.pose(drone.position, drone.rotation)
 
+        rays = sim.client
+        if cfg.ray_caster == "analytic":
+            rays = self._ray_scene.update(sim.people)
         t0 = time.perf_counter()
         odo = self.odometry.read(drone, rng)
         scan = self.lidar.scan(
-            sim.client,
+            rays,
             drone.position,
             drone.rotation,
             rng,
@@ -306,7 +314,7 @@ class FollowEnv(gym.Env):
             gts = self.camera.ground_truth(sim.people, true_pose, seg)
         else:
             t1 = t0
-            gts = self.camera.geometric_ground_truth(sim.client, sim.people, true_pose)
+            gts = self.camera.geometric_ground_truth(rays, sim.people, true_pose)
         t0 = time.perf_counter()
         self.timing["truth"] += t0 - t1
         self._last_rgb = rgb
