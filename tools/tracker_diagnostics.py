@@ -23,8 +23,8 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 from jitgym.tracking.shipped import frames_from_sequence, load_tracker
+from jitgym.types import iou_cxcywh, xywh_to_cxcywh
 
 SCORES = (0.3, 0.45, 0.5, 0.6, 0.7, 0.8)
 
@@ -33,11 +33,7 @@ def matched(gt_xywh: np.ndarray, pred_xywh: np.ndarray, min_iou: float = 0.5) ->
     """Ground-truth row → prediction row of a one-to-one IoU matching (IoU ≥ ``min_iou``)."""
     if len(gt_xywh) == 0 or len(pred_xywh) == 0:
         return {}
-
-    def centre(b: np.ndarray) -> np.ndarray:
-        return np.concatenate((b[:, :2] + b[:, 2:] / 2, b[:, 2:]), axis=1)
-
-    overlap = numpy_iou_cxcywh(centre(gt_xywh), centre(pred_xywh))
+    overlap = iou_cxcywh(xywh_to_cxcywh(gt_xywh), xywh_to_cxcywh(pred_xywh))
     rows, cols = linear_sum_assignment(-overlap)
     return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if overlap[r, c] >= min_iou}
 

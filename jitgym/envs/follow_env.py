@@ -12,7 +12,7 @@ import numpy as np
 from jitgym.envs.config import FollowConfig
 from jitgym.envs.observation import ObservationLayout, default_fields
 from jitgym.envs.task import FollowTask, TruthStep, truth_step
-from jitgym.perception.backends import Frame, make_backend
+from jitgym.perception.backends import make_backend
 from jitgym.perception.fusion import TargetEstimate, TargetFusion
 from jitgym.perception.target_lock import TargetLock
 from jitgym.sensors.camera import Camera, CameraConfig
@@ -21,7 +21,7 @@ from jitgym.sensors.odometry import Odometry, OdometryReading
 from jitgym.sim.frames import euler_from_quat, yaw_frame_matrix
 from jitgym.sim.scenarios import make_scenario
 from jitgym.sim.simulator import SimConfig, Simulator
-from jitgym.tracking.model.track import Track
+from jitgym.types import Frame, Track
 from jitgym.viz import ROLE_COLORS, draw_box, put_text, upscale
 
 STAGES = ("physics", "lidar", "render", "truth", "perception", "fusion", "task")

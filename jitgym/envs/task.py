@@ -11,10 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from jitgym.envs.config import FollowConfig
-from jitgym.perception.oracle import box_iou
-from jitgym.sensors.camera import PersonGroundTruth
 from jitgym.sim.frames import wrap_angle
-from jitgym.tracking.model.track import Track
+from jitgym.types import PersonGroundTruth, Track, box_iou
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,11 @@
 """Perception backends: what turns a frame into tracks, behind one interface and a name registry.
 
 A backend is reset with a seed at every episode start and then called once per control step with
-a :class:`Frame`. It returns :class:`~jitgym.tracking.model.track.Track` objects (id, box, score);
+a :class:`~jitgym.types.Frame`. It returns :class:`~jitgym.types.Track` objects (id, box, score);
 ids belong to the backend instance.
+
+This module is the registry: it maps names to factories and imports a backend's module only
+when that backend is made; the backends import nothing from it.
 
 Registered names: ``oracle`` (ground truth with configurable misses, box noise and identity
 swaps; needs no rendered image) and, once their checkpoints are shipped, ``jittrack`` and
@@ -13,27 +16,9 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
-from jitgym.sensors.camera import CameraPose, PersonGroundTruth
-from jitgym.tracking.model.track import Track
-
-
-@dataclass(frozen=True)
-class Frame:
-    """What a backend may look at for one step.
-
-    ``rgb``: uint8 (H, W, 3) onboard image, or None when the backend does not need one.
-    ``ground_truth``: per-person truth (only the oracle may read it).
-    """
-
-    time_s: float
-    rgb: np.ndarray | None
-    camera_pose: CameraPose
-    ground_truth: list[PersonGroundTruth] | None
+from jitgym.types import Frame, Track
 
 
 class PerceptionBackend(Protocol):

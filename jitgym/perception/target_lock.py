@@ -23,9 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jitgym.perception.fusion import TargetFusion
-from jitgym.perception.oracle import box_iou
-from jitgym.sensors.camera import CameraPose
-from jitgym.tracking.model.track import Track
+from jitgym.types import CameraPose, Track, box_iou
 
 
 @dataclass(frozen=True)

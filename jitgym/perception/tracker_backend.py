@@ -6,8 +6,7 @@ tracker instance and restart at every episode. ``jittrack`` is the env's default
 
 from __future__ import annotations
 
-from jitgym.perception.backends import Frame
-from jitgym.tracking.model.track import Track
+from jitgym.types import Frame, Track
 
 
 class TrackerBackend:

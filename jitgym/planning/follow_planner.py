@@ -58,8 +58,8 @@ from jitgym.planning.trajectory import (
     find_free_goal,
     replan,
 )
-from jitgym.sensors.camera import Camera, CameraPose
-from jitgym.tracking.model.track import Track
+from jitgym.sensors.camera import Camera
+from jitgym.types import CameraPose, Track
 
 FloatArray = NDArray[np.float64]
 

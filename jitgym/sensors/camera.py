@@ -21,6 +21,7 @@ import pybullet as pb
 from jitgym.sensors.ground import AnalyticGround, shading_table
 from jitgym.sim.frames import camera_rotation, rotation_angle_between
 from jitgym.sim.people import Person
+from jitgym.types import CameraPose, PersonGroundTruth
 
 # The light's diffuse and specular weights of every render (the ambient one is the scenario's).
 LIGHT_DIFFUSE = 0.6
@@ -66,33 +67,6 @@ class CameraConfig:
         """(3, 3) pinhole matrix K (square pixels, principal point at the image centre)."""
         f = self.fx
         return np.array([[f, 0.0, self.width / 2.0], [0.0, f, self.height / 2.0], [0.0, 0.0, 1.0]])
-
-
-@dataclass(frozen=True)
-class CameraPose:
-    """Lens position (3,) world and rotation (3, 3) world←optical."""
-
-    position: np.ndarray
-    rotation: np.ndarray
-
-
-@dataclass(frozen=True)
-class PersonGroundTruth:
-    """Per-person truth for one frame.
-
-    ``visible_box``: bbox of the person's pixels in the segmentation mask (None if none visible).
-    ``full_box``: bbox of the unoccluded silhouette (may extend past the image; None if behind).
-    ``box3d``: bbox of the projected 3-D box corners (None if any corner is behind the camera).
-    ``visibility``: visible pixels / silhouette pixels (0 when not seen), as MOTChallenge marks it.
-    """
-
-    body_id: int
-    role: str
-    visible_box: np.ndarray | None
-    full_box: np.ndarray | None
-    box3d: np.ndarray | None
-    visibility: float
-    depth_m: float
 
 
 @dataclass(frozen=True)

@@ -16,19 +16,16 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from jitgym.tracking.data.sequence import MotSequence
-from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 from jitgym.tracking.model.heatmap import topk_boxes
 from jitgym.tracking.model.model import JitTrackModel
-
-box_iou_cxcywh = numpy_iou_cxcywh
-"""IoU (N, M) of boxes a (N, 4) and b (M, 4) given as cx, cy, w, h (any common unit)."""
+from jitgym.types import iou_cxcywh, xywh_to_cxcywh
 
 
 def matched_true_positives(pred: np.ndarray, gt: np.ndarray, iou: float = 0.5) -> int:
     """One-to-one matches with IoU ≥ ``iou`` between pred (N, 4) and gt (M, 4) cxcywh."""
     if len(pred) == 0 or len(gt) == 0:
         return 0
-    overlap = box_iou_cxcywh(pred, gt)
+    overlap = iou_cxcywh(pred, gt)
     rows, cols = linear_sum_assignment(-overlap)
     return int((overlap[rows, cols] >= iou).sum())
 
@@ -65,8 +62,9 @@ def detection_quality(
             enc = model.encode(image)
             out = model.decode_frame(enc, 0, None)
             scale = np.array([seq.width, seq.height, seq.width, seq.height], dtype=np.float64)
-            gt = np.asarray(seq.boxes[frame], dtype=np.float64).reshape(-1, 4) / scale
-            gt = np.c_[gt[:, :2] + gt[:, 2:] / 2, gt[:, 2:]]
+            gt = xywh_to_cxcywh(
+                np.asarray(seq.boxes[frame], dtype=np.float64).reshape(-1, 4) / scale
+            )
             outputs = {
                 "decoder": (out.logits[-1].sigmoid().numpy(), out.boxes[-1].numpy()),
             }

@@ -33,8 +33,8 @@ import supervision as sv
 import trackers
 
 from jitgym.tracking.data.motchallenge import write_mot_detections, write_mot_results
-from jitgym.tracking.data.sequence import MotSequence, xywh_to_xyxy
-from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
+from jitgym.tracking.data.sequence import MotSequence
+from jitgym.types import iou_cxcywh, xywh_to_cxcywh, xywh_to_xyxy
 
 __all__ = [
     "PEER_TRACKERS",
@@ -207,14 +207,13 @@ def nms_xywh(box_xywh: np.ndarray, confidence: np.ndarray, iou_threshold: float)
     Returns:
         (K,) int64 indices of the kept boxes, best score first.
     """
-    boxes = np.asarray(box_xywh, dtype=np.float64).reshape(-1, 4)
-    boxes = np.concatenate((boxes[:, :2] + 0.5 * boxes[:, 2:], boxes[:, 2:]), axis=1)
+    boxes = xywh_to_cxcywh(np.asarray(box_xywh, dtype=np.float64).reshape(-1, 4))
     order = np.argsort(-np.asarray(confidence, dtype=np.float64), kind="stable")
     keep: list[int] = []
     while order.size:
         best, rest = order[0], order[1:]
         keep.append(int(best))
-        iou = numpy_iou_cxcywh(boxes[best : best + 1], boxes[rest])[0]
+        iou = iou_cxcywh(boxes[best : best + 1], boxes[rest])[0]
         order = rest[iou <= iou_threshold]
     return np.array(keep, dtype=np.int64)
 

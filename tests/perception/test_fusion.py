@@ -6,9 +6,10 @@ import pytest
 
 import jitgym  # noqa: F401
 from jitgym.perception.fusion import FusionConfig, Measurement, TargetFusion, range_clusters
-from jitgym.perception.oracle import OracleBackend, OracleConfig, box_iou
+from jitgym.perception.oracle import OracleBackend, OracleConfig
 from jitgym.perception.target_lock import TargetLock
 from jitgym.sensors.camera import Camera
+from jitgym.types import box_iou
 from policies import load_policy
 
 CLEAN = {"miss_rate": 0.0, "id_swap_prob": 0.0, "box_noise_frac": 0.03}
@@ -110,8 +111,7 @@ def test_fusion_survives_a_3s_occlusion_without_jumping_to_the_distractor():
 
 
 def test_oracle_swaps_ids_and_renews_after_max_age():
-    from jitgym.perception.backends import Frame
-    from jitgym.sensors.camera import PersonGroundTruth
+    from jitgym.types import Frame, PersonGroundTruth
 
     def gt(body, box, vis=1.0):
         return PersonGroundTruth(
@@ -145,7 +145,7 @@ def test_oracle_swaps_ids_and_renews_after_max_age():
 def test_lock_requires_designation_and_reacquires_same_id():
     lock = TargetLock()
     fusion = TargetFusion(Camera())
-    from jitgym.tracking.model.track import Track
+    from jitgym.types import Track
 
     tr = [Track(4, np.array([50, 50, 10, 30]), 0.9), Track(5, np.array([150, 50, 10, 30]), 0.9)]
     got = lock.select(

@@ -9,6 +9,7 @@ from jitgym.sim.frames import quat_from_euler, quat_to_matrix
 from jitgym.sim.people import Appearance, Person, PolylinePath
 from jitgym.sim.quadrotor import QuadrotorParams
 from jitgym.sim.world import World
+from jitgym.types import box_iou
 
 
 @pytest.fixture()
@@ -16,13 +17,6 @@ def world():
     w = World(QuadrotorParams())
     yield w
     w.close()
-
-
-def iou(a, b):
-    x0, y0 = max(a[0], b[0]), max(a[1], b[1])
-    x1, y1 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
-    inter = max(0, x1 - x0) * max(0, y1 - y0)
-    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
 
 
 def test_intrinsics_from_fov():
@@ -96,7 +90,7 @@ def test_segmentation_box_matches_projected_box_for_unoccluded_person(world):
     (gt,) = cam.ground_truth([person], pose, seg)
     assert gt.visible_box is not None and gt.full_box is not None
     assert np.all(np.abs(gt.visible_box - gt.full_box) <= 1.5), (gt.visible_box, gt.full_box)
-    assert iou(gt.visible_box, gt.full_box) > 0.85
+    assert box_iou(gt.visible_box, gt.full_box) > 0.85
     assert gt.visibility > 0.8
     # The 3-D box projection contains the silhouette.
     b3 = gt.box3d

@@ -16,16 +16,7 @@ from jitgym.tracking.model.checkpoint import save_checkpoint
 from jitgym.tracking.model.config import motr_baseline
 from jitgym.tracking.model.model import JitTrackModel
 from jitgym.tracking.peers import ModelDetector, model_output_to_detections, nms_xywh, run_peers
-
-
-def pairwise_iou_xywh(boxes: np.ndarray) -> np.ndarray:
-    b = boxes.astype(np.float64)
-    x0, y0, x1, y1 = b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
-    iw = np.clip(np.minimum(x1[:, None], x1) - np.maximum(x0[:, None], x0), 0.0, None)
-    ih = np.clip(np.minimum(y1[:, None], y1) - np.maximum(y0[:, None], y0), 0.0, None)
-    inter = iw * ih
-    area = b[:, 2] * b[:, 3]
-    return inter / np.maximum(area[:, None] + area - inter, 1e-12)
+from jitgym.types import iou_xywh
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +61,8 @@ def test_detections_per_frame_in_image_pixels_after_nms(split, detector):
         assert (y + h <= sequence.height + 1e-3).all()
         assert ((found.confidence >= detector.min_score) & (found.confidence <= 1)).all()
         assert (np.diff(found.confidence) <= 0).all()  # best first
-        iou = pairwise_iou_xywh(found.box_xywh)
+        boxes = found.box_xywh.astype(np.float64)
+        iou = iou_xywh(boxes, boxes)
         np.fill_diagonal(iou, 0.0)
         assert (iou <= detector.nms_iou + 1e-6).all()
 

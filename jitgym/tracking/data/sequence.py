@@ -17,11 +17,12 @@ from types import MappingProxyType
 
 import numpy as np
 
+from jitgym.types import xywh_to_xyxy
+
 __all__ = [
     "MotSequence",
     "box_fraction_in_regions",
     "outside_regions_mask",
-    "xywh_to_xyxy",
 ]
 
 
@@ -268,15 +269,6 @@ class MotSequence:
             "ignore_frame": np.repeat(np.asarray(frames, dtype=np.int64), region_counts),
             "ignore_xywh": np.concatenate([self.ignore_regions[t] for t in frames]).reshape(-1, 4),
         }
-
-
-def xywh_to_xyxy(box_xywh: np.ndarray) -> np.ndarray:
-    """(N, 4) ``xywh`` (top-left x, y, width, height) -> (N, 4) ``x_min, y_min, x_max, y_max``.
-
-    Same dtype and unit as the input.
-    """
-    box = np.asarray(box_xywh)
-    return np.concatenate([box[:, :2], box[:, :2] + box[:, 2:4]], axis=1)
 
 
 def box_fraction_in_regions(box_xywh: np.ndarray, region_xywh: np.ndarray) -> np.ndarray:

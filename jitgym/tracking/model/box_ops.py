@@ -1,12 +1,30 @@
-"""Box conversions and overlaps. Boxes are ``(..., 4)`` tensors; "cxcywh" is centre x, centre y,
-width, height and "xyxy" is left, top, right, bottom, in whatever unit the caller uses
-(normalised image units inside the model)."""
+"""Box conversions and overlaps of the network's training, on torch tensors. Boxes are ``(..., 4)``
+tensors; "cxcywh" is centre x, centre y, width, height and "xyxy" is left, top, right, bottom, in
+whatever unit the caller uses (normalised image units inside the model).
+
+The numpy box operations (the run time's, the env's, the peers') are in :mod:`jitgym.types`;
+``numpy_iou_cxcywh`` and ``numpy_center_distance`` here are their old names.
+"""
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import Tensor
+
+from jitgym.types import center_distance_cxcywh as numpy_center_distance
+from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
+
+__all__ = [
+    "cxcywh_to_xyxy",
+    "elementwise_giou",
+    "elementwise_iou",
+    "inverse_sigmoid",
+    "numpy_center_distance",
+    "numpy_iou_cxcywh",
+    "pairwise_giou",
+    "pairwise_iou",
+    "xyxy_to_cxcywh",
+]
 
 
 def inverse_sigmoid(x: Tensor, eps: float = 1e-5) -> Tensor:
@@ -76,24 +94,3 @@ def elementwise_giou(a_xyxy: Tensor, b_xyxy: Tensor) -> Tensor:
     wh_c = (rb_c - lt_c).clamp(min=0)
     hull = (wh_c[:, 0] * wh_c[:, 1]).clamp(min=1e-9)
     return inter / union - (hull - union) / hull
-
-
-def numpy_iou_cxcywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU (N, M) of numpy boxes a (N, 4) and b (M, 4) given as cx, cy, w, h (any common
-    unit); the run-time tracker, the detection diagnostic and the peers' NMS share it."""
-    a0, a1 = a[:, :2] - 0.5 * a[:, 2:], a[:, :2] + 0.5 * a[:, 2:]
-    b0, b1 = b[:, :2] - 0.5 * b[:, 2:], b[:, :2] + 0.5 * b[:, 2:]
-    wh = np.clip(np.minimum(a1[:, None], b1[None]) - np.maximum(a0[:, None], b0[None]), 0, None)
-    inter = wh[..., 0] * wh[..., 1]
-    union = (a[:, 2] * a[:, 3])[:, None] + b[:, 2] * b[:, 3] - inter
-    return inter / np.maximum(union, 1e-12)
-
-
-def numpy_center_distance(a: np.ndarray, b: np.ndarray, aspect: float = 1.0) -> np.ndarray:
-    """Centre distance (N, M) of cxcywh boxes a (N, 4) and b (M, 4) in units of the larger
-    box's size ``sqrt(w h)``; ``aspect`` is the image width / height when the boxes are
-    normalised to [0, 1] on both axes (so that distances are measured in pixels' proportions)."""
-    dx = (a[:, None, 0] - b[None, :, 0]) * aspect
-    dy = a[:, None, 1] - b[None, :, 1]
-    area = np.maximum((a[:, 2] * a[:, 3])[:, None], (b[:, 2] * b[:, 3])[None, :]) * aspect
-    return np.hypot(dx, dy) / np.sqrt(np.maximum(area, 1e-12))
