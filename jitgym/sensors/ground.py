@@ -1,7 +1,7 @@
 """The textured ground drawn by casting one ray per pixel instead of by TinyRenderer.
 
 TinyRenderer's cost follows the pixels it fills, and from a drone the ground fills most of the
-image: about 8 of the 9 ms a 256×144 frame takes (docs/architecture.md). The
+image: most of the time a 256×144 frame takes (docs/simulator.md, Speed). The
 ground is a plane with one normal, and the camera renders it without shadows, so TinyRenderer
 shades every ground pixel alike: the colour of the texel its interpolated texture coordinate
 falls in, scaled by one light intensity and truncated, channel by channel. This module draws the
