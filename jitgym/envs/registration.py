@@ -5,6 +5,8 @@ from __future__ import annotations
 import gymnasium as gym
 
 ENTRY_POINT = "jitgym.envs.follow_env:FollowEnv"
+# gymnasium.make_vec(..., vectorization_mode="vector_entry_point"): the batched env (oracle)
+VECTOR_ENTRY_POINT = "jitgym.envs.vector:make_vector_env"
 MAX_EPISODE_STEPS = 500  # 50 s at the default 10 Hz control rate
 
 # id → fixed kwargs. Follow-v0 takes the scenario as an argument (default: occlusion).
@@ -25,6 +27,7 @@ def register_envs() -> None:
             gym.register(
                 id=env_id,
                 entry_point=ENTRY_POINT,
+                vector_entry_point=VECTOR_ENTRY_POINT,
                 max_episode_steps=MAX_EPISODE_STEPS,
                 kwargs=dict(kwargs),
             )

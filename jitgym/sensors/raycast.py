@@ -209,7 +209,7 @@ def _bound_radius(row: np.ndarray) -> float:
 
 
 def obstacle_prims(obstacles, body_ids) -> list[np.ndarray]:
-    """Rows of :data:`prims` per obstacle (lists of rows), as :mod:`jitgym.sim.world` builds them."""
+    """Prim rows per obstacle (a list of rows each), as :mod:`jitgym.sim.world` builds them."""
     out = []
     for o, body in zip(obstacles, body_ids, strict=True):
         r = _rot_z(o.yaw)
@@ -232,7 +232,8 @@ def obstacle_prims(obstacles, body_ids) -> list[np.ndarray]:
 
 def person_prims(person) -> list[np.ndarray]:
     """Rows of the person's collision shapes: torso and limbs (boxes), head (sphere)."""
-    rows = [_prim(BOX, person.body_id, p.center, p.rotation, p.half_extents) for p in person.parts()]
+    body = person.body_id
+    rows = [_prim(BOX, body, p.center, p.rotation, p.half_extents) for p in person.parts()]
     hc, hr = person.head()
     rows.append(_prim(SPHERE, person.body_id, hc, np.eye(3), [hr, hr, hr]))
     return rows

@@ -1,0 +1,405 @@
+"""A native batched vector env: ``gymnasium.make_vec("jitgym/Follow-v0", num_envs=N)``.
+
+:class:`FollowVectorEnv` steps N follow envs in one process. Each env keeps its own world
+(scenario, PyBullet client for the rare exact contact query, perception backend, target lock,
+fusion and task state, generators), built and reset by a :class:`FollowEnv` of its own, so a
+reset is the single env's reset to the bit. What a step costs is batched:
+
+* dynamics, motors, PX4-style cascade and disturbances of all N drones: one numba call over
+  arrays (:func:`jitgym.sim.batched.step_drones`), the same equations and operation order as
+  the single env's Python floats; collision queries go to PyBullet only for the outer-loop
+  ticks where the drone's bounding sphere comes near an obstacle's or person's;
+* the people of all N worlds: one numba call (:func:`jitgym.sim.batched.update_people`);
+* LiDAR and visibility rays: the analytic caster of :mod:`jitgym.sensors.raycast` (the single
+  env's ``ray_caster="analytic"``).
+
+Autoreset follows Gymnasium 1.x's default (next step): the step after an env's episode ended
+returns that env's reset observation with reward 0, not terminated, not truncated, and the reset
+info. Env ``i``'s episodes are seeded from ``seed + i`` (``reset(seed=s)``) as
+``SyncVectorEnv`` seeds its envs, so episode k of env ``i`` is episode k of a single env reset
+with ``seed + i`` (and ``ray_caster="analytic"``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from jitgym.envs.follow_env import STAGES, FollowEnv
+from jitgym.envs.registration import MAX_EPISODE_STEPS
+from jitgym.sim import batched as B
+from jitgym.sim.frames import yaw_frame_matrix
+
+CONTACT_MARGIN_M = 0.25
+"""Extra distance at which a drone's bounding sphere near an obstacle's or person's asks
+PyBullet for the exact contact (Bullet reports penetration only; this only has to be > 0)."""
+
+
+class FollowVectorEnv(VectorEnv):
+    """N ``Follow-v0`` envs stepped as one batch (see the module docstring)."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self, num_envs: int = 1, max_episode_steps: int | None = MAX_EPISODE_STEPS, **kwargs
+    ):
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if kwargs.get("render_mode") is not None:
+            raise ValueError("the batched vector env does not render; use render_mode=None")
+        kwargs.setdefault("perception", "jittrack")
+        if kwargs["perception"] != "oracle":
+            raise ValueError(
+                "the batched vector env runs perception='oracle' (image-free); got "
+                f"{kwargs['perception']!r} (use vectorization_mode='sync' for the others)"
+            )
+        ray_caster = kwargs.pop("ray_caster", "analytic")
+        if ray_caster != "analytic":
+            raise ValueError(f"the batched vector env casts rays analytically, got {ray_caster!r}")
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps
+        self.envs = [FollowEnv(ray_caster="analytic", **kwargs) for _ in range(num_envs)]
+        e0 = self.envs[0]
+        self.config = e0.config
+        self.observation_layout = e0.observation_layout
+        self.single_observation_space = e0.observation_space
+        self.single_action_space = e0.action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.render_mode = None
+        self.spec = None
+        self._action_scale = np.array(self.config.action_limits.scale)
+        self.timing = dict.fromkeys(STAGES, 0.0)
+        self._params: np.ndarray | None = None
+        n = num_envs
+        self._state = np.zeros((n, B.STATE_COLS))
+        self._dist = np.zeros((n, B.DIST_COLS))
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._seeded = False
+        self._people_dirty = True
+
+    # ---- reset ----------------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int or a list of {n} values, got {seed!r}")
+        options = options or {}
+        mask = options.get("reset_mask")
+        env_options = {k: v for k, v in options.items() if k != "reset_mask"}
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        infos: dict = {}
+        ids = range(n) if mask is None else np.nonzero(np.asarray(mask))[0]
+        for i in ids:
+            o, info = self._reset_one(int(i), seeds[i], env_options)
+            obs[i] = o
+            infos = self._add_info(infos, info, int(i))
+        if mask is not None:
+            for i in range(n):
+                if not mask[i]:
+                    obs[i] = self._last_obs[i]
+        self._last_obs = obs.copy()
+        self._autoreset[:] = False if mask is None else self._autoreset & ~np.asarray(mask)
+        return obs, infos
+
+    def _reset_one(self, i: int, seed, options):
+        env = self.envs[i]
+        obs, info = env.reset(seed=seed, options=options or None)
+        sim = env.sim
+        if self._params is None:
+            cfg = sim.config
+            self._params = B.pack_params(
+                cfg.quadrotor, cfg.cascade, cfg.crash_impact_speed_mps, cfg.crash_tilt_deg
+            )
+            self._outer = cfg.cascade.outer_decimation
+            self._n_sub = sim.decimation
+            self._physics_dt = sim.physics_dt
+        B.state_from_objects(self._state[i], sim.drone, sim.controller, sim.disturbance, sim)
+        B.disturbance_row(self._dist[i], sim.disturbance)
+        self._elapsed[i] = 0
+        self._people_dirty = True
+        return obs, info
+
+    def _build_people(self) -> None:
+        """Person and polyline tables of every world (after any reset)."""
+        people, polys, wps, cums = [], [], [], []
+        first = np.zeros(self.num_envs, dtype=np.int64)
+        count = np.zeros(self.num_envs, dtype=np.int64)
+        off = 0
+        poly_index: dict[int, int] = {}
+
+        def polyline(path) -> int:
+            nonlocal off
+            key = id(path)
+            if key not in poly_index:
+                poly_index[key] = len(polys)
+                k = len(path.waypoints)
+                polys.append([off, k, path.speed, path.length, path._last_heading])
+                wps.append(path.waypoints)
+                cums.append(path._cum)
+                off += k
+            return poly_index[key]
+
+        from jitgym.sim.people import CrossingPath
+
+        self._person_objs = []
+        for i, env in enumerate(self.envs):
+            ps = env.sim.people if env.sim is not None else []
+            first[i] = len(people)
+            count[i] = len(ps)
+            for p in ps:
+                row = np.zeros(B.PERSON_COLS)
+                path = p.path
+                if isinstance(path, CrossingPath):
+                    row[B.PP_KIND] = 1.0
+                    row[B.PP_POLY] = polyline(path.base)
+                    row[B.PP_ALONG] = path.along
+                    row[B.PP_AMP] = path.amplitude
+                    row[B.PP_LAT] = path.lateral_speed
+                    row[B.PP_PHASE] = path.phase
+                else:
+                    row[B.PP_POLY] = polyline(path)
+                row[B.PP_GAIT] = p.gait_phase
+                row[B.PP_LEG] = p.appearance.leg_length
+                row[B.PP_POS : B.PP_POS + 3] = p.position
+                row[B.PP_VEL : B.PP_VEL + 3] = p.velocity
+                row[B.PP_HEADING] = p.heading
+                row[B.PP_SWING] = p.swing
+                people.append(row)
+                self._person_objs.append(p)
+        self._people = np.array(people, dtype=np.float64).reshape(-1, B.PERSON_COLS)
+        self._polys = np.array(polys, dtype=np.float64).reshape(-1, B.POLY_COLS)
+        self._wp = np.vstack(wps) if wps else np.zeros((0, 2))
+        self._cum = np.concatenate(cums) if cums else np.zeros(0)
+        self._pfirst, self._pcount = first, count
+        # Collision bounding spheres: obstacles (static) then people (moved every step).
+        self._build_collision_groups()
+        self._people_dirty = False
+
+    def _build_collision_groups(self) -> None:
+        groups = []
+        start = np.zeros(self.num_envs, dtype=np.int64)
+        cnt = np.zeros(self.num_envs, dtype=np.int64)
+        self._cg_people = []  # (row in groups, person row) pairs
+        from jitgym.sensors.raycast import obstacle_prims, pack_groups
+
+        for i, env in enumerate(self.envs):
+            start[i] = len(groups)
+            if env.sim is None:
+                continue
+            obs_rows = obstacle_prims(env.scenario.obstacles, env.sim.world.obstacle_ids)
+            if obs_rows:
+                _, g = pack_groups(obs_rows)
+                for row in g:
+                    groups.append([row[2], row[3], row[4], row[5]])
+            for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
+                self._cg_people.append((len(groups), j))
+                groups.append([0.0, 0.0, 0.0, 0.0])
+            cnt[i] = len(groups) - start[i]
+        self._cgroups = np.array(groups, dtype=np.float64).reshape(-1, 4)
+        self._cg_start, self._cg_count = start, cnt
+        self._cg_rows = np.array([g for g, _ in self._cg_people], dtype=np.int64)
+        self._cg_person = np.array([j for _, j in self._cg_people], dtype=np.int64)
+        # A person's collision shapes lie within 1.2 body heights of the point 1 m above the
+        # feet (the figure is 1.55-2.0 m tall; arms and legs swing within it).
+        heights = np.array(
+            [p.appearance.height_m for p in self._person_objs], dtype=np.float64
+        ).reshape(-1)
+        self._cg_radius = 1.2 * heights[self._cg_person] if len(self._cg_person) else np.zeros(0)
+
+    def _update_person_groups(self) -> None:
+        if len(self._cg_rows) == 0:
+            return
+        pos = self._people[self._cg_person, B.PP_POS : B.PP_POS + 3]
+        self._cgroups[self._cg_rows, 0:2] = pos[:, 0:2]
+        self._cgroups[self._cg_rows, 2] = 1.0
+        self._cgroups[self._cg_rows, 3] = self._cg_radius
+
+    # ---- step -----------------------------------------------------------------------------
+    def step(self, actions):
+        n = self.num_envs
+        actions = np.asarray(actions, dtype=np.float32).reshape(n, -1)
+        if actions.shape != (n, 4):
+            raise ValueError(f"actions must have shape ({n}, 4), got {np.shape(actions)}")
+        if self._people_dirty:
+            self._build_people()
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        rewards = np.zeros(n, dtype=np.float64)
+        terms = np.zeros(n, dtype=bool)
+        truncs = np.zeros(n, dtype=bool)
+        infos: dict = {}
+        resetting = self._autoreset.copy()
+        active = ~resetting
+        a = np.clip(np.nan_to_num(actions, nan=0.0), -1.0, 1.0)
+        cmd = a.astype(np.float64) * self._action_scale
+        t0 = time.perf_counter()
+        # Times of the people's current poses (the start of this control period).
+        t_prev = self._state[:, B.TIME].copy()
+        self._command_velocity(active, cmd)
+        gusts = self._draw_gusts(active)
+        self._update_person_groups()
+        cand = np.zeros((n, 8, 8))
+        cand_n = np.zeros(n, dtype=np.int64)
+        event = np.zeros((n, 2), dtype=np.int64)
+        B.step_drones(
+            self._state,
+            self._dist,
+            self._params,
+            active,
+            self._n_sub,
+            self._physics_dt,
+            self._outer,
+            gusts,
+            self._cgroups,
+            self._cg_start,
+            self._cg_count,
+            CONTACT_MARGIN_M,
+            cand,
+            cand_n,
+            event,
+        )
+        B.update_people(
+            self._people,
+            self._polys,
+            self._wp,
+            self._cum,
+            self._pfirst,
+            self._pcount,
+            self._state[:, B.TIME],
+            active,
+        )
+        for i in np.nonzero(active)[0]:
+            self._sync_to_objects(int(i), t_prev[i], cand[i], int(cand_n[i]), event[i])
+        self.timing["physics"] += time.perf_counter() - t0
+
+        for i in range(n):
+            env = self.envs[i]
+            if resetting[i]:
+                o, info = self._reset_one(i, None, None)
+                obs[i] = o
+                infos = self._add_info(infos, info, i)
+                continue
+            ai = a[i]
+            o = env._sense_and_observe(first=False, action=ai)
+            t1 = time.perf_counter()
+            collided = env.sim.collision is not None
+            r, rterms = env.task.reward(env._truth, ai, env._prev_action, collided)
+            term, reason = env.task.step(env._truth, collided, env.sim.control_dt)
+            env._prev_action = ai
+            info = env._info(rterms)
+            info["termination_reason"] = reason
+            env.timing["task"] += time.perf_counter() - t1
+            self._elapsed[i] += 1
+            trunc = (
+                self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps
+            )
+            obs[i] = o
+            rewards[i] = r
+            terms[i] = term
+            truncs[i] = trunc
+            infos = self._add_info(infos, info, i)
+        if self._people_dirty:
+            self._build_people()
+        self._autoreset = terms | truncs
+        self._last_obs = obs
+        return obs, rewards, terms, truncs, infos
+
+    def _command_velocity(self, active: np.ndarray, cmd: np.ndarray) -> None:
+        """Simulator.command_velocity_body for each active drone, with the single env's numpy
+        matrix product (its rounding is BLAS's, which a scalar loop does not reproduce)."""
+        st = self._state
+        for i in np.nonzero(active)[0]:
+            x, y, z, w = st[i, B.QUAT : B.QUAT + 4].tolist()
+            yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            f, left, up, yaw_rate = cmd[i].tolist()
+            st[i, B.VEL_TARGET : B.VEL_TARGET + 3] = yaw_frame_matrix(yaw) @ np.array([f, left, up])
+            st[i, B.YAW_RATE_SP] = yaw_rate
+
+    def _draw_gusts(self, active: np.ndarray) -> np.ndarray:
+        n_sub, outer = self._n_sub, self._outer
+        max_ticks = -(-n_sub // outer) + 1
+        gusts = np.zeros((self.num_envs, 3 * max_ticks))
+        for i in np.nonzero(active)[0]:
+            d = self._dist[i]
+            if d[B.D_ACTIVE] and d[B.D_GUST_STD] > 0:
+                ticks = B.gust_ticks(int(self._state[i, B.COUNTER]), n_sub, outer)
+                rng = self.envs[i].sim.disturbance.rng
+                for k in range(ticks):
+                    gusts[i, 3 * k : 3 * k + 3] = rng.standard_normal(3)
+        return gusts
+
+    def _sync_to_objects(self, i: int, t_prev: float, cand, cand_n: int, event) -> None:
+        """Write drone i's new state, the collision and the people's poses into env i's
+        objects (what the sensing and task read)."""
+        env = self.envs[i]
+        sim = env.sim
+        s = self._state[i]
+        if cand_n or event[0]:
+            if sim.collision is None:
+                self._resolve_collision(i, t_prev, cand, cand_n, event)
+        st = sim.drone.state
+        st.position = s[B.POS : B.POS + 3].tolist()
+        st.velocity = s[B.VEL : B.VEL + 3].tolist()
+        st.quaternion = s[B.QUAT : B.QUAT + 4].tolist()
+        st.body_rates = s[B.RATES : B.RATES + 3].tolist()
+        sim.time = float(s[B.TIME])
+        for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
+            row = self._people[j]
+            p = self._person_objs[j]
+            p.position = row[B.PP_POS : B.PP_POS + 3].copy()
+            p.velocity = row[B.PP_VEL : B.PP_VEL + 3].copy()
+            p.heading = float(row[B.PP_HEADING])
+            p.swing = float(row[B.PP_SWING])
+            p._parts = None
+
+    def _resolve_collision(self, i: int, t_prev: float, cand, cand_n: int, event) -> None:
+        from jitgym.sim.simulator import CollisionEvent
+
+        env = self.envs[i]
+        sim = env.sim
+        world = sim.world
+        kind = None
+        if cand_n:
+            for p in sim.people:  # the poses the people had during this control period
+                p.update(t_prev)
+            world.pose_people()
+            limit = event[1] if event[0] else cand_n
+            for k in range(int(limit)):
+                hits = world.drone_contacts(cand[k, 0:3].tolist(), cand[k, 3:7].tolist())
+                if hits:
+                    kind = CollisionEvent(float(cand[k, 7]), hits[0], world.body_name(hits[0]))
+                    break
+        if kind is None and event[0]:
+            t = float(self._state[i, B.TIME])
+            kind = (
+                CollisionEvent(t, world.ground_id, "ground")
+                if event[0] == 1
+                else CollisionEvent(t, -1, "flip")
+            )
+        if kind is not None:
+            sim.collision = kind
+            self._state[i, B.COLLIDED] = 1.0
+
+    def close_extras(self, **kwargs) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def make_vector_env(num_envs: int = 1, **kwargs) -> FollowVectorEnv:
+    """The ``vector_entry_point`` of the registered ids."""
+    return FollowVectorEnv(num_envs=num_envs, **kwargs)
+
+
+__all__ = ["FollowVectorEnv", "make_vector_env", "gym"]

@@ -1,0 +1,119 @@
+"""The batched vector env: parity with the single env, Gymnasium's vector-env contract, the
+analytic ray caster against PyBullet."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import jitgym  # noqa: F401
+from jitgym.envs.vector import FollowVectorEnv
+from jitgym.sim.scenarios import scenario_names
+
+
+def _run(venv, actions, seed):
+    obs, info = venv.reset(seed=seed)
+    out = {"obs": [obs], "rew": [], "term": [], "trunc": [], "success": [], "reset_seed": []}
+    for a in actions:
+        obs, rew, term, trunc, info = venv.step(a)
+        out["obs"].append(obs)
+        out["rew"].append(rew)
+        out["term"].append(term)
+        out["trunc"].append(trunc)
+        out["success"].append(info["success"] & info["_success"])
+        out["reset_seed"].append(info.get("_scenario_seed", np.zeros(len(a), bool)))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_batched_matches_single_env_episodes(scenario):
+    """Episodes 1 and 2 of each of two envs (time limit 9 steps, so the next-step autoreset and a
+    second episode are inside the horizon): the batched env against Gymnasium's SyncVectorEnv
+    of single envs with the same (analytic) ray caster."""
+    n, horizon, limit = 2, 20, 9
+    kwargs = {"scenario": scenario, "perception": "oracle", "max_episode_steps": limit}
+    actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
+    batched = gym.make_vec(
+        "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+    )
+    single = gym.make_vec(
+        "jitgym/Follow-v0", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
+    )
+    assert isinstance(batched.unwrapped, FollowVectorEnv)
+    got, want = _run(batched, actions, 11), _run(single, actions, 11)
+    batched.close()
+    single.close()
+    np.testing.assert_array_equal(got["term"], want["term"])
+    np.testing.assert_array_equal(got["trunc"], want["trunc"])
+    np.testing.assert_array_equal(got["success"], want["success"])
+    np.testing.assert_array_equal(got["reset_seed"], want["reset_seed"])
+    assert want["reset_seed"].any()  # an autoreset happened inside the horizon
+    np.testing.assert_allclose(got["obs"], want["obs"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got["rew"], want["rew"], rtol=0, atol=1e-5)
+
+
+def test_vector_env_contract():
+    """Spaces, dtypes, the info masks, seeding determinism and the next-step autoreset."""
+    n = 3
+    venv = gym.make_vec(
+        "jitgym/Follow-v0", num_envs=n, scenario="straight", perception="oracle",
+        max_episode_steps=2,
+    )  # fmt: skip
+    env = venv.unwrapped
+    assert isinstance(env, gym.vector.VectorEnv) and env.num_envs == n
+    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    assert env.observation_space.shape == (n, *env.single_observation_space.shape)
+    assert env.action_space.shape == (n, 4)
+    obs, info = venv.reset(seed=3)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    assert info["_scenario_seed"].all() and info["scenario_seed"].shape == (n,)
+    obs2, info2 = venv.reset(seed=3)
+    np.testing.assert_array_equal(obs, obs2)
+    np.testing.assert_array_equal(info["scenario_seed"], info2["scenario_seed"])
+    assert len(set(info["scenario_seed"].tolist())) == n  # per-env seeds
+    a = env.action_space.sample()
+    o, r, te, tr, inf = venv.step(a)
+    assert o.shape == (n, 45) and r.shape == (n,) and te.dtype == bool and tr.dtype == bool
+    assert env.observation_space.contains(o)
+    assert inf["_distance_m"].all() and inf["distance_m"].dtype == np.float64
+    assert inf["reward_terms"]["_track"].all()
+    o, r, te, tr, inf = venv.step(a)
+    assert tr.all()  # the time limit
+    o, r, te, tr, inf = venv.step(a)  # the next step resets
+    assert not te.any() and not tr.any() and (r == 0).all()
+    assert inf["_scenario_seed"].all() and "termination_reason" not in inf  # reset infos
+    venv.close()
+
+
+def test_analytic_caster_matches_bullet():
+    """LiDAR-like rays from a drone in each scenario: the same body as rayTestBatch but for
+    grazing rays (Bullet's tolerance), the same range to Bullet's precision."""
+    from jitgym.sensors.raycast import RayScene
+
+    rng = np.random.default_rng(0)
+    for scenario in scenario_names():
+        env = gym.make("jitgym/Follow-v0", scenario=scenario, perception="oracle").unwrapped
+        env.reset(seed=1)
+        sim = env.sim
+        scene = RayScene()
+        scene.build(sim.world, sim.scenario.obstacles)
+        scene.update(sim.people)
+        origin = sim.drone.position
+        d = rng.normal(size=(4000, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        to = origin + 40.0 * d
+        # Also rays at every person's sample points (the oracle's visibility rays).
+        pts = np.vstack([p.sample_points() for p in sim.people])
+        to = np.vstack([to, origin + (pts - origin) * 1.05])
+        ref = sim.client.rayTestBatch([origin.tolist()] * len(to), to.tolist(), numThreads=1)
+        ids_b = np.array([r[0] for r in ref])
+        frac_b = np.array([r[2] for r in ref])
+        ids_a, frac_a = scene.cast(origin, to - origin)
+        same = ids_a == ids_b
+        assert same.mean() >= 0.999, scenario
+        length = np.linalg.norm(to - origin, axis=1)
+        err = np.abs(frac_a - frac_b)[same] * length[same]
+        # Bullet casts against convex shapes iteratively: mm-level, up to ~2 cm on far hits.
+        assert np.median(err) < 1e-6 and np.max(err) < 0.03, scenario
+        env.close()
