@@ -8,8 +8,10 @@ This module is the registry: it maps names to factories and imports a backend's 
 when that backend is made; the backends import nothing from it.
 
 Registered names: ``oracle`` (ground truth with configurable misses, box noise and identity
-swaps; needs no rendered image) and, once their checkpoints are shipped, ``jittrack`` and
-``motr-baseline`` (the frozen trackers, which need the RGB frame).
+swaps; needs no rendered image), ``jittrack`` and ``motr-baseline`` (the frozen trackers,
+which need the RGB frame), ``jittrack-pem`` and ``motr-baseline-pem`` (their fitted
+perception-error models, image-free) and ``pem`` (a user's fitted model:
+``perception_kwargs={"path": FILE}``).
 """
 
 from __future__ import annotations
@@ -75,6 +77,12 @@ def _load_builtin() -> None:
     for name in ("jittrack", "motr-baseline"):
         if name not in _REGISTRY:
             register_backend(name, _tracker_factory(name))
+    if "pem" not in _REGISTRY:
+        from jitgym.perception.pem.backend import SHIPPED_PEMS, PemBackend, shipped_pem_factory
+
+        register_backend("pem", PemBackend)
+        for name in SHIPPED_PEMS:
+            register_backend(f"{name}-pem", shipped_pem_factory(name))
 
 
 def _tracker_factory(name: str) -> Callable[..., PerceptionBackend]:

@@ -1,0 +1,427 @@
+"""A perception-error model (PEM) of a tracker: the fitted tables, the file format and the
+per-frame sampler that replays them from ground truth.
+
+One frame of the replay, given every person's image-free ground truth (visibility ``v``, full
+box with height ``h``, the overlap ``o`` of its box with the other people's) and the camera's
+rotation since the last frame (shake ``s``):
+
+1. **Detection.** A person with a visible box is detected with probability
+   ``p_detect[v, h, s, seen]`` (``seen``: detected in the previous frame); the factors each
+   table keeps were chosen by held-out likelihood when it was fitted.
+2. **Box.** The reported box is the full box moved by a centre error (in box widths / heights)
+   and scaled by a log-size error, each component drawn from its fitted distribution for the
+   person's bins and correlated with the previous frame's error by the fitted AR(1)
+   coefficient.
+3. **Identity.** A person detected in the previous frame keeps its id unless the switch hazard
+   ``p_switch[o, s, v, h]`` fires; then, with probability ``swap_share``, it exchanges ids with
+   the person its box overlaps most (who must hold an id), else it gets a fresh id. A person
+   returning after ``k`` unseen frames keeps its old id with probability ``p_keep[k]``.
+4. **Score.** Drawn from the fitted score quantiles of the visibility bin.
+5. **False positives.** Spurious tracks are born at a Poisson rate (``fp_birth[s]``), live on
+   with probability ``fp_survival`` per frame, and take box and score from the recorded
+   false positives.
+
+Every number above lives in a JSON file (``format: jitgym-pem/1``), written by
+:func:`jitgym.perception.pem.fit.fit_pem` and read by :meth:`PemModel.load`, which refuses a
+corrupt or foreign file by name.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from jitgym.types import iou_xywh
+
+FORMAT = "jitgym-pem/1"
+DETECTION_FACTORS = ("visibility", "height", "shake", "seen")
+BOX_FACTORS = ("height", "shake", "visibility")
+SWITCH_FACTORS = ("overlap", "shake", "visibility", "height")
+FP_FACTORS = ("shake", "people")
+BOX_COMPONENTS = ("dx", "dy", "dlogw", "dlogh")
+PAIR_IOU = 0.4
+"""A track is a person's detection when its box and the person's full box overlap by at least
+this IoU (the fit's pairing); the sampler's boxes keep to it, since the fitted errors are those
+of paired detections."""
+
+
+@dataclass(frozen=True)
+class Bins:
+    """Bin edges of each feature (left-closed; the last bin is open to the right)."""
+
+    visibility: tuple[float, ...]
+    height: tuple[float, ...]
+    shake: tuple[float, ...]
+    overlap: tuple[float, ...]
+    unseen: tuple[float, ...]
+    people: tuple[float, ...]
+    """Candidate people (visible, tall enough) in the frame."""
+
+    def index(self, name: str, values: np.ndarray) -> np.ndarray:
+        edges = np.asarray(getattr(self, name), dtype=np.float64)
+        return np.clip(np.searchsorted(edges, values, side="right") - 1, 0, len(edges) - 1)
+
+    def size(self, name: str) -> int:
+        return 2 if name == "seen" else len(getattr(self, name))
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table over the bins of ``factors`` (row-major), with a value per cell."""
+
+    factors: tuple[str, ...]
+    values: np.ndarray
+
+    def lookup(self, indices: dict[str, np.ndarray]) -> np.ndarray:
+        """Values for per-sample bin indices (``indices[factor]``, (N,) int each)."""
+        if not self.factors:
+            n = len(next(iter(indices.values())))
+            return np.broadcast_to(self.values, (n, *self.values.shape))
+        return self.values[tuple(indices[f] for f in self.factors)]
+
+    def to_json(self) -> dict:
+        return {"factors": list(self.factors), "values": self.values.tolist()}
+
+    @staticmethod
+    def from_json(d: dict, what: str) -> Table:
+        factors = tuple(_require(d, "factors", list, what))
+        values = np.asarray(_require(d, "values", (list, float, int), what), dtype=np.float64)
+        return Table(factors, values)
+
+
+@dataclass
+class PemModel:
+    """The fitted error model of one tracker (see the module docstring for the steps)."""
+
+    tracker: str
+    image_size: tuple[int, int]
+    bins: Bins
+    p_detect: Table
+    box_mean: Table
+    """Cells (..., 4): mean error of each box component."""
+    box_scale: Table
+    """Cells (..., 4): scale (σ for ``gaussian``, b for ``laplace``) of each component."""
+    box_family: str
+    box_ar: np.ndarray
+    """(4,) AR(1) coefficient of each component between consecutive detected frames."""
+    p_switch: Table
+    swap_share: float
+    p_keep: np.ndarray
+    """(len(bins.unseen),) probability that a person back after k unseen frames keeps its id."""
+    score_quantiles: np.ndarray
+    """(len(bins.visibility), Q) quantiles of a detected person's track score."""
+    fp_birth: Table
+    fp_survival: float
+    fp_boxes: np.ndarray
+    """(K, 5) recorded false positives: centre x, centre y, width, height (image shares), score."""
+    min_box_height_px: float
+    quality: dict
+
+    # ---- file --------------------------------------------------------------------------------
+    def to_json(self) -> dict:
+        return {
+            "format": FORMAT,
+            "tracker": self.tracker,
+            "image_size": list(self.image_size),
+            "bins": {k: list(getattr(self.bins, k)) for k in Bins.__dataclass_fields__},
+            "p_detect": self.p_detect.to_json(),
+            "box_mean": self.box_mean.to_json(),
+            "box_scale": self.box_scale.to_json(),
+            "box_family": self.box_family,
+            "box_ar": self.box_ar.tolist(),
+            "p_switch": self.p_switch.to_json(),
+            "swap_share": self.swap_share,
+            "p_keep": self.p_keep.tolist(),
+            "score_quantiles": self.score_quantiles.tolist(),
+            "fp_birth": self.fp_birth.to_json(),
+            "fp_survival": self.fp_survival,
+            "fp_boxes": np.round(self.fp_boxes, 5).tolist(),
+            "min_box_height_px": self.min_box_height_px,
+            "quality": self.quality,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_json(), indent=1) + "\n")
+        tmp.replace(path)
+        return path
+
+    @staticmethod
+    def load(path: str | Path) -> PemModel:
+        """Read a PEM file; a missing, corrupt or foreign file raises ValueError naming it."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no perception-error model at {path}")
+        try:
+            d = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(
+                f"{path} is not a perception-error model file (not JSON: {exc})"
+            ) from None
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            got = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise ValueError(
+                f"{path} is not a perception-error model file: format {got!r}, expected {FORMAT!r}"
+            )
+        try:
+            return PemModel._from_json(d, str(path))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path} is a corrupt perception-error model file: {exc}") from None
+
+    @staticmethod
+    def _from_json(d: dict, what: str) -> PemModel:
+        b = _require(d, "bins", dict, what)
+        bins = Bins(
+            **{
+                k: tuple(float(x) for x in _require(b, k, list, what))
+                for k in Bins.__dataclass_fields__
+            }
+        )
+        model = PemModel(
+            tracker=str(_require(d, "tracker", str, what)),
+            image_size=tuple(int(x) for x in _require(d, "image_size", list, what)),
+            bins=bins,
+            p_detect=Table.from_json(_require(d, "p_detect", dict, what), what),
+            box_mean=Table.from_json(_require(d, "box_mean", dict, what), what),
+            box_scale=Table.from_json(_require(d, "box_scale", dict, what), what),
+            box_family=str(_require(d, "box_family", str, what)),
+            box_ar=np.asarray(_require(d, "box_ar", list, what), dtype=np.float64),
+            p_switch=Table.from_json(_require(d, "p_switch", dict, what), what),
+            swap_share=float(_require(d, "swap_share", (float, int), what)),
+            p_keep=np.asarray(_require(d, "p_keep", list, what), dtype=np.float64),
+            score_quantiles=np.asarray(_require(d, "score_quantiles", list, what), np.float64),
+            fp_birth=Table.from_json(_require(d, "fp_birth", dict, what), what),
+            fp_survival=float(_require(d, "fp_survival", (float, int), what)),
+            fp_boxes=np.asarray(_require(d, "fp_boxes", list, what), dtype=np.float64).reshape(
+                -1, 5
+            ),
+            min_box_height_px=float(_require(d, "min_box_height_px", (float, int), what)),
+            quality=dict(_require(d, "quality", dict, what)),
+        )
+        model.check()
+        return model
+
+    def check(self) -> None:
+        """Raise ValueError if the tables do not fit their bins or hold impossible values."""
+        for name, table, factors, extra in (
+            ("p_detect", self.p_detect, DETECTION_FACTORS, ()),
+            ("box_mean", self.box_mean, BOX_FACTORS, (4,)),
+            ("box_scale", self.box_scale, BOX_FACTORS, (4,)),
+            ("p_switch", self.p_switch, SWITCH_FACTORS, ()),
+            ("fp_birth", self.fp_birth, FP_FACTORS, ()),
+        ):
+            unknown = set(table.factors) - set(factors)
+            if unknown:
+                raise ValueError(f"{name} uses unknown factors {sorted(unknown)}")
+            want = (*(self.bins.size(f) for f in table.factors), *extra)
+            if table.values.shape != want:
+                raise ValueError(f"{name} has shape {table.values.shape}, its bins need {want}")
+            if not np.all(np.isfinite(table.values)):
+                raise ValueError(f"{name} holds values that are not finite")
+        for name, p in (
+            ("p_detect", self.p_detect.values),
+            ("p_switch", self.p_switch.values),
+            ("p_keep", self.p_keep),
+        ):
+            if np.any(p < 0) or np.any(p > 1):
+                raise ValueError(f"{name} holds probabilities outside [0, 1]")
+        if self.box_family not in ("gaussian", "laplace"):
+            raise ValueError(f"box_family must be gaussian or laplace, got {self.box_family!r}")
+        if np.any(self.box_scale.values <= 0):
+            raise ValueError("box_scale must be > 0")
+        if self.box_ar.shape != (4,) or np.any(np.abs(self.box_ar) >= 1):
+            raise ValueError(f"box_ar must be 4 values in (-1, 1), got {self.box_ar.tolist()}")
+        if self.p_keep.shape != (len(self.bins.unseen),):
+            raise ValueError(f"p_keep needs {len(self.bins.unseen)} values")
+        if self.score_quantiles.ndim != 2 or len(self.score_quantiles) != len(self.bins.visibility):
+            raise ValueError("score_quantiles needs one row per visibility bin")
+        if not (0 <= self.swap_share <= 1 and 0 <= self.fp_survival < 1):
+            raise ValueError("swap_share must be in [0, 1] and fp_survival in [0, 1)")
+        if len(self.image_size) != 2 or min(self.image_size) < 1:
+            raise ValueError(f"image_size must be (width, height) >= 1, got {self.image_size}")
+
+
+def _require(d: dict, key: str, kind, what: str):
+    if key not in d:
+        raise KeyError(f"missing {key!r}")
+    value = d[key]
+    if not isinstance(value, kind) or isinstance(value, bool):
+        raise TypeError(f"{key!r} has type {type(value).__name__}")
+    return value
+
+
+def max_overlap(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per box of (N, 4): the largest IoU with any other box and the index of that box (−1
+    when there is none)."""
+    n = len(boxes)
+    if n < 2:
+        return np.zeros(n), np.full(n, -1)
+    iou = iou_xywh(np.asarray(boxes, dtype=np.float64), np.asarray(boxes, dtype=np.float64))
+    np.fill_diagonal(iou, -1.0)
+    j = np.argmax(iou, axis=1)
+    best = iou[np.arange(n), j]
+    return np.clip(best, 0.0, None), np.where(best > 0, j, -1)
+
+
+@dataclass
+class _Person:
+    track_id: int | None = None
+    last_seen: int = -(10**9)
+    error: np.ndarray | None = None
+
+
+class PemSampler:
+    """Replays a :class:`PemModel` frame by frame: per-person state (id, when last detected,
+    the box error of the last detection) and the live false positives, all drawn from one
+    seeded generator."""
+
+    def __init__(self, model: PemModel, strength: float = 1.0) -> None:
+        if not (isinstance(strength, (int, float)) and math.isfinite(strength) and strength >= 0):
+            raise ValueError(f"strength must be a finite number >= 0, got {strength!r}")
+        self.model = model
+        self.strength = float(strength)
+        self.reset(0)
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.people: dict[int, _Person] = {}
+        self.fps: list[list[float]] = []  # [id, cx, cy, w, h, score]
+        self.frame = 0
+        self._next_id = 1
+
+    def _fresh_id(self) -> int:
+        self._next_id += 1
+        return self._next_id - 1
+
+    def step(
+        self, bodies: np.ndarray, full_boxes: np.ndarray, visibility: np.ndarray, shake_deg: float
+    ) -> list[tuple[int, np.ndarray, float]]:
+        """One frame. ``bodies`` (N,) ints, ``full_boxes`` (N, 4) px xywh (rows of people in
+        front of the camera), ``visibility`` (N,) in [0, 1]; returns ``(id, box xywh, score)``
+        per reported track."""
+        m, rng, k = self.model, self.rng, self.strength
+        self.frame += 1
+        t = self.frame
+        bins = m.bins
+        n = len(bodies)
+        out: list[tuple[int, np.ndarray, float]] = []
+        if n:
+            full = np.asarray(full_boxes, dtype=np.float64).reshape(n, 4)
+            vis = np.asarray(visibility, dtype=np.float64)
+            overlap, partner = max_overlap(full)
+            states = [self.people.setdefault(int(b), _Person()) for b in bodies]
+            seen = np.array([s.last_seen == t - 1 for s in states], dtype=np.int64)
+            idx = {
+                "visibility": bins.index("visibility", vis),
+                "height": bins.index("height", full[:, 3]),
+                "shake": bins.index("shake", np.full(n, shake_deg)),
+                "overlap": bins.index("overlap", overlap),
+                "seen": seen,
+            }
+            p_det = m.p_detect.lookup(idx)
+            if k != 1.0:  # strength scales the miss probability
+                p_det = 1.0 - np.clip(k * (1.0 - p_det), 0.0, 1.0)
+            candidate = (vis > 0) & (full[:, 3] >= m.min_box_height_px)
+            detected = candidate & (rng.random(n) < p_det)
+            p_sw = np.clip(k * m.p_switch.lookup(idx), 0.0, 1.0)
+            mean = m.box_mean.lookup(idx)
+            scale = m.box_scale.lookup(idx) * k
+            draws = rng.random((n, 3))
+            noise = (
+                rng.normal(size=(n, 4)) if m.box_family == "gaussian" else rng.laplace(size=(n, 4))
+            )
+            for i in np.flatnonzero(detected):
+                s = states[i]
+                if s.track_id is None:
+                    s.track_id = self._fresh_id()
+                elif s.last_seen == t - 1:
+                    if draws[i, 0] < p_sw[i]:
+                        j = int(partner[i])
+                        other = states[j] if j >= 0 else None
+                        if (
+                            other is not None
+                            and other.track_id is not None
+                            and (draws[i, 1] < m.swap_share)
+                        ):
+                            s.track_id, other.track_id = other.track_id, s.track_id
+                        else:
+                            s.track_id = self._fresh_id()
+                else:
+                    gap = bins.index("unseen", np.array([t - s.last_seen]))[0]
+                    if draws[i, 1] >= m.p_keep[gap]:
+                        s.track_id = self._fresh_id()
+                e = self._box_error(noise[i], scale[i], mean[i], s, t, full[i])
+                s.error = e
+                s.last_seen = t
+                x, y, w, h = full[i]
+                w2, h2 = w * math.exp(e[2]), h * math.exp(e[3])
+                cx, cy = x + w / 2 + e[0] * w, y + h / 2 + e[1] * h
+                q = m.score_quantiles[idx["visibility"][i]]
+                score = float(np.interp(draws[i, 2], np.linspace(0, 1, len(q)), q))
+                out.append((s.track_id, np.array([cx - w2 / 2, cy - h2 / 2, w2, h2]), score))
+            crowd = int(candidate.sum())
+        else:
+            crowd = 0
+        out.extend(self._false_positives(shake_deg, crowd))
+        return out
+
+    def _box_error(
+        self,
+        unit: np.ndarray,
+        scale: np.ndarray,
+        mean: np.ndarray,
+        person: _Person,
+        t: int,
+        full: np.ndarray,
+    ) -> np.ndarray:
+        """The box error of a detection: AR(1) on the previous frame's error when the person
+        was detected then, redrawn (up to 4 times, then the cell mean) while the box would not
+        pair with the person (IoU < :data:`PAIR_IOU`). ``unit``: a standard draw (4,)."""
+        m = self.model
+        carry = person.error is not None and person.last_seen == t - 1
+        ar = m.box_ar if carry else np.zeros(4)
+        base = mean + ar * (person.error - mean) if carry else mean
+        gain = np.sqrt(1.0 - ar * ar) * scale
+        for _ in range(5):
+            e = base + gain * unit
+            if _pairs(e, full):
+                return e
+            unit = (
+                self.rng.normal(size=4) if m.box_family == "gaussian" else self.rng.laplace(size=4)
+            )
+        return base if _pairs(base, full) else mean
+
+    def _false_positives(self, shake_deg: float, crowd: int) -> list[tuple[int, np.ndarray, float]]:
+        m, rng = self.model, self.rng
+        self.fps = [fp for fp in self.fps if rng.random() < m.fp_survival]
+        idx = {
+            "shake": m.bins.index("shake", np.array([shake_deg])),
+            "people": m.bins.index("people", np.array([crowd])),
+        }
+        rate = float(m.fp_birth.lookup(idx)[0]) * self.strength
+        if len(m.fp_boxes):
+            for _ in range(int(rng.poisson(rate))):
+                row = m.fp_boxes[int(rng.integers(len(m.fp_boxes)))]
+                self.fps.append([self._fresh_id(), *row])
+        width, height = m.image_size
+        out = []
+        for fid, cx, cy, w, h, score in self.fps:
+            bw, bh = w * width, h * height
+            box = np.array([cx * width - bw / 2, cy * height - bh / 2, bw, bh])
+            out.append((int(fid), box, float(score)))
+        return out
+
+
+def _pairs(error: np.ndarray, full: np.ndarray) -> bool:
+    """Whether the box that ``error`` makes of ``full`` (xywh) pairs with it."""
+    x, y, w, h = full
+    w2, h2 = w * math.exp(error[2]), h * math.exp(error[3])
+    cx, cy = x + w / 2 + error[0] * w, y + h / 2 + error[1] * h
+    box = np.array([[cx - w2 / 2, cy - h2 / 2, w2, h2]])
+    return bool(iou_xywh(box, np.asarray(full, dtype=np.float64).reshape(1, 4))[0, 0] >= PAIR_IOU)
