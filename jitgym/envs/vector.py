@@ -30,6 +30,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from jitgym.envs import vector_kernels as K
 from jitgym.envs.follow_env import STAGES, FollowEnv
 from jitgym.envs.registration import MAX_EPISODE_STEPS
 from jitgym.sim import batched as B
@@ -83,6 +84,7 @@ class FollowVectorEnv(VectorEnv):
         self._autoreset = np.zeros(n, dtype=bool)
         self._seeded = False
         self._people_dirty = True
+        self._points = np.zeros((0, 0, 3), dtype=np.float32)
 
     # ---- reset ----------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -186,6 +188,7 @@ class FollowVectorEnv(VectorEnv):
         self._pfirst, self._pcount = first, count
         # Collision bounding spheres: obstacles (static) then people (moved every step).
         self._build_collision_groups()
+        self._build_scene()
         self._people_dirty = False
 
     def _build_collision_groups(self) -> None:
@@ -283,6 +286,7 @@ class FollowVectorEnv(VectorEnv):
         for i in np.nonzero(active)[0]:
             self._sync_to_objects(int(i), t_prev[i], cand[i], int(cand_n[i]), event[i])
         self.timing["physics"] += time.perf_counter() - t0
+        sensed = self._sense(active)
 
         for i in range(n):
             env = self.envs[i]
@@ -292,7 +296,7 @@ class FollowVectorEnv(VectorEnv):
                 infos = self._add_info(infos, info, i)
                 continue
             ai = a[i]
-            o = env._sense_and_observe(first=False, action=ai)
+            o = self._observe_one(i, ai, sensed)
             t1 = time.perf_counter()
             collided = env.sim.collision is not None
             r, rterms = env.task.reward(env._truth, ai, env._prev_action, collided)
@@ -315,6 +319,219 @@ class FollowVectorEnv(VectorEnv):
         self._autoreset = terms | truncs
         self._last_obs = obs
         return obs, rewards, terms, truncs, infos
+
+    # ---- sensing --------------------------------------------------------------------------
+    def _build_scene(self) -> None:
+        """Primitive tables of every world: obstacles (static), then 6 rows per person."""
+        from jitgym.sensors.raycast import GROUP_COLS, PRIM_COLS, obstacle_prims, pack_groups
+
+        prims, groups = [], []
+        gstart = np.zeros(self.num_envs, dtype=np.int64)
+        gcount = np.zeros(self.num_envs, dtype=np.int64)
+        ground = np.full(self.num_envs, -1, dtype=np.int64)
+        n_people = len(self._person_objs)
+        prim_of = np.zeros(n_people, dtype=np.int64)
+        group_of = np.zeros(n_people, dtype=np.int64)
+        env_of = np.zeros(n_people, dtype=np.int64)
+        for i, env in enumerate(self.envs):
+            gstart[i] = len(groups)
+            if env.sim is None:
+                continue
+            ground[i] = env.sim.world.ground_id
+            for rows in obstacle_prims(env.scenario.obstacles, env.sim.world.obstacle_ids):
+                _, g = pack_groups([rows])
+                g[0, 0] = len(prims)
+                prims.extend(rows)
+                groups.append(g[0])
+            for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
+                prim_of[j] = len(prims)
+                group_of[j] = len(groups)
+                env_of[j] = i
+                prims.extend([np.zeros(PRIM_COLS)] * K.PRIMS_PER_PERSON)
+                groups.append(np.zeros(GROUP_COLS))
+            gcount[i] = len(groups) - gstart[i]
+        self._prims = np.array(prims, dtype=np.float64).reshape(-1, PRIM_COLS)
+        self._groups = np.array(groups, dtype=np.float64).reshape(-1, GROUP_COLS)
+        self._gstart, self._gcount, self._ground = gstart, gcount, ground
+        self._prim_of, self._group_of, self._env_of = prim_of, group_of, env_of
+        self._apps = np.array(
+            [K.appearance_row(p.appearance) for p in self._person_objs], dtype=np.float64
+        ).reshape(-1, K.APP_COLS)
+        self._bodies = np.array([p.body_id for p in self._person_objs], dtype=np.int64)
+        self._truth = np.zeros((n_people, K.TRUTH_COLS))
+
+    def _sense(self, active: np.ndarray) -> dict:
+        """LiDAR scans and ray-tested visibility of every active world (odometry and the
+        range noise drawn per env, in the single env's order)."""
+        t0 = time.perf_counter()
+        n = self.num_envs
+        e0 = self.envs[0]
+        lcfg = e0.lidar.config
+        pos = self._state[:, B.POS : B.POS + 3]
+        rot = np.zeros((n, 3, 3))
+        roi = np.zeros((n, 5))
+        odos = [None] * n
+        scan_start = np.zeros(n, dtype=np.int64)
+        for i in np.nonzero(active)[0]:
+            env = self.envs[i]
+            drone = env.sim.drone
+            rot[i] = drone.rotation
+            odo = env.odometry.read(drone, env._rng_sensors)
+            odos[i] = odo
+            r = env._lidar_roi(odo, env.sim.control_dt)
+            if r is not None:
+                roi[i, 0:3] = r[0]
+                roi[i, 3] = np.cos(r[1])
+                roi[i, 4] = 1.0
+            li = env.lidar
+            scan_start[i] = (li._scan_index * lcfg.rays_per_scan) % lcfg.pattern_size
+            li._scan_index += 1
+        counts = np.zeros(n, dtype=np.int64)
+        K.roi_counts(e0.lidar.pattern, rot, roi, counts, active)
+        total = counts + lcfg.rays_per_scan
+        noise_start = np.zeros(n, dtype=np.int64)
+        noise_start[1:] = np.cumsum(np.where(active, total, 0))[:-1]
+        noise = np.zeros(int(np.where(active, total, 0).sum()))
+        if lcfg.range_noise_std_m > 0:
+            for i in np.nonzero(active)[0]:
+                k = noise_start[i]
+                noise[k : k + total[i]] = self.envs[i]._rng_sensors.normal(
+                    0.0, lcfg.range_noise_std_m, size=int(total[i])
+                )
+        K.update_person_prims(
+            self._people,
+            self._apps,
+            self._bodies,
+            self._prims,
+            self._groups,
+            self._prim_of,
+            self._group_of,
+            active,
+            self._env_of,
+        )
+        nmax = lcfg.rays_per_scan + lcfg.pattern_size
+        if self._points.shape[:2] != (n, nmax):
+            self._points = np.zeros((n, nmax, 3), dtype=np.float32)
+        npoints = np.zeros(n, dtype=np.int64)
+        K.lidar_scans(
+            e0.lidar.pattern,
+            pos,
+            rot,
+            np.array(lcfg.mount_offset_m, dtype=np.float64),
+            scan_start,
+            lcfg.rays_per_scan,
+            roi,
+            noise,
+            noise_start,
+            lcfg.max_range_m,
+            lcfg.blind_zone_m,
+            self._prims,
+            self._groups,
+            self._gstart,
+            self._gcount,
+            self._ground,
+            self._points,
+            npoints,
+            active,
+        )
+        t1 = time.perf_counter()
+        lens = np.zeros((n, 3))
+        rcam = np.zeros((n, 3, 3))
+        poses = [None] * n
+        for i in np.nonzero(active)[0]:
+            env = self.envs[i]
+            pose = env.camera.pose(env.sim.drone.position, rot[i])
+            poses[i] = pose
+            lens[i] = pose.position
+            rcam[i] = pose.rotation
+        cc = e0.camera.config
+        kk = e0.camera.K
+        K.geometric_truth(
+            self._people,
+            self._apps,
+            self._bodies,
+            self._pfirst,
+            self._pcount,
+            lens,
+            rcam,
+            np.array([kk[0, 0], kk[1, 1], kk[0, 2], kk[1, 2]]),
+            cc.width,
+            cc.height,
+            cc.near_m,
+            self._prims,
+            self._groups,
+            self._gstart,
+            self._gcount,
+            self._ground,
+            self._truth,
+            active,
+        )
+        t2 = time.perf_counter()
+        self.timing["lidar"] += t1 - t0
+        self.timing["truth"] += t2 - t1
+        return {"odo": odos, "pose": poses, "npoints": npoints}
+
+    def _observe_one(self, i: int, action: np.ndarray, sensed: dict) -> np.ndarray:
+        """The rest of FollowEnv._sense_and_observe for env i, on the batched sensing."""
+        from jitgym.envs.follow_env import SensorData
+        from jitgym.envs.task import truth_step
+        from jitgym.sensors.lidar import LidarScan
+        from jitgym.types import Frame, PersonGroundTruth
+
+        env = self.envs[i]
+        cfg = env.config
+        sim = env.sim
+        t0 = time.perf_counter()
+        odo = sensed["odo"][i]
+        true_pose = sensed["pose"][i]
+        pts = self._points[i, : sensed["npoints"][i]].copy()
+        scan = LidarScan(None, pts, np.zeros(0, np.int32), np.zeros(0, np.float32), pts[:0])
+        gts = []
+        for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
+            t = self._truth[j]
+            p = self._person_objs[j]
+            vis_box = t[K.T_VISBOX : K.T_VISBOX + 4].astype(np.float32) if t[K.T_HAS_VIS] else None
+            if vis_box is None and p.role != "target":
+                continue  # nothing reads a person without a visible box but the target's row
+            gts.append(
+                PersonGroundTruth(
+                    p.body_id,
+                    p.role,
+                    vis_box,
+                    t[K.T_FULL : K.T_FULL + 4].astype(np.float32) if t[K.T_HAS_FULL] else None,
+                    t[K.T_BOX3D : K.T_BOX3D + 4].astype(np.float32) if t[K.T_HAS_BOX3D] else None,
+                    float(t[K.T_VIS]),
+                    float(t[K.T_DEPTH]),
+                )
+            )
+        frame = Frame(sim.time, None, true_pose, gts)
+        t1 = time.perf_counter()
+        tracks = env.backend.update(frame)
+        t2 = time.perf_counter()
+        odo_pose = env.camera.pose(odo.position, odo.rotation)
+        target_gt = next(g for g in gts if g.role == "target")
+        designation = (
+            target_gt.visible_box if env.lock.frame < cfg.lock.designation_frames else None
+        )
+        locked = env.lock.select(tracks, env.fusion, odo_pose, scan.points, designation)
+        estimate, applied = env.fusion.step(
+            sim.control_dt, None if locked is None else locked.box_xywh_px, odo_pose, scan.points
+        )
+        if locked is not None:
+            env.lock.report_measurement(applied)
+        t3 = time.perf_counter()
+        env._truth = truth_step(
+            cfg, sim.drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked
+        )
+        env._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
+        obs = env._observation(odo, estimate, locked, scan, action)
+        t4 = time.perf_counter()
+        tm = env.timing
+        tm["truth"] += t1 - t0
+        tm["perception"] += t2 - t1
+        tm["fusion"] += t3 - t2
+        tm["task"] += t4 - t3
+        return obs
 
     def _command_velocity(self, active: np.ndarray, cmd: np.ndarray) -> None:
         """Simulator.command_velocity_body for each active drone, with the single env's numpy
