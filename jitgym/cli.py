@@ -100,6 +100,16 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
 def _cmd_bench_env(args: argparse.Namespace) -> int:
     from jitgym.bench.env_bench import bench_env
 
+    if args.num_envs:
+        from jitgym.bench.vector_bench import bench_vector
+
+        sizes = [int(v) for v in args.num_envs.split(",") if v.strip()]
+        result = bench_vector(
+            sizes, perception=args.perception, scenario=args.scenario, runs=args.runs,
+            steps=args.steps,
+        )  # fmt: skip
+        _print_result(result, args.json)
+        return 0
     _print_result(
         bench_env(
             perception=args.perception,
@@ -196,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--ground",
         default="mesh",
         choices=["mesh", "analytic"],
-        help="the ground rasterised by TinyRenderer or ray-cast (jitgym.sensors.ground)",
+        help="the ground rasterised by TinyRenderer or ray-cast by the camera (jitgym.sim.ground)",
     )
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=_cmd_bench_sim)
@@ -210,6 +220,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="analytic",
         choices=["mesh", "analytic"],
         help="the env's ground_render (analytic: ray-cast, the env's default)",
+    )
+    be.add_argument(
+        "--num-envs",
+        default="",
+        help="comma-separated N: the batched vector env at each N, side by side with the "
+        "single env and SubprocVecEnv(2)",
     )
     be.add_argument("--json", action="store_true")
     be.set_defaults(func=_cmd_bench_env)

@@ -20,9 +20,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Protocol
 
+from jitgym.airframe import GRAVITY, QuadrotorParams, QuadrotorState
 from jitgym.control.mixer import Mixer
-from jitgym.sim.quadrotor import GRAVITY, Quadrotor, QuadrotorParams
+
+
+class Vehicle(Protocol):
+    """What the cascade reads of the vehicle: its state (:class:`~jitgym.sim.quadrotor.Quadrotor`
+    is one)."""
+
+    state: QuadrotorState
 
 
 class SetpointMode(Enum):
@@ -172,7 +180,7 @@ class PX4Cascade:
         self.excitation = (float(roll), float(pitch), float(yaw_rate))
 
     # ---- loops ------------------------------------------------------------------------------
-    def update(self, drone: Quadrotor) -> list[float]:
+    def update(self, drone: Vehicle) -> list[float]:
         """One physics step of control: rpm commands for the four motors (zeros when disarmed)."""
         if not self.armed:
             return [0.0, 0.0, 0.0, 0.0]
@@ -181,7 +189,7 @@ class PX4Cascade:
         self._counter += 1
         return self._update_inner(drone)
 
-    def _update_outer(self, drone: Quadrotor) -> None:
+    def _update_outer(self, drone: Vehicle) -> None:
         cfg = self.config
         dt = self.outer_dt
         s = drone.state
@@ -263,7 +271,7 @@ class PX4Cascade:
             q = _qmul(q, (sr * cp, cr * sp, sr * sp, cr * cp))
         self.q_sp = q
 
-    def _update_inner(self, drone: Quadrotor) -> list[float]:
+    def _update_inner(self, drone: Vehicle) -> list[float]:
         cfg = self.config
         dt = self.dt
         s = drone.state

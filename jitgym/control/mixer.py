@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from jitgym.sim.quadrotor import QuadrotorParams
+from jitgym.airframe import QuadrotorParams
 
 
 class Mixer:

@@ -113,7 +113,7 @@ class FollowConfig:
             raise ValueError(
                 f"perception must be one of {backend_names()}, got {self.perception!r}"
             )
-        from jitgym.sensors.ground import check_ground_mode
+        from jitgym.sim.ground import check_ground_mode
 
         check_ground_mode(self.ground_render, "ground_render")
         if self.ray_caster not in RAY_CASTERS:

@@ -12,15 +12,20 @@ principal point is the image centre ``(W/2, H/2)``. Boxes are ``(x, y, w, h)`` i
 from __future__ import annotations
 
 import math
+import tempfile
+import weakref
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pybullet as pb
 
-from jitgym.sensors.ground import AnalyticGround, shading_table
 from jitgym.sim.frames import camera_rotation, rotation_angle_between
+from jitgym.sim.ground import GROUND_TILE_M, AnalyticGround
 from jitgym.sim.people import Person
+from jitgym.sim.world import asset_path
 from jitgym.types import CameraPose, PersonGroundTruth
 
 # The light's diffuse and specular weights of every render (the ambient one is the scenario's).
@@ -143,9 +148,9 @@ class Camera:
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """RGB uint8 (H, W, 3) and body-id segmentation int32 (H, W) (-1 = background/none).
 
-        ``ground``: the world's :class:`~jitgym.sensors.ground.AnalyticGround` when it was
+        ``ground``: the world's :class:`~jitgym.sim.ground.AnalyticGround` when it was
         built without a ground mesh (``World.analytic_ground``); it is drawn into the frame
-        where it is nearer than what TinyRenderer drew.
+        where it is nearer than what TinyRenderer drew (:func:`draw_ground`).
         """
         cfg = self.config
         fwd = pose.rotation[:, 2]
@@ -178,7 +183,8 @@ class Camera:
                 image = image.copy()
             if mask is not None and not mask.flags.writeable:
                 mask = mask.copy()
-            ground.draw(
+            draw_ground(
+                ground,
                 image,
                 mask,
                 self.linear_depth(depth),
@@ -438,3 +444,156 @@ def clip_box(box: np.ndarray, width: int, height: int) -> np.ndarray | None:
     if x1 <= x0 or y1 <= y0:
         return None
     return np.array([x0, y0, x1 - x0, y1 - y0], dtype=np.float32)
+
+
+# ---- the ray-cast ground ---------------------------------------------------------------------
+# TinyRenderer's cost follows the pixels it fills, and from a drone the ground fills most of the
+# image: most of the time a frame takes (docs/simulator.md, Speed). The ground is a plane with
+# one normal, and the camera renders it without shadows, so TinyRenderer shades every ground
+# pixel alike: the colour of the texel its interpolated texture coordinate falls in, scaled by
+# one light intensity and truncated, channel by channel.
+# draw_ground draws the same pixels by ray casting:
+#
+# - which texel: AnalyticGround.hits / texels_at (jitgym.sim.ground), the texture stored bottom
+#   row first, as TinyRenderer stores it;
+# - which colour: a table per channel from texel value to pixel value, measured by rendering a
+#   ramp texture with TinyRenderer itself under the same light (shading_table), so it is the
+#   renderer's own arithmetic;
+# - where: where the ground is nearer than what TinyRenderer drew of the rest of the scene (its
+#   depth buffer), nearer than the far plane and inside the mesh's extent.
+#
+# It differs from the rasterised ground only where float rounding puts a ray on the other side
+# of a texel's edge (tests/sensors/test_ground.py: at least 99.9 % of a frame's pixels and
+# 99.99 % of its segmentation the same, on flown frames of every ground texture).
+
+_RAMP_BLOCK = 8  # texels per ramp step: 16 × 16 steps of 8 × 8 texels in a 128 × 128 texture
+# Per ground: the last light table it was drawn under and its texture as RGBA words under it.
+_SHADED: weakref.WeakKeyDictionary[AnalyticGround, tuple[np.ndarray, np.ndarray]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def draw_ground(
+    ground: AnalyticGround,
+    rgba: np.ndarray,
+    seg: np.ndarray | None,
+    depth_m: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    ray_x: np.ndarray,
+    ray_y: np.ndarray,
+    far_m: float,
+    table: np.ndarray,
+) -> None:
+    """Fill ``ground`` into ``rgba`` (H, W, 4) uint8, C-contiguous, and ``seg`` (H, W).
+
+    ``depth_m`` (H, W): the optical depth of what the frame already shows (the far plane
+    where it shows nothing); ``table`` (3, 256): :func:`shading_table` of the frame's light;
+    the rest as in :meth:`~jitgym.sim.ground.AnalyticGround.hits`. Pixels are written as whole
+    RGBA words (alpha 255, as TinyRenderer leaves it), about ten times faster than three bytes
+    at a time.
+    """
+    mask, t, x, y = ground.hits(position, rotation, ray_x, ray_y)
+    with np.errstate(invalid="ignore"):
+        mask &= (t <= far_m) & (t < depth_m)
+    idx = np.flatnonzero(mask)
+    texel = ground.texels_at(x.reshape(-1).take(idx), y.reshape(-1).take(idx))
+    rgba.view(np.uint32).reshape(-1)[idx] = _shaded(ground, table)[texel]
+    if seg is not None:
+        seg.reshape(-1)[idx] = ground.body_id
+
+
+def _shaded(ground: AnalyticGround, table: np.ndarray) -> np.ndarray:
+    """(texels,) uint32: ``ground``'s texture under ``table``'s light as RGBA words (alpha 255),
+    kept for the last table."""
+    cached = _SHADED.get(ground)
+    if cached is None or cached[0] is not table:
+        flat = ground.texels.reshape(-1, 3)
+        words = np.full((len(flat), 4), 255, dtype=np.uint8)
+        for c in range(3):
+            words[:, c] = table[c][flat[:, c]]
+        cached = (table, words.view(np.uint32).reshape(-1))
+        _SHADED[ground] = cached
+    return cached[1]
+
+
+class _ShadingProbe:
+    """A private DIRECT client with the ground mesh under a ramp texture, seen straight down by
+    a :class:`Camera` (so it is rendered by the env camera's own call)."""
+
+    def __init__(self) -> None:
+        from pybullet_utils.bullet_client import BulletClient
+
+        self.client = c = BulletClient(connection_mode=pb.DIRECT)
+        steps = np.arange(256, dtype=np.uint8).reshape(16, 16)
+        ramp = np.kron(steps, np.ones((_RAMP_BLOCK, _RAMP_BLOCK), dtype=np.uint8))
+        with tempfile.TemporaryDirectory() as tmp:
+            path = str(Path(tmp) / "ramp.png")
+            cv2.imwrite(path, ramp)
+            vis = c.createVisualShape(pb.GEOM_MESH, fileName=asset_path("ground.obj"))
+            body = c.createMultiBody(0, -1, vis, [0, 0, 0])
+            tex = c.loadTexture(path)
+            c.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1])
+            self.ground = AnalyticGround(path, body)
+        # Straight down at the middle of one texture tile, the whole tile in view.
+        self.camera = Camera(
+            CameraConfig(
+                width=128,
+                height=128,
+                hfov_deg=90.0,
+                pitch_down_deg=90.0,
+                mount_offset_m=(0.0, 0.0, 0.0),
+                far_m=10.0,
+            )
+        )
+        middle = GROUND_TILE_M / 2
+        self.pose = self.camera.pose(np.array([middle, middle, 0.55 * GROUND_TILE_M]), np.eye(3))
+
+    def table(self, light_direction, ambient) -> np.ndarray:
+        img, _ = self.camera.render(
+            self.client, self.pose, light_direction, ambient, segmentation=False
+        )
+        cam, pose = self.camera, self.pose
+        mask, _, x, y = self.ground.hits(pose.position, pose.rotation, cam.ray_x, cam.ray_y)
+        h, w = mask.shape
+        grid = np.full((h, w), -1, dtype=np.int64)
+        grid[mask] = self.ground.texels.reshape(-1, 3)[self.ground.texels_at(x[mask], y[mask]), 0]
+        # Pixels well inside one ramp step: all 8 neighbours show the same value.
+        core = grid[1:-1, 1:-1]
+        same = core >= 0
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                same &= grid[1 + dy : h - 1 + dy, 1 + dx : w - 1 + dx] == core
+        values = core[same]
+        shown = img[1:-1, 1:-1][same]
+        table = np.zeros((3, 256), dtype=np.uint8)
+        for ch in range(3):
+            lo = np.full(256, 256)
+            hi = np.full(256, -1)
+            np.minimum.at(lo, values, shown[:, ch])
+            np.maximum.at(hi, values, shown[:, ch])
+            if np.any(lo != hi):
+                bad = np.flatnonzero(lo != hi)[:5].tolist()
+                raise RuntimeError(
+                    "TinyRenderer shaded one texel value in more than one way (values "
+                    f"{bad}); the ground cannot be drawn analytically with this renderer"
+                )
+            table[ch] = lo
+        return table
+
+
+@lru_cache(maxsize=1)
+def _probe() -> _ShadingProbe:
+    return _ShadingProbe()
+
+
+@lru_cache(maxsize=64)
+def shading_table(light_direction: tuple[float, float, float], ambient: float) -> np.ndarray:
+    """(3, 256) uint8: TinyRenderer's ground pixel value per texel value, channel by channel.
+
+    Measured by rendering a 256-step grey ramp on the ground mesh under this light with the
+    camera's own render call (one 128×128 frame in a private client, cached per light).
+    """
+    table = _probe().table(light_direction, ambient)
+    table.setflags(write=False)
+    return table

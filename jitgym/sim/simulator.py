@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jitgym.control.cascade import CascadeConfig, PX4Cascade
-from jitgym.sensors.ground import check_ground_mode
 from jitgym.sim.disturbance import Disturbance, JitterConfig
 from jitgym.sim.frames import yaw_frame_matrix
+from jitgym.sim.ground import check_ground_mode
 from jitgym.sim.quadrotor import Quadrotor, QuadrotorParams
 from jitgym.sim.scenarios import Scenario
 from jitgym.sim.world import World
@@ -51,7 +51,7 @@ class SimConfig:
     crash_tilt_deg: float = 80.0  # tilting past this is a crash (flip)
     # How the camera gets the ground: "mesh" (TinyRenderer rasterises a textured mesh, as the
     # synthetic data sets were made) or "analytic" (no visual mesh; the camera ray-casts it,
-    # jitgym.sensors.ground). The collision plane is the same either way.
+    # jitgym.sim.ground). The collision plane is the same either way.
     ground: str = "mesh"
 
     def __post_init__(self) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
-from jitgym.sensors.ground import AnalyticGround, check_ground_mode
+from jitgym.sim.ground import AnalyticGround, check_ground_mode
 from jitgym.sim.people import Person
 from jitgym.sim.quadrotor import QuadrotorParams
 
@@ -91,7 +91,7 @@ class World:
 
         ``ground``: ``"mesh"`` gives the ground a textured visual mesh that TinyRenderer draws;
         ``"analytic"`` gives it none and sets :attr:`analytic_ground`, which the camera draws
-        by ray casting (:mod:`jitgym.sensors.ground`). The collision plane is the same.
+        by ray casting (:func:`jitgym.sensors.camera.draw_ground`). The collision plane is the same.
         """
         if ground_texture not in GROUND_TEXTURES:
             raise ValueError(

@@ -8,10 +8,10 @@ import pybullet as pb
 import pytest
 
 from jitgym.envs.config import FollowConfig
-from jitgym.sensors.camera import Camera, CameraConfig
-from jitgym.sensors.ground import GROUND_HALF_EXTENT_M, GROUND_TILE_M, shading_table
+from jitgym.sensors.camera import Camera, CameraConfig, shading_table
 from jitgym.sensors.lidar import Lidar
 from jitgym.sim.frames import quat_from_euler, quat_to_matrix
+from jitgym.sim.ground import GROUND_HALF_EXTENT_M, GROUND_TILE_M
 from jitgym.sim.quadrotor import QuadrotorParams
 from jitgym.sim.scenarios import make_scenario
 from jitgym.sim.simulator import SimConfig, Simulator

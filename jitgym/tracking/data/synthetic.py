@@ -33,8 +33,8 @@ import numpy as np
 from tqdm import tqdm
 
 from jitgym.sensors.camera import Camera, CameraConfig
-from jitgym.sensors.ground import check_ground_mode
 from jitgym.sim.disturbance import JITTER_LEVELS
+from jitgym.sim.ground import check_ground_mode
 from jitgym.sim.scenarios import make_scenario, scenario_config
 from jitgym.sim.simulator import SimConfig, Simulator
 from jitgym.tracking.data.motchallenge import mot_image_path, write_motchallenge_sequence
@@ -58,7 +58,7 @@ class DatasetSpec:
     height: int = 144
     jpeg_quality: int = 90
     # How frames get the ground (SimConfig.ground): "mesh", as every shipped tracker's data
-    # was made, or "analytic", as the env renders it (jitgym.sensors.ground).
+    # was made, or "analytic", as the env renders it (jitgym.sim.ground).
     ground: str = "mesh"
 
     def __post_init__(self) -> None:
