@@ -42,7 +42,8 @@ class Args:
     n_envs: int = 2
     """parallel envs (SubprocVecEnv when > 1)"""
     vec_env: str = "subproc"
-    """subproc or dummy (one process; what the tests use)"""
+    """subproc, dummy (one process; what the tests use) or batched (the native batched env,
+    N envs stepped as one batch in this process; perception oracle)"""
     seed: int = 0
     """seed of the envs, the networks and SB3"""
     eval_freq: int = 20_000
@@ -85,8 +86,8 @@ def main(args: Args):
 
     if args.algo not in ("ppo", "sac"):
         raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
-    if args.vec_env not in ("subproc", "dummy"):
-        raise ValueError(f"--vec-env must be subproc or dummy, got {args.vec_env!r}")
+    if args.vec_env not in ("subproc", "dummy", "batched"):
+        raise ValueError(f"--vec-env must be subproc, dummy or batched, got {args.vec_env!r}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "args.json").write_text(json.dumps(asdict(args), indent=2))
@@ -112,8 +113,21 @@ def main(args: Args):
         make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
         for i in range(args.n_envs)
     ]
-    vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and args.n_envs > 1) else DummyVecEnv
-    venv = vec_cls(fns)
+    if args.vec_env == "batched":
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from jitgym.envs.sb3_vec import FollowSB3VecEnv
+
+        (out / "monitor").mkdir(parents=True, exist_ok=True)
+        venv = VecMonitor(
+            FollowSB3VecEnv(args.n_envs, **env_kwargs),
+            str(out / "monitor" / "batched"),
+            info_keywords=("success",),
+        )
+        venv.seed(args.seed)
+    else:
+        vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and args.n_envs > 1) else DummyVecEnv
+        venv = vec_cls(fns)
     eval_env = DummyVecEnv([make_env_fn(args.env_id, env_kwargs, 10_000 + args.seed, 0)])
 
     ckpt_dir = out / "checkpoints"

@@ -88,7 +88,7 @@ class FollowVectorEnv(VectorEnv):
 
     # ---- reset ----------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed if isinstance(seed, int) else None)
         n = self.num_envs
         if seed is None:
             seeds = [None] * n

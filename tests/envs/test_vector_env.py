@@ -117,3 +117,70 @@ def test_analytic_caster_matches_bullet():
         # Bullet casts against convex shapes iteratively: mm-level, up to ~2 cm on far hits.
         assert np.median(err) < 1e-6 and np.max(err) < 0.03, scenario
         env.close()
+
+
+def test_sb3_vecenv_contract_matches_dummy_vec_env():
+    """The SB3 adapter against DummyVecEnv of single envs (same seeds, analytic caster): the
+    same observations, rewards, dones, terminal observations and TimeLimit flags."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from jitgym.envs.sb3_vec import FollowSB3VecEnv
+
+    n, limit = 2, 4
+    kwargs = {"scenario": "straight", "perception": "oracle"}
+    ours = FollowSB3VecEnv(n, max_episode_steps=limit, **kwargs)
+
+    def make(rank):
+        return lambda: gym.make(
+            "jitgym/Follow-v0", max_episode_steps=limit, ray_caster="analytic", **kwargs
+        )
+
+    ref = DummyVecEnv([make(i) for i in range(n)])
+    assert ours.num_envs == n and ours.observation_space == ref.observation_space
+    assert ours.action_space == ref.action_space
+    ours.seed(5)
+    ref.seed(5)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-5)
+    acts = np.random.default_rng(1).uniform(-1, 1, (2 * limit + 1, n, 4)).astype(np.float32)
+    seen_done = False
+    for a in acts:
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        assert o1.shape == (n, 45) and r1.dtype == np.float32 and d1.dtype == bool
+        assert isinstance(i1, list) and len(i1) == n
+        np.testing.assert_allclose(o1, o2, atol=1e-5)
+        np.testing.assert_allclose(r1, r2, atol=1e-5)
+        np.testing.assert_array_equal(d1, d2)
+        for k in np.nonzero(d1)[0]:
+            seen_done = True
+            np.testing.assert_allclose(
+                i1[k]["terminal_observation"], i2[k]["terminal_observation"], atol=1e-5
+            )
+            assert i1[k]["TimeLimit.truncated"] == i2[k]["TimeLimit.truncated"]
+            assert i1[k]["success"] == i2[k]["success"]
+    assert seen_done
+    assert ours.get_attr("config")[0].scenario == "straight"
+    assert ours.env_is_wrapped(object) == [False, False]
+    ours.close()
+    ref.close()
+
+
+def test_train_rl_batched_tiny_budget(tmp_path):
+    """train_rl.py --vec-env batched --n-envs 4 trains (a tiny budget) and saves a policy."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("train_rl", root / "train_rl.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["train_rl"] = mod
+    spec.loader.exec_module(mod)
+    args = mod.Args(
+        scenario="straight", total_timesteps=64, n_envs=4, vec_env="batched", n_steps=16,
+        batch_size=32, eval_freq=10_000_000, checkpoint_freq=10_000_000,
+        out=str(tmp_path / "run"), progress_bar=False,
+    )  # fmt: skip
+    folder, model = mod.main(args)
+    assert model.num_timesteps >= 64
+    assert (folder / "model.zip").exists()
