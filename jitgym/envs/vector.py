@@ -85,6 +85,7 @@ class FollowVectorEnv(VectorEnv):
         self._seeded = False
         self._people_dirty = True
         self._points = np.zeros((0, 0, 3), dtype=np.float32)
+        self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     # ---- reset ----------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -514,8 +515,12 @@ class FollowVectorEnv(VectorEnv):
             target_gt.visible_box if env.lock.frame < cfg.lock.designation_frames else None
         )
         locked = env.lock.select(tracks, env.fusion, odo_pose, scan.points, designation)
-        estimate, applied = env.fusion.step(
-            sim.control_dt, None if locked is None else locked.box_xywh_px, odo_pose, scan.points
+        estimate, applied = self._fusion_step(
+            env.fusion,
+            sim.control_dt,
+            None if locked is None else locked.box_xywh_px,
+            odo_pose,
+            scan.points,
         )
         if locked is not None:
             env.lock.report_measurement(applied)
@@ -532,6 +537,40 @@ class FollowVectorEnv(VectorEnv):
         tm["fusion"] += t3 - t2
         tm["task"] += t4 - t3
         return obs
+
+    def _fusion_step(self, fusion, dt, box, pose, points):
+        """TargetFusion.step with the prediction's F and Q built once per dt (the same numpy
+        calls as filterpy's predict, so the same numbers)."""
+        fusion.time_since_update += dt
+        if fusion.initialized:
+            if fusion.time_since_update > fusion.config.coast_timeout_s:
+                fusion.reset()
+            else:
+                fq = self._fq.get(dt)
+                if fq is None:  # as TargetFusion.predict builds them
+                    from filterpy.common import Q_discrete_white_noise
+
+                    cfg = fusion.config
+                    f = np.eye(6)
+                    f[:3, 3:] = np.eye(3) * dt
+                    q = np.zeros((6, 6))
+                    for axis, std in enumerate(
+                        (cfg.accel_std_xy, cfg.accel_std_xy, cfg.accel_std_z)
+                    ):
+                        idx = [axis, axis + 3]
+                        q[np.ix_(idx, idx)] = Q_discrete_white_noise(dim=2, dt=dt, var=std**2)
+                    self._fq[dt] = fq = (f, q)
+                f, q = fq
+                kf = fusion.kf
+                kf.F, kf.Q = f, q
+                kf.x = np.dot(f, kf.x)
+                kf.P = kf._alpha_sq * np.dot(np.dot(f, kf.P), f.T) + q
+        applied = False
+        if box is not None:
+            m = fusion.choose(fusion.measurements_for_box(box, pose, points), pose)
+            if m is not None:
+                applied = fusion.update(m)
+        return fusion.estimate(), applied
 
     def _command_velocity(self, active: np.ndarray, cmd: np.ndarray) -> None:
         """Simulator.command_velocity_body for each active drone, with the single env's numpy
