@@ -283,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_track_commands(sub, extra=(*TRAIN_SUBCOMMANDS, add_ablation_command))
     _add_follow_commands(sub, bsub)
-    from jitgym.perception.pem.commands import add_commands as add_perception_commands
+    from jitgym.bench.pem_commands import add_commands as add_perception_commands
 
     add_perception_commands(sub)
     return parser

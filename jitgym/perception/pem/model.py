@@ -28,6 +28,7 @@ corrupt or foreign file by name.
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from dataclasses import dataclass
@@ -290,6 +291,12 @@ class PemSampler:
 
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
+        bins = self.model.bins
+        names = ("visibility", "height", "shake", "overlap", "unseen", "people")
+        self._edges = {k: np.asarray(getattr(bins, k), dtype=np.float64) for k in names}
+        self._edge_lists = {k: list(getattr(bins, k)) for k in names}
+        m = self.model
+        self._needs_overlap = "overlap" in (*m.p_detect.factors, *m.p_switch.factors)
         self.people: dict[int, _Person] = {}
         self.fps: list[list[float]] = []  # [id, cx, cy, w, h, score]
         self.frame = 0
@@ -308,101 +315,142 @@ class PemSampler:
         m, rng, k = self.model, self.rng, self.strength
         self.frame += 1
         t = self.frame
-        bins = m.bins
         n = len(bodies)
         out: list[tuple[int, np.ndarray, float]] = []
+        crowd = 0
         if n:
             full = np.asarray(full_boxes, dtype=np.float64).reshape(n, 4)
             vis = np.asarray(visibility, dtype=np.float64)
-            overlap, partner = max_overlap(full)
             states = [self.people.setdefault(int(b), _Person()) for b in bodies]
-            seen = np.array([s.last_seen == t - 1 for s in states], dtype=np.int64)
+            seen = np.fromiter((s.last_seen == t - 1 for s in states), dtype=np.int64, count=n)
+            overlap, partner = max_overlap(full) if self._needs_overlap else (None, None)
             idx = {
-                "visibility": bins.index("visibility", vis),
-                "height": bins.index("height", full[:, 3]),
-                "shake": bins.index("shake", np.full(n, shake_deg)),
-                "overlap": bins.index("overlap", overlap),
+                "visibility": self._bin("visibility", vis),
+                "height": self._bin("height", full[:, 3]),
+                "shake": np.full(n, self._bin1("shake", shake_deg)),
+                "overlap": None if overlap is None else self._bin("overlap", overlap),
                 "seen": seen,
             }
             p_det = m.p_detect.lookup(idx)
             if k != 1.0:  # strength scales the miss probability
-                p_det = 1.0 - np.clip(k * (1.0 - p_det), 0.0, 1.0)
+                p_det = 1.0 - np.minimum(k * (1.0 - p_det), 1.0)
             candidate = (vis > 0) & (full[:, 3] >= m.min_box_height_px)
-            detected = candidate & (rng.random(n) < p_det)
-            p_sw = np.clip(k * m.p_switch.lookup(idx), 0.0, 1.0)
-            mean = m.box_mean.lookup(idx)
-            scale = m.box_scale.lookup(idx) * k
+            crowd = int(candidate.sum())
+            detected = np.flatnonzero(candidate & (rng.random(n) < p_det))
             draws = rng.random((n, 3))
             noise = (
                 rng.normal(size=(n, 4)) if m.box_family == "gaussian" else rng.laplace(size=(n, 4))
             )
-            for i in np.flatnonzero(detected):
-                s = states[i]
-                if s.track_id is None:
-                    s.track_id = self._fresh_id()
-                elif s.last_seen == t - 1:
-                    if draws[i, 0] < p_sw[i]:
-                        j = int(partner[i])
-                        other = states[j] if j >= 0 else None
-                        if (
-                            other is not None
-                            and other.track_id is not None
-                            and (draws[i, 1] < m.swap_share)
-                        ):
-                            s.track_id, other.track_id = other.track_id, s.track_id
-                        else:
-                            s.track_id = self._fresh_id()
-                else:
-                    gap = bins.index("unseen", np.array([t - s.last_seen]))[0]
-                    if draws[i, 1] >= m.p_keep[gap]:
-                        s.track_id = self._fresh_id()
-                e = self._box_error(noise[i], scale[i], mean[i], s, t, full[i])
-                s.error = e
-                s.last_seen = t
-                x, y, w, h = full[i]
-                w2, h2 = w * math.exp(e[2]), h * math.exp(e[3])
-                cx, cy = x + w / 2 + e[0] * w, y + h / 2 + e[1] * h
-                q = m.score_quantiles[idx["visibility"][i]]
-                score = float(np.interp(draws[i, 2], np.linspace(0, 1, len(q)), q))
-                out.append((s.track_id, np.array([cx - w2 / 2, cy - h2 / 2, w2, h2]), score))
-            crowd = int(candidate.sum())
-        else:
-            crowd = 0
+            if len(detected):
+                p_sw = np.minimum(k * m.p_switch.lookup(idx), 1.0)
+                for i in detected:
+                    self._assign_id(states, int(i), full, partner, draws[i], p_sw[i], t)
+                sub = {f: None if v is None else v[detected] for f, v in idx.items()}
+                errors, boxes = self._box_errors(
+                    [states[i] for i in detected],
+                    noise[detected],
+                    m.box_scale.lookup(sub) * k,
+                    m.box_mean.lookup(sub),
+                    full[detected],
+                    t,
+                )
+                q = m.score_quantiles[sub["visibility"]]
+                pos = draws[detected, 2] * (q.shape[1] - 1)
+                lo = np.minimum(pos.astype(np.int64), q.shape[1] - 2)
+                rows = np.arange(len(detected))
+                scores = q[rows, lo] + (q[rows, lo + 1] - q[rows, lo]) * (pos - lo)
+                for r, i in enumerate(detected):
+                    st = states[i]
+                    st.error = errors[r]
+                    st.last_seen = t
+                    out.append((st.track_id, boxes[r], float(scores[r])))
         out.extend(self._false_positives(shake_deg, crowd))
         return out
 
-    def _box_error(
+    def _bin(self, name: str, values: np.ndarray) -> np.ndarray:
+        edges = self._edges[name]
+        return np.maximum(np.searchsorted(edges, values, side="right") - 1, 0)
+
+    def _bin1(self, name: str, value: float) -> int:
+        return max(bisect.bisect_right(self._edge_lists[name], value) - 1, 0)
+
+    def _assign_id(
         self,
+        states: list[_Person],
+        i: int,
+        full: np.ndarray,
+        partner: np.ndarray | None,
+        draw: np.ndarray,
+        p_switch: float,
+        t: int,
+    ) -> None:
+        """Step 3 of the module docstring for detected person ``i`` (``partner``: per person
+        the one its box overlaps most, −1 when none; None: not computed yet)."""
+        s, m = states[i], self.model
+        if s.track_id is None:
+            s.track_id = self._fresh_id()
+        elif s.last_seen == t - 1:
+            if draw[0] < p_switch:
+                if partner is None:
+                    partner = max_overlap(full)[1]
+                j = int(partner[i])
+                other = states[j] if j >= 0 else None
+                if other is not None and other.track_id is not None and draw[1] < m.swap_share:
+                    s.track_id, other.track_id = other.track_id, s.track_id
+                else:
+                    s.track_id = self._fresh_id()
+        elif draw[1] >= m.p_keep[self._bin1("unseen", t - s.last_seen)]:
+            s.track_id = self._fresh_id()
+
+    def _box_errors(
+        self,
+        people: list[_Person],
         unit: np.ndarray,
         scale: np.ndarray,
         mean: np.ndarray,
-        person: _Person,
-        t: int,
         full: np.ndarray,
-    ) -> np.ndarray:
-        """The box error of a detection: AR(1) on the previous frame's error when the person
-        was detected then, redrawn (up to 4 times, then the cell mean) while the box would not
-        pair with the person (IoU < :data:`PAIR_IOU`). ``unit``: a standard draw (4,)."""
+        t: int,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Box errors (D, 4) of the detections and their boxes (D, 4) xywh: AR(1) on the
+        previous frame's error where the person was detected then; a draw whose box would not
+        pair with the person (IoU < :data:`PAIR_IOU`) is redrawn (up to 4 times, then the cell
+        mean). ``unit``: standard draws (D, 4)."""
         m = self.model
-        carry = person.error is not None and person.last_seen == t - 1
-        ar = m.box_ar if carry else np.zeros(4)
-        base = mean + ar * (person.error - mean) if carry else mean
+        carry = np.fromiter(
+            (p.error is not None and p.last_seen == t - 1 for p in people), bool, len(people)
+        )
+        ar = np.where(carry[:, None], m.box_ar, 0.0)
+        prev = np.array([p.error if c else np.zeros(4) for p, c in zip(people, carry, strict=True)])
+        base = mean + ar * (prev.reshape(-1, 4) - mean)
         gain = np.sqrt(1.0 - ar * ar) * scale
-        for _ in range(5):
-            e = base + gain * unit
-            if _pairs(e, full):
-                return e
-            unit = (
-                self.rng.normal(size=4) if m.box_family == "gaussian" else self.rng.laplace(size=4)
-            )
-        return base if _pairs(base, full) else mean
+        errors = base + gain * unit
+        boxes = _apply_errors(errors, full)
+        for r in np.flatnonzero(~_pairs(boxes, full)):
+            one = slice(r, r + 1)
+            for _ in range(4):
+                draw = (
+                    self.rng.normal(size=4)
+                    if m.box_family == "gaussian"
+                    else self.rng.laplace(size=4)
+                )
+                errors[r] = base[r] + gain[r] * draw
+                boxes[one] = _apply_errors(errors[one], full[one])
+                if _pairs(boxes[one], full[one])[0]:
+                    break
+            else:
+                base_box = _apply_errors(base[one], full[one])
+                errors[r] = base[r] if _pairs(base_box, full[one])[0] else mean[r]
+                boxes[one] = _apply_errors(errors[one], full[one])
+        return errors, boxes
 
     def _false_positives(self, shake_deg: float, crowd: int) -> list[tuple[int, np.ndarray, float]]:
         m, rng = self.model, self.rng
-        self.fps = [fp for fp in self.fps if rng.random() < m.fp_survival]
+        if self.fps:
+            alive = rng.random(len(self.fps)) < m.fp_survival
+            self.fps = [fp for fp, a in zip(self.fps, alive, strict=True) if a]
         idx = {
-            "shake": m.bins.index("shake", np.array([shake_deg])),
-            "people": m.bins.index("people", np.array([crowd])),
+            "shake": np.array([self._bin1("shake", shake_deg)]),
+            "people": np.array([self._bin1("people", crowd)]),
         }
         rate = float(m.fp_birth.lookup(idx)[0]) * self.strength
         if len(m.fp_boxes):
@@ -418,10 +466,22 @@ class PemSampler:
         return out
 
 
-def _pairs(error: np.ndarray, full: np.ndarray) -> bool:
-    """Whether the box that ``error`` makes of ``full`` (xywh) pairs with it."""
-    x, y, w, h = full
-    w2, h2 = w * math.exp(error[2]), h * math.exp(error[3])
-    cx, cy = x + w / 2 + error[0] * w, y + h / 2 + error[1] * h
-    box = np.array([[cx - w2 / 2, cy - h2 / 2, w2, h2]])
-    return bool(iou_xywh(box, np.asarray(full, dtype=np.float64).reshape(1, 4))[0, 0] >= PAIR_IOU)
+def _apply_errors(errors: np.ndarray, full: np.ndarray) -> np.ndarray:
+    """Boxes (D, 4) xywh made of full boxes (D, 4) by errors (D, 4): centre moved by dx, dy box
+    widths / heights, size scaled by exp(dlogw), exp(dlogh)."""
+    w, h = full[:, 2], full[:, 3]
+    w2, h2 = w * np.exp(errors[:, 2]), h * np.exp(errors[:, 3])
+    cx = full[:, 0] + w / 2 + errors[:, 0] * w
+    cy = full[:, 1] + h / 2 + errors[:, 1] * h
+    return np.column_stack([cx - w2 / 2, cy - h2 / 2, w2, h2])
+
+
+def _pairs(boxes: np.ndarray, full: np.ndarray) -> np.ndarray:
+    """(D,) whether each box (D, 4) xywh pairs with its person's full box (D, 4)."""
+    x0 = np.maximum(boxes[:, 0], full[:, 0])
+    y0 = np.maximum(boxes[:, 1], full[:, 1])
+    x1 = np.minimum(boxes[:, 0] + boxes[:, 2], full[:, 0] + full[:, 2])
+    y1 = np.minimum(boxes[:, 1] + boxes[:, 3], full[:, 1] + full[:, 3])
+    inter = np.maximum(x1 - x0, 0.0) * np.maximum(y1 - y0, 0.0)
+    union = boxes[:, 2] * boxes[:, 3] + full[:, 2] * full[:, 3] - inter
+    return inter >= PAIR_IOU * np.maximum(union, 1e-12)

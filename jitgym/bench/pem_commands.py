@@ -11,7 +11,8 @@ def _split(text: str) -> tuple[str, ...]:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from jitgym.perception.pem.record import RecordSpec, record
+    from jitgym.bench.pem_record import record
+    from jitgym.perception.pem.record import RecordSpec
 
     spec = RecordSpec(
         tracker=args.tracker,
@@ -38,6 +39,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     tracker = args.tracker or _json.loads((records / "manifest.json").read_text())["tracker"]
     model = fit_pem(episodes, tracker)
     model.save(args.out)
+    manifest = _json.loads((records / "manifest.json").read_text())
+    card = Path(args.out).with_suffix(".md")
+    card.write_text(model_card(model, manifest, args))
     q = model.quality
     result = {
         "out": str(args.out),
@@ -59,6 +63,50 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         for k, v in result.items():
             print(f"{k:<20} {v}")
     return 0
+
+
+def model_card(model, manifest: dict, args: argparse.Namespace) -> str:
+    """A short card for a fitted model: one fact per line."""
+    from jitgym.perception.pem.record import FLIGHT_MIX, RECORD_SEED_BASE
+
+    q = model.quality
+    offset = manifest["seed_offset"]
+    first = RECORD_SEED_BASE + offset
+    factors = {
+        k: ", ".join(q[k]["factors"]) or "none" for k in ("detection", "box", "switch", "fp_birth")
+    }
+    mix = ", ".join(f"{p} σ={n:g}" for p, n in FLIGHT_MIX)
+    lines = [
+        f"# Perception-error model of `{model.tracker}`",
+        "",
+        f'- Replays as: `perception="{model.tracker}-pem"` (or `"pem"` with this file\'s path).',
+        f"- Recorded by: `jitgym perception record --tracker {manifest['tracker']} "
+        f"--episodes {manifest['episodes']} --max-steps {manifest['max_steps']} "
+        f"--seed-offset {offset} --out RECORDS`.",
+        f"- Fitted by: `jitgym perception fit --records RECORDS --out {args.out}`.",
+        f"- Scenarios: {', '.join(manifest['scenarios'])}.",
+        f"- Flights: episode k flies the k-th of ({mix}), cycling.",
+        f"- Env seeds: {first} to {first + manifest['episodes'] - 1}.",
+        f"- Data: {q['episodes']} episodes, {q['frames']} frames, {q['detection']['samples']} "
+        "person-frames with a visible person.",
+        f"- Image size: {model.image_size[0]}×{model.image_size[1]} px.",
+        f"- Detection rate: {q['detection']['rate']:.3f}; factors kept: {factors['detection']}.",
+        f"- Box error: {q['box']['family']}; factors kept: {factors['box']}; "
+        f"AR(1) dx, dy, dlogw, dlogh: {', '.join(f'{a:.2f}' for a in q['box']['ar1'])}.",
+        f"- Identity switch rate per frame: {q['switch']['rate']:.4f}; factors kept: "
+        f"{factors['switch']}; swap share {q['switch']['swap_share']:.2f}.",
+        f"- Id kept on return after a gap: {q['returns']['keep_rate']:.2f} "
+        f"({q['returns']['samples']} returns).",
+        f"- False positives per frame: {q['fp_birth']['fp_per_frame']:.3f}; survival per frame "
+        f"{q['fp_birth']['survival']:.2f}; birth factors kept: "
+        f"{factors['fp_birth']}.",
+        "- Factors chosen by two-fold held-out log-likelihood (episodes split by parity):",
+    ]
+    for part in ("detection", "box", "switch", "fp_birth"):
+        trail = "; ".join(f"{k} {v}" for k, v in q[part]["held_out_log_likelihood"].items())
+        lines.append(f"  - {part}: {trail}.")
+    lines.append("- Fidelity on held-out seeds: `jitgym perception validate` (docs/perception.md).")
+    return "\n".join(lines) + "\n"
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
