@@ -150,9 +150,60 @@ def iou_xywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _iou(a[:, :2], a[:, :2] + a[:, 2:], a[:, 2:], b[:, :2], b[:, :2] + b[:, 2:], b[:, 2:])
 
 
+_PAIR_IOU: dict = {}  # dtype -> the compiled scalar kernel, built on the first pair of it
+
+
+def _pair_iou_kernel(dtype: np.dtype):
+    """:func:`_iou` for one pair of ``xywh`` boxes of one float dtype, compiled with numba on
+    first use (importing this module does not import numba): the same operations in the same
+    order in the same dtype (numba keeps float32 arithmetic in float32 as numpy does, and the
+    clip's 0 and the union's floor 1e-12 are constants of that dtype, as numpy's weak python
+    scalars are), with numpy's NaN propagation in the minimum, maximum and clip: the same bits."""
+    kernel = _PAIR_IOU.get(dtype)
+    if kernel is None:
+        import numba
+
+        zero, eps = dtype.type(0.0), dtype.type(1e-12)
+
+        @numba.njit(nogil=True)
+        def pair_iou(a, b):  # pragma: no cover - compiled
+            ax, ay, aw, ah = a[0], a[1], a[2], a[3]
+            bx, by, bw, bh = b[0], b[1], b[2], b[3]
+            ax1, ay1, bx1, by1 = ax + aw, ay + ah, bx + bw, by + bh
+            x0 = ax if (ax > bx or ax != ax) else bx
+            y0 = ay if (ay > by or ay != ay) else by
+            x1 = ax1 if (ax1 < bx1 or ax1 != ax1) else bx1
+            y1 = ay1 if (ay1 < by1 or ay1 != ay1) else by1
+            w = x1 - x0
+            h = y1 - y0
+            w = w if (w > zero or w != w) else zero
+            h = h if (h > zero or h != h) else zero
+            inter = w * h
+            union = aw * ah + bw * bh - inter
+            return inter / (union if (union > eps or union != union) else eps)
+
+        kernel = _PAIR_IOU[dtype] = pair_iou
+    return kernel
+
+
+_PAIR_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
 def box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two ``xywh`` boxes (4,): :func:`iou_xywh` of the pair."""
-    return float(iou_xywh(np.asarray(a).reshape(1, 4), np.asarray(b).reshape(1, 4))[0, 0])
+    """IoU of two ``xywh`` boxes (4,): :func:`iou_xywh` of the pair, to the bit.
+
+    Two float32 or two float64 boxes (what the env, the oracle and the target lock pass, several
+    times per step) take a compiled scalar kernel of the same arithmetic (about 1 µs instead of
+    the pairwise call's tens); any other input (lists, integers, mixed dtypes) takes
+    :func:`iou_xywh` itself."""
+    a = np.asarray(a)
+    b = np.asarray(b)
+    kernel = _PAIR_IOU.get(a.dtype)
+    if kernel is None and a.dtype in _PAIR_DTYPES:
+        kernel = _pair_iou_kernel(a.dtype)
+    if kernel is not None and b.dtype == a.dtype and a.shape == (4,) and b.shape == (4,):
+        return float(kernel(a, b))
+    return float(iou_xywh(a.reshape(1, 4), b.reshape(1, 4))[0, 0])
 
 
 def center_distance_cxcywh(a: np.ndarray, b: np.ndarray, aspect: float = 1.0) -> np.ndarray:
