@@ -1,5 +1,4 @@
-"""Where a tracker loses people, on a MOTChallenge split (the numbers behind the v1.2 run time in
-docs/tracker.md).
+"""Where a tracker loses people, on a MOTChallenge split.
 
     .venv/bin/python tools/tracker_diagnostics.py recall  --tracker jittrack --split data/jit_high/val
     .venv/bin/python tools/tracker_diagnostics.py returns --tracker jittrack --split data/jit_high/val
@@ -11,11 +10,13 @@ frames without a match (a return), whether the reported id is the one it had bef
 new id, or another person's (a swap), by gap length. ``handovers``: every id matched to one
 person in a frame and to another in the next; how far apart the two people were (centre
 distance in the first one's heights), whether the new holder had a match the frame before and
-whether the old holder has one after (the numbers behind the v1.3 run time).
+whether the old holder has one after.
+
+The frame's detections come from the tracker's observer (:class:`FrameEvent`), which changes
+nothing the tracker computes.
 """
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -23,7 +24,8 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from jitgym.tracking.shipped import frames_from_sequence, load_tracker
+from jitgym.tracking.model.config import replace_runtime
+from jitgym.tracking.shipped import TRACKER_RULES, frames_from_sequence, load_tracker
 from jitgym.types import iou_cxcywh, xywh_to_cxcywh
 
 SCORES = (0.3, 0.45, 0.5, 0.6, 0.7, 0.8)
@@ -49,22 +51,16 @@ def main() -> None:
     parser.add_argument("--tracker", default="jittrack", help="shipped name or checkpoint")
     parser.add_argument("--split", type=Path, default=Path("data/jit_high/val"))
     parser.add_argument("--sequences", type=int, default=3)
-    parser.add_argument("--runtime", default="{}", help="JSON of RuntimeConfig changes")
+    parser.add_argument("--rule", choices=TRACKER_RULES, default="shipped", help="run time")
+    parser.add_argument("--runtime", default="{}", help="JSON of run-time field changes")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
-    tracker = load_tracker(args.tracker, threads=args.threads)
-    tracker.runtime = dataclasses.replace(tracker.runtime, **json.loads(args.runtime))
-    model, captured = tracker.model, {}
-    decode = model.decode_frame_checked
-
-    def keep_track_free_pass(*a, **kw):
-        out, src = decode(*a, **kw)
-        captured["src"] = src
-        return out, src
-
-    model.decode_frame_checked = keep_track_free_pass  # the instance attribute shadows it
+    tracker = load_tracker(args.tracker, threads=args.threads, rule=args.rule)
+    tracker.runtime = replace_runtime(tracker.runtime, **json.loads(args.runtime))
+    captured = {}
+    tracker.observer = lambda event: captured.update(event=event)
     counts = {"gt": 0, "tracks": [0, 0], **{s: [0, 0] for s in SCORES}}
     returns = {k: [0, 0, 0] for k in ("1-3", "4-15", ">15")}  # same id, new id, another's
     handovers: list[tuple[float, bool, bool]] = []  # distance, new holder matched, old matched
@@ -82,9 +78,9 @@ def main() -> None:
             hit = matched(g[:, 2:6], pred)
             counts["tracks"][0] += len(hit)
             counts["tracks"][1] += len(pred)
-            src = captured["src"]
-            s = src.logits[-1].sigmoid().numpy()
-            cx, cy, w, h = (src.boxes[-1].numpy() * np.tile(rgb.shape[1::-1], 2)).T
+            event = captured["event"]
+            s = event.scores
+            cx, cy, w, h = (event.boxes * np.tile(rgb.shape[1::-1], 2)).T
             det = np.stack((cx - w / 2, cy - h / 2, w, h), axis=1)
             for score in SCORES:
                 counts[score][0] += len(matched(g[:, 2:6], det[s >= score]))

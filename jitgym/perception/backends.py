@@ -86,9 +86,11 @@ def _load_builtin() -> None:
 
 
 def _tracker_factory(name: str) -> Callable[..., PerceptionBackend]:
-    def factory(threads: int | None = None, backend: str = "auto") -> PerceptionBackend:
+    def factory(
+        threads: int | None = None, backend: str = "auto", rule: str = "shipped"
+    ) -> PerceptionBackend:
         from jitgym.perception.tracker_backend import TrackerBackend
 
-        return TrackerBackend(name, threads=threads, backend=backend)
+        return TrackerBackend(name, threads=threads, backend=backend, rule=rule)
 
     return factory

@@ -187,9 +187,10 @@ def run_row(job: dict[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     tracker = load_tracker(str(last), threads=threads)
     if job.get("runtime") is not None:
-        from jitgym.tracking.model.config import RuntimeConfig
+        from jitgym.tracking.model.config import runtime_from_dict
+        from jitgym.tracking.model.runtime import JitTrackTracker
 
-        tracker.runtime = RuntimeConfig(**job["runtime"])
+        tracker = JitTrackTracker(tracker.network, runtime_from_dict(job["runtime"]))
     tuned = None
     if job.get("tune_val") is not None:
         from jitgym.tracking.runtime_tuning import tune_runtime
@@ -435,28 +436,28 @@ def _command(**kw: Any) -> str:
 def _row_runtime(
     runtime_from: str | Path | None, changes: dict[str, Any] | None
 ) -> dict[str, Any] | None:
-    """The RuntimeConfig fields every row is scored with (None: each row's own defaults);
-    ValueError naming a field that RuntimeConfig lacks or a value it rejects."""
-    import dataclasses
-
-    from jitgym.tracking.model.config import RuntimeConfig
+    """The run time every row is scored with, as a header dict (None: each row's own); ValueError
+    naming a field the run time lacks or a value it rejects."""
+    from jitgym.tracking.model.config import (
+        MotrRuleConfig,
+        check_runtime_changes,
+        replace_runtime,
+    )
 
     if runtime_from is None and not changes:
         return None
-    base = RuntimeConfig()
+    base = MotrRuleConfig()
     if runtime_from is not None:
         from jitgym.tracking.model.checkpoint import load_checkpoint
 
         base = load_checkpoint(runtime_from).config.runtime
     changes = dict(changes or {})
-    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
-    bad = sorted(set(changes) - known)
-    if bad:
-        raise ValueError(
-            f"runtime changes: unknown RuntimeConfig fields {bad}; accepted: {sorted(known)}"
-        )
+    try:
+        check_runtime_changes(changes)
+    except ValueError as error:
+        raise ValueError(f"runtime changes: {error}") from None
     changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
-    return dataclasses.asdict(dataclasses.replace(base, **changes))  # validated here
+    return replace_runtime(base, **changes).to_dict()  # validated here
 
 
 def run_ablation(

@@ -44,8 +44,9 @@ from jitgym.tracking.model.appearance import (
 )
 from jitgym.tracking.model.association import embedding_distance
 from jitgym.tracking.model.box_ops import numpy_center_distance
+from jitgym.tracking.model.frozen_network import FrozenNetwork
 from jitgym.tracking.model.model import JitTrackModel
-from jitgym.tracking.model.runtime import JitTrackTracker, box_colours, colour_distance
+from jitgym.tracking.model.runtime import box_colours, colour_distance
 from jitgym.tracking.shipped import frames_from_sequence
 
 MIN_SCORE = 0.4
@@ -96,7 +97,7 @@ def collect_appearance(
     if not isinstance(frame_step, int) or frame_step < 1:
         raise ValueError(f"frame_step must be an int >= 1, got {frame_step!r}")
     model = model.eval()
-    tracker = JitTrackTracker(model)  # for its input preprocessing
+    network = FrozenNetwork(model)  # for its input preprocessing
     rows: dict[str, list[np.ndarray]] = {f.name: [] for f in dataclasses.fields(AppearanceSamples)}
     bar = tqdm(seq_dirs, desc="appearance samples", unit="seq", disable=not progress)
     for s, seq_dir in enumerate(bar):
@@ -105,7 +106,7 @@ def collect_appearance(
         for t, rgb in enumerate(frames_from_sequence(seq_dir), start=1):
             if (t - 1) % frame_step:
                 continue
-            out = model.decode_frame(model.encode(tracker._preprocess(rgb)), 0, None)
+            out = model.decode_frame(model.encode(network.preprocess(rgb)), 0, None)
             scores = out.logits[-1].sigmoid().float().cpu().numpy()
             boxes = out.boxes[-1].float().cpu().numpy()
             keep = np.flatnonzero(scores >= min_score)

@@ -1,19 +1,18 @@
-"""Fit the learned association scores (run time v1.4) on a validation split.
+"""Fit the revival network on a validation split.
 
-A tracker that reports detections (``RuntimeConfig.report_detections``) makes two pairing
-decisions per frame: which live track takes which detection (*matching*)
-and which birth takes which remembered lost id back (*revival*). This module runs a checkpoint
-over validation sequences under its own run time, records every pair it decided between
-(:attr:`JitTrackTracker.match_log`, :attr:`JitTrackTracker.revival_log`), labels each pair from
-the ground truth (boxes matched to ground-truth people one to one at IoU ≥ 0.5 per frame; a
-track or lost track is the person its last reported box matched), and fits a logistic
-regression of "same person" on the pair's features
-(by default every feature of :data:`~jitgym.tracking.model.config.MATCH_FEATURE_CATALOGUE` /
-:data:`~jitgym.tracking.model.config.REVIVAL_FEATURE_CATALOGUE`; the velocity features need the
-run time's ``velocity_gain``, which ``runtime_changes`` can set, the embedding distance a
-checkpoint with an appearance head). The stored threshold is the one with most correct minus
-wrong pairings when the pairs of a frame are matched one to one (Hungarian) as the run time
-does; ``jitgym track tune`` can refine it. The test split is never read.
+:class:`~jitgym.tracking.model.runtime.DetectionRuleTracker` gives a birth the id of a
+remembered lost track where a small network scores the pair above its threshold
+(:attr:`~jitgym.tracking.model.config.DetectionRuleConfig.revive_weights`). This module runs a
+checkpoint over validation sequences under its own run time, records every (birth, lost track)
+pair it decided between through the tracker's observer (:class:`~.model.runtime.FrameEvent`),
+labels each pair from the ground truth (boxes matched to ground-truth people one to one at
+IoU ≥ 0.5 per frame; a lost track is the person its last reported box matched), and fits an
+ensemble of one-hidden-layer tanh networks of "same person" on the pairs' features (by default
+every feature of :data:`~jitgym.tracking.model.config.REVIVAL_FEATURE_CATALOGUE`; the velocity
+features need the run time's ``velocity_gain``, which ``runtime_changes`` can set, the
+embedding distance a checkpoint with an appearance head). The stored threshold is the one
+with most correct minus wrong pairings when the pairs of a frame are matched one to one
+(Hungarian) as the run time does. The test split is never read.
 
 ``jitgym track fit-association --checkpoint A.pt --checkpoint B.pt --val data/jit_highv/val
 --sequences 10 --out-dir runs/assoc`` pools the pairs of every checkpoint (so that they ship
@@ -39,22 +38,17 @@ from jitgym.tracking.data.motchallenge import (
 from jitgym.tracking.model.association import association_scores, select_features
 from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 from jitgym.tracking.model.config import (
-    MATCH_FEATURE_CATALOGUE,
     REVIVAL_FEATURE_CATALOGUE,
-    RuntimeConfig,
+    DetectionRuleConfig,
     check_feature_names,
+    replace_runtime,
 )
-from jitgym.tracking.model.runtime import JitTrackTracker
+from jitgym.tracking.model.runtime import DetectionRuleTracker, FrameEvent
 from jitgym.tracking.shipped import frames_from_sequence
 
 MATCH_IOU = 0.5
 """IoU at which a box is a ground-truth person (the evaluation's threshold)."""
 
-
-KINDS = {"match": MATCH_FEATURE_CATALOGUE, "revival": REVIVAL_FEATURE_CATALOGUE}
-"""The two learned scores and every feature their logs record (the columns of the pairs)."""
-FIELD_PREFIX = {"match": "match", "revival": "revive"}
-"""Each kind's ``RuntimeConfig`` fields: ``<prefix>_weights``, ``<prefix>_threshold``."""
 
 
 @dataclass(frozen=True)
@@ -64,8 +58,7 @@ class AssociationPairs:
     features: (K, F); same: (K,) bool, both sides are one ground-truth person; known: (K,)
     bool, both sides matched a ground-truth person (the rest are not fitted on); group: (K,)
     int, the decision the pair belongs to (pairs of one group are matched one to one); a / b:
-    (K,) int, the pair's two sides within the group (track and detection, or birth and lost
-    track).
+    (K,) int, the pair's two sides within the group (birth and lost track).
     """
 
     features: np.ndarray
@@ -100,9 +93,9 @@ class AssociationPairs:
         return AssociationPairs(**{k: np.concatenate(v) for k, v in fields.items()})
 
 
-def all_features(kind: str) -> tuple[str, ...]:
-    """Every feature of ``kind``'s catalogue, the bias last (the default fitted set)."""
-    return tuple(n for n in KINDS[kind] if n != "bias") + ("bias",)
+def all_features() -> tuple[str, ...]:
+    """Every revival feature, the bias last (the default fitted set)."""
+    return tuple(n for n in REVIVAL_FEATURE_CATALOGUE if n != "bias") + ("bias",)
 
 
 def match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
@@ -128,17 +121,14 @@ def _xywh(cxcywh_norm: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return np.c_[b[:, :2] - 0.5 * b[:, 2:], b[:, 2:]]
 
 
-def collect_pairs(
-    tracker: JitTrackTracker, seq_dir: Path, kinds: Iterable[str] = tuple(KINDS)
-) -> dict[str, AssociationPairs]:
-    """Run ``tracker`` (its own run time) over one sequence and label the pairs of the
-    decisions of each of ``kinds``: ``{"match": ..., "revival": ...}``."""
-    kinds = list(kinds)
+def collect_pairs(tracker: DetectionRuleTracker, seq_dir: Path) -> AssociationPairs:
+    """Run ``tracker`` (its own run time) over one sequence and label the (birth, lost track)
+    pairs of its revival decisions."""
     seq = read_motchallenge_sequence(seq_dir)
     scale = np.array([seq.width, seq.height, seq.width, seq.height], dtype=np.float64)
     tracker.reset()
-    tracker.match_log = [] if "match" in kinds else None
-    tracker.revival_log = [] if "revival" in kinds else None
+    events: list[FrameEvent] = []
+    tracker.observer = lambda event: events.append(event) if event.revival is not None else None
     person_of: dict[tuple[int, int], int] = {}  # (track id, frame) -> ground-truth id
     last_seen: dict[int, list[int]] = {}  # track id -> frames it was reported in
     try:
@@ -149,50 +139,40 @@ def collect_pairs(
             for tr, g in zip(tracks, people, strict=True):
                 person_of[(tr.id, t)] = int(g)
                 last_seen.setdefault(tr.id, []).append(t)
-        logs = {"match": tracker.match_log, "revival": tracker.revival_log}
     finally:
-        tracker.match_log = tracker.revival_log = None
+        tracker.observer = None
 
     def person_before(tid: int, t: int) -> int:
         before = [f for f in last_seen.get(tid, []) if f < t]
         return person_of[(tid, before[-1])] if before else -1
 
-    out = {}
-    for kind in kinds:
-        parts = []
-        for g, entry in enumerate(logs[kind]):
-            t = entry["frame"]
-            if kind == "match":  # features (tracks, detections)
-                side_a = [person_before(tid, t) for tid in entry["track_ids"]]
-                side_b = match_people(_xywh(entry["boxes"], scale), seq.boxes[t], seq.ids[t])
-            else:  # features (births, lost tracks)
-                side_a = match_people(_xywh(entry["born"], scale), seq.boxes[t], seq.ids[t])
-                side_b = [person_before(tid, t) for tid in entry["lost_ids"]]
-            feats = entry["features"]
-            pa, pb = np.meshgrid(np.asarray(side_a), np.asarray(side_b), indexing="ij")
-            a, b = np.indices(feats.shape[:2])
-            parts.append(
-                AssociationPairs(
-                    features=feats.reshape(-1, feats.shape[-1]).astype(np.float64),
-                    same=((pa >= 0) & (pa == pb)).ravel(),
-                    known=((pa >= 0) & (pb >= 0)).ravel(),
-                    group=np.full(pa.size, g, dtype=np.int64),
-                    a=a.ravel().astype(np.int64),
-                    b=b.ravel().astype(np.int64),
-                )
-            )
-        # Groups are already numbered across the log: concatenate without renumbering.
-        out[kind] = (
+    parts = []
+    for g, event in enumerate(events):
+        t, pairs = event.frame, event.revival
+        side_a = match_people(_xywh(pairs.born, scale), seq.boxes[t], seq.ids[t])
+        side_b = [person_before(tid, t) for tid in pairs.lost_ids]
+        feats = pairs.features
+        pa, pb = np.meshgrid(np.asarray(side_a), np.asarray(side_b), indexing="ij")
+        a, b = np.indices(feats.shape[:2])
+        parts.append(
             AssociationPairs(
-                **{
-                    f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                    for f in dataclasses.fields(AssociationPairs)
-                }
+                features=feats.reshape(-1, feats.shape[-1]).astype(np.float64),
+                same=((pa >= 0) & (pa == pb)).ravel(),
+                known=((pa >= 0) & (pb >= 0)).ravel(),
+                group=np.full(pa.size, g, dtype=np.int64),
+                a=a.ravel().astype(np.int64),
+                b=b.ravel().astype(np.int64),
             )
-            if parts
-            else AssociationPairs.empty(len(KINDS[kind]))
         )
-    return out
+    if not parts:
+        return AssociationPairs.empty(len(REVIVAL_FEATURE_CATALOGUE))
+    # Groups are already numbered across the events: concatenate without renumbering.
+    return AssociationPairs(
+        **{
+            f.name: np.concatenate([getattr(p, f.name) for p in parts])
+            for f in dataclasses.fields(AssociationPairs)
+        }
+    )
 
 
 def _known_examples(pairs: AssociationPairs):
@@ -210,28 +190,6 @@ def _known_examples(pairs: AssociationPairs):
     return x, y
 
 
-def fit_weights(pairs: AssociationPairs, l2: float = 1e-3) -> np.ndarray:
-    """Logistic-regression weights (F,) of ``same`` on the features of the ``known`` pairs
-    (L-BFGS on the mean log-loss + ``l2`` ‖w‖²; the last feature is the bias, not penalised)."""
-    import torch
-
-    x, y = _known_examples(pairs)
-    w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
-    penalised = torch.ones(x.shape[1], dtype=torch.float64)
-    penalised[-1] = 0.0
-    opt = torch.optim.LBFGS([w], max_iter=500, line_search_fn="strong_wolfe")
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(x @ w, y)
-        loss = loss + l2 * (penalised * w * w).sum()
-        loss.backward()
-        return loss
-
-    opt.step(closure)
-    return w.detach().numpy()
-
-
 def fit_network(
     pairs: AssociationPairs,
     hidden: int = 16,
@@ -241,8 +199,7 @@ def fit_network(
     weight_decay: float = 1e-3,
 ) -> np.ndarray:
     """Weights of a one-hidden-layer tanh score of ``same`` on the features of the ``known``
-    pairs (run time v1.9, :attr:`~.config.RuntimeConfig.revive_hidden`), flat as
-    :func:`~.association.association_scores` reads them.
+    pairs, flat as :func:`~.association.association_scores` reads them.
 
     ``members`` networks of ``hidden`` units each (seeds ``seed``, ``seed + 1``, ...) are
     trained on the standardised features (full batch, Adam 3e-3 with ``weight_decay``,
@@ -328,44 +285,17 @@ THRESHOLDS = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
 """Thresholds (log-odds) :func:`fit_association` chooses from."""
 
 
-def hand_rule_scores(kind: str, pairs: AssociationPairs, runtime: RuntimeConfig) -> np.ndarray:
-    """Scores (K,) with which :func:`pairing_counts` at threshold 0 makes the hand rule's
-    pairings of ``runtime`` for ``kind``: the matching's IoU blend gated at ``confirm_iou``
-    (the run time drops below-gate pairs after its Hungarian, this before it: they differ
-    where a gated pair displaces another), or the revival's gates on IoU, distance and colour
-    with cost distance − IoU + colour (the same decisions)."""
-    names = KINDS[kind]
-    f = {name: pairs.features[:, k] for k, name in enumerate(names)}
-    if kind == "match":
-        w = runtime.seen_weight
-        blend = (1 - w) * f["iou_predicted"] + w * f["iou_seen"]
-        return np.where(blend >= runtime.confirm_iou, 1.0 + blend, -np.inf)
-    ok = f["iou"] >= runtime.revive_iou
-    cost = -f["iou"]
-    if runtime.revive_distance > 0:
-        ok |= f["distance"] < runtime.revive_distance
-        cost = f["distance"] - f["iou"]
-    if runtime.revive_colour > 0:
-        ok &= f["colour"] < runtime.revive_colour
-        cost = cost + f["colour"]
-    return np.where(ok, 1e3 - cost, -np.inf)
-
-
 def as_run_scores(
-    kind: str, pairs: AssociationPairs, runtime: RuntimeConfig
-) -> tuple[np.ndarray, float]:
+    pairs: AssociationPairs, runtime: DetectionRuleConfig
+) -> tuple[np.ndarray, float] | None:
     """Scores (K,) and threshold with which :func:`pairing_counts` makes ``runtime``'s own
-    pairings for ``kind``: its learned score where it has weights, else its hand rule
-    (:func:`hand_rule_scores`)."""
-    prefix = FIELD_PREFIX[kind]
-    weights = getattr(runtime, f"{prefix}_weights")
-    if not weights:
-        return hand_rule_scores(kind, pairs, runtime), 0.0
-    names = getattr(runtime, f"{prefix}_feature_names")
-    chosen = select_features(pairs.features, names, KINDS[kind])
-    hidden = runtime.revive_hidden if kind == "revival" else 0
-    scores = association_scores(chosen, weights, hidden)
-    return scores, getattr(runtime, f"{prefix}_threshold")
+    revivals (None: it has no revival network)."""
+    if not runtime.revive_weights:
+        return None
+    names = runtime.revive_feature_names
+    chosen = select_features(pairs.features, names, REVIVAL_FEATURE_CATALOGUE)
+    scores = association_scores(chosen, runtime.revive_weights, runtime.revive_hidden)
+    return scores, runtime.revive_threshold
 
 
 def fit_association(
@@ -374,18 +304,16 @@ def fit_association(
     out_dir: str | Path,
     max_sequences: int | None = 10,
     threads: int = 1,
-    kinds: Sequence[str] = ("match", "revival"),
     runtime_changes: dict | None = None,
-    feature_names: dict[str, Sequence[str]] | None = None,
-    revive_hidden: int = 0,
+    feature_names: Sequence[str] | None = None,
+    revive_hidden: int = 16,
     revive_members: int = 4,
 ) -> dict:
-    """Collect the pairs of every checkpoint (under its own run time, with ``runtime_changes``
-    applied, e.g. ``{"velocity_gain": 0.3}``) on ``val_root``, fit one score per kind on all of
-    them over ``feature_names[kind]`` (default: :func:`all_features`; the revival score a
-    logistic one, or with ``revive_hidden`` > 0 the :func:`fit_network` ensemble of
-    ``revive_members`` networks of that many units), and save
-    ``<out_dir>/<stem>.assoc.pt`` per checkpoint with the changes and the scores in its run
+    """Collect the revival pairs of every checkpoint (under its own run time, with
+    ``runtime_changes`` applied, e.g. ``{"velocity_gain": 0.3}``) on ``val_root``, fit one
+    :func:`fit_network` ensemble of ``revive_members`` networks of ``revive_hidden`` units on
+    all of them over ``feature_names`` (default: :func:`all_features`), and save
+    ``<out_dir>/<stem>.assoc.pt`` per checkpoint with the changes and the network in its run
     time. Returns the summary written to ``<out_dir>/association.json``."""
     import torch
 
@@ -393,70 +321,62 @@ def fit_association(
 
     if not checkpoints:
         raise ValueError("fit_association needs at least one checkpoint")
-    for name, value, low in (
-        ("revive_hidden", revive_hidden, 0),
-        ("revive_members", revive_members, 1),
-    ):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(
-                f"{name} must be an int >= {low} (revive_hidden 0: logistic), got {value!r}"
-            )
-    bad = sorted(set(kinds) - set(KINDS)) or ([] if kinds else ["(none)"])
-    if bad:
-        raise ValueError(f"unknown association kinds {bad}; accepted: {sorted(KINDS)}")
+    for name, value in (("revive_hidden", revive_hidden), ("revive_members", revive_members)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     torch.set_num_threads(threads)
     val_root = Path(val_root)
     dirs = find_motchallenge_sequences(val_root)[:max_sequences]
     loaded = [load_checkpoint(Path(c)) for c in checkpoints]
-    names = {
-        k: check_feature_names(
-            f"{k} features ", list((feature_names or {}).get(k, all_features(k))), KINDS[k]
-        )
-        for k in kinds
-    }
+    names = check_feature_names(
+        "revival features ", list(feature_names or all_features()), REVIVAL_FEATURE_CATALOGUE
+    )
     for ckpt, item in zip(checkpoints, loaded, strict=True):
         model = item.model
-        model.config = model.config.replace(
-            runtime=dataclasses.replace(model.config.runtime, **(runtime_changes or {}))
-        )
         rt = model.config.runtime
-        if not rt.report_detections or rt.revive_frames == 0:
+        if not isinstance(rt, DetectionRuleConfig):
             raise ValueError(
-                f"{ckpt}: its run time must report detections and keep lost tracks "
-                f"(report_detections=True, revive_frames > 0), got report_detections="
-                f"{rt.report_detections}, revive_frames={rt.revive_frames}"
+                f"{ckpt}: its run time must be the detection-reporting rule with a lost-track "
+                f"memory (DetectionRuleConfig, revive_frames > 0), got {type(rt).__name__}"
             )
-    mine: list[dict[str, AssociationPairs]] = []
+        rt = replace_runtime(rt, **(runtime_changes or {}))
+        if rt.revive_frames == 0:
+            raise ValueError(f"{ckpt}: its run time keeps no lost tracks (revive_frames=0)")
+        model.config = model.config.replace(runtime=rt)
+    mine: list[AssociationPairs] = []
     for item in loaded:
-        tracker = JitTrackTracker(item.model)
-        per_seq = [collect_pairs(tracker, d, kinds) for d in dirs]
-        mine.append(
-            {k: AssociationPairs.concatenate([p[k] for p in per_seq], len(KINDS[k])) for k in kinds}
-        )
+        tracker = DetectionRuleTracker(item.model)
+        per_seq = [collect_pairs(tracker, d) for d in dirs]
+        mine.append(AssociationPairs.concatenate(per_seq, len(REVIVAL_FEATURE_CATALOGUE)))
+    pairs = AssociationPairs.concatenate(mine, len(REVIVAL_FEATURE_CATALOGUE))
+    pairs = dataclasses.replace(
+        pairs, features=select_features(pairs.features, names, REVIVAL_FEATURE_CATALOGUE)
+    )
+    hidden = revive_hidden * revive_members
+    weights = fit_network(pairs, revive_hidden, revive_members)
+    threshold, rows = choose_threshold(
+        pairs, association_scores(pairs.features, weights, hidden), THRESHOLDS
+    )
+
+    def fitted_counts(m: AssociationPairs) -> dict[str, int]:
+        chosen = select_features(m.features, names, REVIVAL_FEATURE_CATALOGUE)
+        return pairing_counts(m, association_scores(chosen, weights, hidden), threshold)
+
+    per_checkpoint = []
+    for c, item, m in zip(checkpoints, loaded, mine, strict=True):
+        run = as_run_scores(m, item.model.config.runtime)
+        per_checkpoint.append({
+            "checkpoint": str(c),
+            "as_run": pairing_counts(m, *run) if run is not None else None,
+            "fitted": fitted_counts(m),
+        })  # fmt: skip
     summary: dict = {
         "val": str(val_root),
         "sequences": [d.name for d in dirs],
         "runtime_changes": dict(runtime_changes or {}),
-        "kinds": {},
-    }
-    fitted: dict[str, tuple[np.ndarray, float]] = {}
-    for kind in kinds:
-        pairs = AssociationPairs.concatenate([m[kind] for m in mine], len(KINDS[kind]))
-        pairs = dataclasses.replace(
-            pairs, features=select_features(pairs.features, names[kind], KINDS[kind])
-        )
-        hidden = revive_hidden * revive_members if kind == "revival" else 0
-        if hidden:
-            weights = fit_network(pairs, revive_hidden, revive_members)
-        else:
-            weights = fit_weights(pairs)
-        threshold, rows = choose_threshold(
-            pairs, association_scores(pairs.features, weights, hidden), THRESHOLDS
-        )
-        fitted[kind] = (weights, threshold, hidden)
-        summary["kinds"][kind] = {
-            "features": list(names[kind]),
-            "model": f"network {revive_members} x {revive_hidden} tanh" if hidden else "logistic",
+        "revival": {
+            "features": list(names),
+            "model": f"network {revive_members} x {revive_hidden} tanh",
             "hidden": hidden,
             "weights": [float(w) for w in weights],
             "threshold": threshold,
@@ -464,45 +384,27 @@ def fit_association(
             "known_pairs": int(pairs.known.sum()),
             "same_pairs": int(pairs.same.sum()),
             "thresholds": rows,
-            "per_checkpoint": [
-                {
-                    "checkpoint": str(c),
-                    "as_run": pairing_counts(
-                        m[kind], *as_run_scores(kind, m[kind], item.model.config.runtime)
-                    ),
-                    "fitted": pairing_counts(
-                        m[kind],
-                        association_scores(
-                            select_features(m[kind].features, names[kind], KINDS[kind]),
-                            weights,
-                            hidden,
-                        ),
-                        threshold,
-                    ),
-                }
-                for c, item, m in zip(checkpoints, loaded, mine, strict=True)
-            ],
-        }
+            "per_checkpoint": per_checkpoint,
+        },
+    }
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary["out"] = []
+    change = {
+        "revive_weights": tuple(weights),
+        "revive_threshold": threshold,
+        "revive_feature_names": names,
+        "revive_hidden": hidden,
+    }
     for ckpt, item in zip(checkpoints, loaded, strict=True):
         model = item.model
-        change = {}
-        for kind, (weights, threshold, hidden) in fitted.items():
-            change[f"{FIELD_PREFIX[kind]}_weights"] = tuple(weights)
-            change[f"{FIELD_PREFIX[kind]}_threshold"] = threshold
-            change[f"{FIELD_PREFIX[kind]}_feature_names"] = names[kind]
-            if kind == "revival":
-                change["revive_hidden"] = hidden
         model.config = model.config.replace(
-            runtime=dataclasses.replace(model.config.runtime, **change)
+            runtime=replace_runtime(model.config.runtime, **change)
         )
         target = out_dir / f"{Path(ckpt).stem}.assoc.pt"
         fit_meta = {
             "val": str(val_root),
             "sequences": len(dirs),
-            "kinds": sorted(fitted),
             "checkpoints": [str(c) for c in checkpoints],
             "runtime_changes": dict(runtime_changes or {}),
             "revive_hidden": revive_hidden,

@@ -1,9 +1,10 @@
 """Choose a trained tracker's run-time thresholds on a validation split.
 
-The birth / death / output scores of :class:`~jitgym.tracking.model.config.RuntimeConfig` are
-inference settings (MOTR picks them by hand per dataset). Here they are chosen by a small grid
-search on a *validation* split (the synthetic generator's ``val`` split, its own seeds), by
-MOTA + IDF1, and stored in the checkpoint's config; the test split is never looked at.
+A run time's thresholds (:class:`~jitgym.tracking.model.config.MotrRuleConfig`,
+:class:`~jitgym.tracking.model.config.DetectionRuleConfig`) are inference settings (MOTR picks
+them by hand per dataset). Here they are chosen by a small grid search on a *validation* split
+(the synthetic generator's ``val`` split, its own seeds), by MOTA + IDF1, and stored in the
+checkpoint's config; the test split is never looked at.
 
 ``jitgym track tune --checkpoint runs/track/jittrack/last.pt --val data/jit_high/val`` writes
 ``<checkpoint>.tuned.pt`` (or ``--out``) with the best runtime and prints the grid.
@@ -19,44 +20,40 @@ from pathlib import Path
 
 from jitgym.tracking.data.motchallenge import find_motchallenge_sequences
 from jitgym.tracking.evaluation import evaluate
-from jitgym.tracking.model.config import RuntimeConfig
+from jitgym.tracking.model.config import RuntimeConfig, check_runtime_changes
 from jitgym.tracking.model.runtime import JitTrackTracker
 from jitgym.tracking.shipped import frames_from_sequence, run_tracker
 
-DEFAULT_GRID: dict[str, tuple[float, ...]] = {
-    "detection_check": (True,),
-    "report_detections": (True,),
-    "camera_motion": (True,),
-    "revive_frames": (30,),
-    "death_score": (0.4,),
-    "birth_score": (0.5, 0.6, 0.7),
-    "miss_tolerance": (1, 2),
-    "revive_distance": (0.0, 3.0),
-    "revive_colour": (0.0, 0.4),
-    "seen_weight": (0.0, 0.5),
+DEFAULT_GRIDS: dict[str, dict[str, tuple[float | int, ...]]] = {
+    "motr": {
+        "birth_score": (0.5, 0.6, 0.7),
+        "death_score": (0.4, 0.5),
+        "output_score": (0.5, 0.6, 0.7),
+    },
+    "detections": {
+        "birth_score": (0.5, 0.6, 0.7),
+        "miss_tolerance": (1, 2),
+        "report_score": (0.3, 0.4),
+        "seen_weight": (0.0, 0.5),
+    },
 }
-"""Values tried per field (the rest stay as in the checkpoint); combinations with death >
-birth are skipped. The v1.3 run time: detections reported under the track queries' ids
-(``report_detections``), camera-motion compensation and a 30-frame lost-track memory on;
-48 combinations of birth score, miss tolerance, the revival cues and whether matching also
-reads each track's last matched box (``seen_weight``, new in v1.3)."""
+"""Values tried per field of each rule (the rest stay as in the checkpoint); combinations with
+death > birth are skipped."""
 
 
 def runtime_grid(
     base: RuntimeConfig, grid: dict[str, Sequence[float | int | bool]] | None = None
 ) -> list[RuntimeConfig]:
-    """Every valid combination of ``grid`` (default :data:`DEFAULT_GRID`) over ``base``."""
-    grid = DEFAULT_GRID if grid is None else grid
-    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
-    bad = sorted(set(grid) - known)
-    if bad:
-        raise ValueError(f"unknown RuntimeConfig fields {bad}; accepted: {sorted(known)}")
+    """Every valid combination of ``grid`` (default: ``base``'s rule's :data:`DEFAULT_GRIDS`)
+    over ``base``; ValueError naming a field ``base``'s rule lacks."""
+    grid = DEFAULT_GRIDS[base.rule] if grid is None else grid
+    check_runtime_changes(dict(grid), base.rule)
     out = []
     keys = list(grid)
     for values in itertools.product(*(grid[k] for k in keys)):
         change = dict(zip(keys, values, strict=True))
         birth = change.get("birth_score", base.birth_score)
-        if change.get("death_score", base.death_score) > birth:
+        if change.get("death_score", getattr(base, "death_score", 0.0)) > birth:
             continue
         out.append(dataclasses.replace(base, **change))
     return out
@@ -97,7 +94,8 @@ def tune_runtime(
     best: tuple[float, RuntimeConfig] | None = None
     for runtime in runtime_grid(tracker.runtime, grid):
         scores = score_runtime(tracker, runtime, dirs, val_root)
-        rows.append({**{k: getattr(runtime, k) for k in (grid or DEFAULT_GRID)}, **scores})
+        keys = grid or DEFAULT_GRIDS[runtime.rule]
+        rows.append({**{k: getattr(runtime, k) for k in keys}, **scores})
         key = scores["mota"] + scores["idf1"]
         if best is None or key > best[0]:
             best = (key, runtime)

@@ -1,8 +1,9 @@
 """Shipped tracker checkpoints and running a tracker over a sequence or a video.
 
-``load_tracker(name)`` returns a fresh :class:`~jitgym.tracking.model.runtime.JitTrackTracker`
-(``reset()``, ``update(rgb) -> list[Track]``) from ``jitgym/assets/trackers/<name>.pt``; each
-checkpoint has a model card ``<name>.md`` beside it.
+``load_tracker(name)`` returns a fresh tracker (``reset()``, ``update(rgb) -> list[Track]``,
+:mod:`jitgym.tracking.model.runtime`) from ``jitgym/assets/trackers/<name>.pt`` under the run
+time the file stores; ``load_tracker(name, rule="motr")`` the same weights under MOTR's own
+track-query rule. Each checkpoint has a model card ``<name>.md`` beside it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,10 @@ import cv2
 import numpy as np
 
 SHIPPED_TRACKERS = ("jittrack", "motr-baseline")
+TRACKER_RULES = ("shipped", "motr")
+"""Run times :func:`load_tracker` can put a checkpoint under: the one the file stores, or
+MOTR's track-query rule (:class:`~jitgym.tracking.model.config.MotrRuleConfig` with its
+defaults, the rule training evaluates with)."""
 
 
 def shipped_checkpoint(name: str) -> Path:
@@ -37,8 +42,13 @@ def tracker_path(name_or_path: str) -> Path:
     )
 
 
-def load_tracker(name_or_path: str, threads: int | None = 2, backend: str = "auto"):
-    """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path.
+def load_tracker(
+    name_or_path: str, threads: int | None = 2, backend: str = "auto", rule: str = "shipped"
+):
+    """A fresh tracker from a shipped name (jittrack, motr-baseline) or a checkpoint path,
+    under the run time the file stores (``rule="shipped"``) or MOTR's track-query rule
+    (``rule="motr"``: :class:`~jitgym.tracking.model.runtime.MotrRuleTracker`, no run-time
+    add-ons).
 
     Process-wide settings made here: torch's intra-op threads (``threads``, one fewer with
     the onnx backend, see :func:`~jitgym.tracking.model.runtime.torch_threads_beside_onnx`;
@@ -54,6 +64,8 @@ def load_tracker(name_or_path: str, threads: int | None = 2, backend: str = "aut
     from jitgym.tracking.model.onnx_network import resolve_backend
     from jitgym.tracking.model.runtime import JitTrackTracker, torch_threads_beside_onnx
 
+    if rule not in TRACKER_RULES:
+        raise ValueError(f"unknown tracker rule {rule!r}; accepted: {list(TRACKER_RULES)}")
     keep_freed_memory()
     backend = resolve_backend(backend)
     if threads is not None:
@@ -61,7 +73,12 @@ def load_tracker(name_or_path: str, threads: int | None = 2, backend: str = "aut
         # the camera-motion thread: one thread fewer for it too.
         torch.set_num_threads(torch_threads_beside_onnx(threads) if backend == "onnx" else threads)
     path = tracker_path(name_or_path)
-    return JitTrackTracker.from_checkpoint(path, backend=backend, threads=threads)
+    runtime = None
+    if rule == "motr":
+        from jitgym.tracking.model.config import MotrRuleConfig
+
+        runtime = MotrRuleConfig()
+    return JitTrackTracker.from_checkpoint(path, runtime, backend=backend, threads=threads)
 
 
 def frames_from_sequence(seq_dir: Path) -> Iterator[np.ndarray]:

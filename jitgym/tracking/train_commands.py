@@ -138,8 +138,8 @@ def add_tune_command(subparsers: argparse._SubParsersAction) -> None:
         "--grid",
         default=None,
         metavar="JSON",
-        help="JSON object of RuntimeConfig field -> list of values to try, the other fields "
-        "as in the checkpoint (default: the v1.3 grid, DEFAULT_GRID)",
+        help="JSON object of run-time field -> list of values to try, the other fields "
+        "as in the checkpoint (default: the rule's DEFAULT_GRIDS entry)",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_tune)
@@ -198,49 +198,40 @@ def _tune(args: argparse.Namespace) -> int:
 def add_fit_association_command(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "fit-association",
-        help="fit the learned matching and revival scores (which detection or birth is which "
-        "track's person) on a validation split",
+        help="fit the revival network (which birth is which lost track's person) on a "
+        "validation split",
     )
     p.add_argument(
         "--checkpoint",
         action="append",
         required=True,
         help="a checkpoint whose run time reports detections and keeps lost tracks; repeat to "
-        "fit one score on the pairs of several",
+        "fit one network on the pairs of several",
     )
     p.add_argument("--val", default="data/jit_highv/val", help="validation split folder")
     p.add_argument("--sequences", type=int, default=10, help="validation sequences to use")
     p.add_argument("--out-dir", required=True, help="writes <stem>.assoc.pt, association.json")
     p.add_argument(
-        "--kinds", default="match,revival", help="comma-separated scores to fit (match, revival)"
-    )
-    p.add_argument(
         "--runtime",
         metavar="JSON",
-        help="JSON object of RuntimeConfig fields to change before the pairs are collected "
+        help="JSON object of run-time fields to change before the pairs are collected "
         "(kept in the written checkpoints), e.g. '{\"velocity_gain\": 0.3}' for the velocity "
         "features",
     )
-    for kind, flag in (("revival", "--revive-features"), ("match", "--match-features")):
-        p.add_argument(
-            flag,
-            metavar="NAMES",
-            help=f"comma-separated {kind} features to fit, the last one bias (default: all)",
-        )
     p.add_argument(
-        "--revive-hidden",
-        type=int,
-        default=0,
-        metavar="H",
-        help="fit the revival score as networks of H tanh units (run time v1.9) instead of "
-        "a logistic score (0, the default)",
+        "--revive-features",
+        metavar="NAMES",
+        help="comma-separated revival features to fit, the last one bias (default: all)",
+    )
+    p.add_argument(
+        "--revive-hidden", type=int, default=16, metavar="H", help="tanh units of each network"
     )
     p.add_argument(
         "--revive-members",
         type=int,
         default=4,
         metavar="K",
-        help="with --revive-hidden: average K such networks of different random starts",
+        help="average K such networks of different random starts",
     )
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", action="store_true")
@@ -253,19 +244,15 @@ def _fit_association(args: argparse.Namespace) -> int:
     try:
         if args.sequences < 1:
             raise ValueError(f"--sequences must be >= 1, got {args.sequences}")
-        kinds = [k for k in args.kinds.split(",") if k]
-        names = {
-            kind: [n for n in text.split(",") if n]
-            for kind, text in (("revival", args.revive_features), ("match", args.match_features))
-            if text is not None
-        }
+        names = None
+        if args.revive_features is not None:
+            names = [n for n in args.revive_features.split(",") if n]
         summary = fit_association(
             args.checkpoint,
             args.val,
             args.out_dir,
             args.sequences,
             args.threads,
-            kinds,
             runtime_changes=_runtime_changes(args.runtime),
             feature_names=names,
             revive_hidden=args.revive_hidden,
@@ -277,17 +264,13 @@ def _fit_association(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
         return 0
-    for kind, info in summary["kinds"].items():
-        print(f"{kind}: {info['pairs']} pairs, threshold {info['threshold']}")
-        if info.get("hidden"):
-            print(f"  {info['model']} over {', '.join(info['features'])}")
-        else:
-            for name, w in zip(info["features"], info["weights"], strict=True):
-                print(f"  {name:>26s} {w:+.3f}")
-        for row in info["thresholds"]:
-            print("  " + "  ".join(f"{k}={v}" for k, v in row.items()))
-        for c in info["per_checkpoint"]:
-            print(f"  {c['checkpoint']}: as run {c['as_run']}, fitted {c['fitted']}")
+    info = summary["revival"]
+    print(f"revival: {info['pairs']} pairs, threshold {info['threshold']}")
+    print(f"  {info['model']} over {', '.join(info['features'])}")
+    for row in info["thresholds"]:
+        print("  " + "  ".join(f"{k}={v}" for k, v in row.items()))
+    for c in info["per_checkpoint"]:
+        print(f"  {c['checkpoint']}: as run {c['as_run']}, fitted {c['fitted']}")
     print("wrote " + ", ".join(summary["out"]))
     return 0
 
@@ -398,36 +381,41 @@ def add_run_command(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _runtime_changes(text: str | None) -> dict:
-    """``--runtime``: a JSON object of known RuntimeConfig fields (ValueError otherwise)."""
-    from jitgym.tracking.model.config import RuntimeConfig
+    """``--runtime``: a JSON object of known run-time fields (ValueError otherwise)."""
+    from jitgym.tracking.model.config import check_runtime_changes
 
     if text is None:
         return {}
     changes = _json_object("--runtime", text)
-    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
-    bad = sorted(set(changes) - known)
-    if bad:
-        raise ValueError(
-            f"--runtime: unknown RuntimeConfig fields {bad}; accepted: {sorted(known)}"
-        )
-    return changes
+    try:
+        return check_runtime_changes(changes)
+    except ValueError as error:
+        raise ValueError(f"--runtime: {error}") from None
 
 
 def _run(args: argparse.Namespace) -> int:
+    from jitgym.tracking.model.config import replace_runtime
+    from jitgym.tracking.model.runtime import JitTrackTracker
     from jitgym.tracking.shipped import (
         frames_from_sequence,
         frames_from_video,
         load_tracker,
         run_tracker,
+        tracker_path,
     )
 
     try:
         changes = _runtime_changes(args.runtime)
         tracker = load_tracker(args.tracker, threads=args.threads, backend=args.backend)
+        runtime = tracker.runtime
         if args.runtime_from is not None:
-            donor = load_tracker(args.runtime_from, threads=None, backend="torch")
-            tracker.runtime = donor.runtime
-        tracker.runtime = dataclasses.replace(tracker.runtime, **changes)  # validated here
+            from jitgym.tracking.model.checkpoint import load_checkpoint
+
+            runtime = load_checkpoint(tracker_path(args.runtime_from)).config.runtime
+        runtime = replace_runtime(runtime, **changes)  # validated here
+        if type(runtime) is not type(tracker.runtime):
+            tracker = JitTrackTracker(tracker.network, runtime)  # the other rule's class
+        tracker.runtime = runtime
     except (ValueError, FileNotFoundError, ImportError) as error:  # CheckpointError: ValueError
         print(f"jitgym track run: error: {error}", file=sys.stderr)
         return 2
@@ -500,6 +488,7 @@ def add_set_runtime_command(subparsers: argparse._SubParsersAction) -> None:
 
 def _set_runtime(args: argparse.Namespace) -> int:
     from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
+    from jitgym.tracking.model.config import replace_runtime
     from jitgym.tracking.shipped import tracker_path
 
     try:
@@ -513,7 +502,7 @@ def _set_runtime(args: argparse.Namespace) -> int:
         runtime = loaded.config.runtime
         if args.runtime_from is not None:
             runtime = load_checkpoint(tracker_path(args.runtime_from)).config.runtime
-        runtime = dataclasses.replace(runtime, **changes)  # validated here
+        runtime = replace_runtime(runtime, **changes)  # validated here
     except (ValueError, FileNotFoundError) as error:  # CheckpointError is a ValueError
         print(f"jitgym track set-runtime: error: {error}", file=sys.stderr)
         return 2

@@ -107,11 +107,11 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
 
     # A shared runtime: every row is scored with the thresholds stored in one checkpoint.
     from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
-    from jitgym.tracking.model.config import RuntimeConfig
+    from jitgym.tracking.model.config import MotrRuleConfig
 
     tuned = load_checkpoint(ckpts["baseline"])
     tuned.model.config = tuned.model.config.replace(
-        runtime=RuntimeConfig(birth_score=0.001, death_score=0.0005, output_score=0.001)
+        runtime=MotrRuleConfig(birth_score=0.001, death_score=0.0005, output_score=0.001)
     )
     save_checkpoint(tmp_path / "tuned.pt", tuned.model)
     before = docs.read_text()
@@ -126,26 +126,22 @@ def test_tiny_ablation_writes_results_docs_and_reuses_checkpoints(tiny_data, tmp
     # Changes on top of the shared run time: applied to every row, named in the command.
     changed = run_ablation(
         **{**kwargs, "runtime_from": tmp_path / "tuned.pt", "docs": None},
-        runtime_changes={"birth_score": 0.002, "revive_weights": []},
+        runtime_changes={"birth_score": 0.002, "miss_tolerance": 3},
     )
     assert (
         changed["runtime"]["birth_score"] == 0.002 and changed["runtime"]["death_score"] == 0.0005
     )
-    assert changed["runtime_changes"] == {"birth_score": 0.002, "revive_weights": []}
-    assert '--runtime \'{"birth_score": 0.002, "revive_weights": []}\'' in changed["command"]
+    assert changed["runtime_changes"] == {"birth_score": 0.002, "miss_tolerance": 3}
+    assert '--runtime \'{"birth_score": 0.002, "miss_tolerance": 3}\'' in changed["command"]
     assert all(r["birth_score"] == 0.002 for r in changed["rows"].values())
     assert "with `birth_score` = 0.002" in format_tables(changed)
     with pytest.raises(ValueError, match=r"unknown RuntimeConfig fields \['birth'\]"):
         run_ablation(**kwargs, runtime_changes={"birth": 0.5})
-    with pytest.raises(ValueError, match=r"match_appearance_gate=2.5 is outside"):
-        run_ablation(**kwargs, runtime_changes={"match_appearance_gate": 2.5})
-    # The rows' networks have no appearance head: a run time that matches on embeddings fails
-    # with the tracker's message instead of matching on empty embeddings.
-    with pytest.raises(ValueError, match=r"need a model with an appearance head"):
-        run_ablation(
-            **kwargs, runtime_changes={"report_detections": True, "detection_check": True,
-                                       "match_appearance": 0.5},
-        )  # fmt: skip
+    with pytest.raises(ValueError, match=r"death_score=2.5 is outside"):
+        run_ablation(**kwargs, runtime_changes={"death_score": 2.5})
+    # A field of the other rule is refused by the rule's name.
+    with pytest.raises(ValueError, match=r"unknown MotrRuleConfig fields \['match_appearance'\]"):
+        run_ablation(**kwargs, runtime_changes={"match_appearance": 0.5})
 
     # Per-row tuning: each row's birth score is the grid's best by MOTA + IDF1 on validation.
     tuned_run = run_ablation(

@@ -8,6 +8,7 @@ import torch
 from jitgym.cli import main
 from jitgym.tracking.data.synthetic import DatasetSpec, make_dataset
 from jitgym.tracking.model.checkpoint import load_checkpoint
+from jitgym.tracking.model.config import DetectionRuleConfig
 from jitgym.tracking.train import TrainConfig, train
 
 
@@ -108,8 +109,8 @@ def runtime_donor(tiny_data, tmp_path):
     torch.set_num_threads(1)
     ckpt = tiny_baseline_checkpoint(tiny_data, tmp_path / "r")
     loaded = load_checkpoint(ckpt)
-    donor_runtime = dataclasses.replace(
-        loaded.config.runtime, detection_check=True, report_detections=True, seen_weight=0.5
+    donor_runtime = DetectionRuleConfig(
+        birth_score=loaded.config.runtime.birth_score, seen_weight=0.5
     )
     model = loaded.model
     model.config = model.config.replace(runtime=donor_runtime)
@@ -132,8 +133,10 @@ def test_track_run_takes_another_checkpoints_runtime_and_changes(tiny_data, tmp_
     }
     assert main(base + out + ["--runtime", '{"birth": 0.5}']) == 2
     assert "unknown RuntimeConfig fields ['birth']; accepted:" in capsys.readouterr().err
-    assert main(base + out + ["--runtime", '{"seen_weight": 2}']) == 2
-    assert "seen_weight=2 is outside the accepted range [0.0, 1.0]" in capsys.readouterr().err
+    assert main(base + out + ["--runtime", '{"death_score": 2}']) == 2
+    assert "death_score=2 is outside the accepted range (0.0, 1.0)" in capsys.readouterr().err
+    assert main(base + out + ["--runtime", '{"seen_weight": 0.5}']) == 2
+    assert "unknown MotrRuleConfig fields ['seen_weight']" in capsys.readouterr().err
     assert main(base + out + ["--runtime", "[1]"]) == 2
     assert "--runtime must be a JSON object" in capsys.readouterr().err
 
@@ -229,14 +232,14 @@ def _checkpoint_and_val_split(tiny_data, tmp_path):
 
 
 def test_runtime_grid_and_tuned_checkpoint(tiny_data, tmp_path):
-    from jitgym.tracking.model.config import RuntimeConfig
+    from jitgym.tracking.model.config import MotrRuleConfig
     from jitgym.tracking.runtime_tuning import runtime_grid, tune_checkpoint
 
-    grid = runtime_grid(RuntimeConfig(), {"birth_score": (0.4, 0.6), "death_score": (0.3, 0.5)})
+    grid = runtime_grid(MotrRuleConfig(), {"birth_score": (0.4, 0.6), "death_score": (0.3, 0.5)})
     # (0.4, 0.5) is skipped: a track would die above the birth score.
     assert [(r.birth_score, r.death_score) for r in grid] == [(0.4, 0.3), (0.6, 0.3), (0.6, 0.5)]
-    with pytest.raises(ValueError, match="unknown RuntimeConfig fields"):
-        runtime_grid(RuntimeConfig(), {"birth": (0.5,)})
+    with pytest.raises(ValueError, match="unknown MotrRuleConfig fields"):
+        runtime_grid(MotrRuleConfig(), {"birth": (0.5,)})
 
     ckpt = _checkpoint_and_val_split(tiny_data, tmp_path)
     small = {"birth_score": (0.4, 0.7), "death_score": (0.3,), "output_score": (0.4,)}
@@ -264,7 +267,7 @@ def test_tune_command_takes_a_json_grid_and_rejects_bad_ones(tiny_data, tmp_path
     for bad, match in [
         ("[0.5]", "non-empty JSON object"),
         ('{"birth_score": 0.5}', "needs a non-empty list"),
-        ('{"birth": [0.5]}', "unknown RuntimeConfig fields"),
+        ('{"birth": [0.5]}', "unknown MotrRuleConfig fields"),
         ("{birth", "must be a JSON object"),
     ]:
         assert main([*argv, "--grid", bad]) == 2
@@ -283,17 +286,11 @@ def test_fit_association_and_tune_first_check_their_input(tiny_data, tmp_path, c
     fit = ["track", "fit-association", "--val", split, "--out-dir", str(tmp_path / "fit")]
     assert main(fit + ["--checkpoint", str(ckpt)]) == 2
     err = capsys.readouterr().err
-    assert "must report detections and keep lost tracks" in err and "revive_frames=0" in err
+    assert "must be the detection-reporting rule" in err and "got MotrRuleConfig" in err
     loaded = load_checkpoint(ckpt)
     model = loaded.model
-    model.config = model.config.replace(
-        runtime=dataclasses.replace(
-            loaded.config.runtime, detection_check=True, report_detections=True, revive_frames=5
-        )
-    )
+    model.config = model.config.replace(runtime=DetectionRuleConfig(revive_frames=5))
     ready = save_checkpoint(tmp_path / "ready.pt", model)
-    assert main(fit + ["--checkpoint", str(ready), "--kinds", "match,colour"]) == 2
-    assert "unknown association kinds ['colour']" in capsys.readouterr().err
     # Two training steps detect nobody: there are no pairs to fit on.
     assert main(fit + ["--checkpoint", str(ready)]) == 2
     assert "needs both same-person and different-person pairs" in capsys.readouterr().err
@@ -302,16 +299,14 @@ def test_fit_association_and_tune_first_check_their_input(tiny_data, tmp_path, c
     assert "first=3 must be an int in [0, 0]" in capsys.readouterr().err
     # Feature names and run-time changes are checked before any sequence is read.
     bad_names = ["--revive-features", "iou,nope,bias"]
-    assert main(fit + ["--checkpoint", str(ready), "--kinds", "revival"] + bad_names) == 2
+    assert main(fit + ["--checkpoint", str(ready)] + bad_names) == 2
     assert "revival features ['iou', 'nope', 'bias'] must be distinct names" in (
         capsys.readouterr().err
     )
     assert main(fit + ["--checkpoint", str(ready), "--runtime", '{"velocity_gain": 2}']) == 2
     assert "velocity_gain=2 is outside" in capsys.readouterr().err
     assert main(fit + ["--checkpoint", str(ready), "--revive-hidden", "-1"]) == 2
-    assert "revive_hidden must be an int >= 0 (revive_hidden 0: logistic), got -1" in (
-        capsys.readouterr().err
-    )
+    assert "revive_hidden must be an int >= 1, got -1" in capsys.readouterr().err
     assert main(fit + ["--checkpoint", str(ready), "--revive-members", "0"]) == 2
     assert "revive_members must be an int >= 1" in capsys.readouterr().err
 

@@ -153,3 +153,17 @@ def train_tiny_tracker(
         losses.append(float(loss.detach()))
     model.eval()
     return TrainedTiny(model, config, losses)
+
+
+def gate_network(feature: str, cut: float, below: bool = False, steep: float = 50.0) -> dict:
+    """Run-time fields of a one-unit revival network that revives where ``feature`` exceeds
+    ``cut`` (``below``: where it is under it): ``s = tanh(±steep (f − cut))`` over the
+    features (``feature``, ``bias``), threshold 0."""
+    sign = -1.0 if below else 1.0
+    weights = (0.0, 0.0, 1.0, 1.0, sign * steep, 0.0, -sign * steep * cut, 1.0, 0.0)
+    return {
+        "revive_feature_names": (feature, "bias"),
+        "revive_hidden": 1,
+        "revive_weights": weights,
+        "revive_threshold": 0.0,
+    }

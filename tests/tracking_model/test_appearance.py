@@ -32,8 +32,8 @@ from jitgym.tracking.model.checkpoint import load_checkpoint, save_checkpoint
 from jitgym.tracking.model.config import REVIVAL_FEATURE_CATALOGUE
 from jitgym.tracking.model.runtime import JitTrackTracker
 
-from .synthetic import render, rgb_uint8
-from .test_association import _gap_and_return, _write_gap_sequence
+from .synthetic import gate_network, render, rgb_uint8
+from .test_association import _gap_and_return, _write_gap_sequence, revival_pairs
 from .test_runtime import OFFSETS, REPORT
 
 F = {name: k for k, name in enumerate(REVIVAL_FEATURE_CATALOGUE)}
@@ -291,9 +291,10 @@ def test_crop_head_checkpoint_round_trip(tiny_with_crop_head, tmp_path) -> None:
     a, b = JitTrackTracker(model, reads), JitTrackTracker(loaded, reads)
     for tracker in (a, b):
         tracker.update(rgb)
-    np.testing.assert_allclose(a._live.embedding, b._live.embedding, rtol=1e-5, atol=1e-6)
-    assert a._live.embedding.shape == (3, 8)
-    np.testing.assert_allclose(np.linalg.norm(a._live.embedding, axis=1), 1.0, rtol=1e-5)
+    emb_a, emb_b = (np.stack([t.embedding for t in x.tracklets]) for x in (a, b))
+    np.testing.assert_allclose(emb_a, emb_b, rtol=1e-5, atol=1e-6)
+    assert emb_a.shape == (3, 8)
+    np.testing.assert_allclose(np.linalg.norm(emb_a, axis=1), 1.0, rtol=1e-5)
 
 
 def test_track_free_states_are_the_run_time_ones(tiny_with_head) -> None:
@@ -303,10 +304,10 @@ def test_track_free_states_are_the_run_time_ones(tiny_with_head) -> None:
     rgb = rgb_uint8(render(OFFSETS[0])[0])
     tracker = JitTrackTracker(model, REPORT)
     tracker.update(rgb)  # tracks exist now: the joint pass decodes them beside
-    image = tracker._preprocess(rgb)
+    image = tracker.network.preprocess(rgb)
     with torch.inference_mode():
         enc = model.encode(image)
-        _, src = model.decode_frame_checked(enc, 0, tracker._live.queries)
+        _, src = model.decode_frame_checked(enc, 0, tracker._queries())
         alone = model.decode_frame(enc, 0, None)
     torch.testing.assert_close(src.hidden, alone.hidden, atol=1e-5, rtol=1e-4)
 
@@ -318,29 +319,26 @@ def test_revival_by_appearance(with_crops, request) -> None:
     tiny_with_head = request.getfixturevalue(
         "tiny_with_crop_head" if with_crops else "tiny_with_head"
     )
-    runtime = dataclasses.replace(
-        REPORT,
-        revive_feature_names=("embedding_distance", "bias"),
-        revive_weights=(-10.0, 3.0),  # revive below distance 0.3
-    )
+    runtime = dataclasses.replace(REPORT, **gate_network("embedding_distance", 0.3, below=True))
     tracker = JitTrackTracker(tiny_with_head, runtime)
-    tracker.revival_log = []
+    events = revival_pairs(tracker)
     first, back = _gap_and_return(tracker)
     assert sorted(first) == [1, 2, 3] and sorted(back) == [1, 2, 3]
     for tid, box in back.items():
         np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
-    np.testing.assert_allclose(np.linalg.norm(tracker._live.embedding, axis=1), 1.0, rtol=1e-6)
-    (entry,) = tracker.revival_log
-    dist = entry["features"][..., F["embedding_distance"]]
+    embedding = np.stack([t.embedding for t in tracker.tracklets])
+    np.testing.assert_allclose(np.linalg.norm(embedding, axis=1), 1.0, rtol=1e-6)
+    (event,) = events
+    dist = event.revival.features[..., F["embedding_distance"]]
     # Each birth is nearest to a different lost track, within the gate; the others are beyond.
     assert sorted(dist.argmin(1).tolist()) == [0, 1, 2] and dist.min(1).max() < 0.3
     assert np.sort(dist, axis=1)[:, 1].min() > 0.3
 
 
 def test_no_head_means_unknown_embeddings(trained_tiny) -> None:
-    tracker = JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, revive_distance=3.0))
-    tracker.revival_log = []
+    tracker = JitTrackTracker(trained_tiny.model, REPORT)
+    events = revival_pairs(tracker)
     _gap_and_return(tracker)
-    (entry,) = tracker.revival_log
-    assert np.all(entry["features"][..., F["embedding_distance"]] == UNKNOWN_EMBEDDING)
-    assert tracker._live.embedding.shape == (3, 0)
+    (event,) = events
+    assert np.all(event.revival.features[..., F["embedding_distance"]] == UNKNOWN_EMBEDDING)
+    assert np.stack([t.embedding for t in tracker.tracklets]).shape == (3, 0)

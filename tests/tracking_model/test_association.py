@@ -1,4 +1,4 @@
-"""The learned association scores (run time v1.4): features, the rules in the tracker, the fit."""
+"""The revival network: features, the rule in the tracker, the fit."""
 
 from __future__ import annotations
 
@@ -13,8 +13,6 @@ from jitgym.tracking.association_fit import (
     AssociationPairs,
     collect_pairs,
     fit_network,
-    fit_weights,
-    hand_rule_scores,
     pairing_counts,
 )
 from jitgym.tracking.data.motchallenge import mot_image_path, write_motchallenge_sequence
@@ -23,29 +21,23 @@ from jitgym.tracking.model.association import (
     UNKNOWN_COLOUR,
     association_scores,
     box_speed,
-    match_features,
     moved_boxes,
     revival_features,
     select_features,
 )
-from jitgym.tracking.model.box_ops import pairwise_iou
 from jitgym.tracking.model.config import (
-    MATCH_FEATURE_CATALOGUE,
-    MATCH_FEATURES,
     REVIVAL_FEATURE_CATALOGUE,
     REVIVAL_FEATURES,
-    RuntimeConfig,
+    DetectionRuleConfig,
     score_weight_count,
 )
-from jitgym.tracking.model.runtime import JitTrackTracker, blend_boxes
+from jitgym.tracking.model.runtime import JitTrackTracker
 
-from .synthetic import HEIGHT, WIDTH, render, rgb_uint8
-from .test_runtime import OFFSETS, REPORT, assert_ids_after_swapping_seen_boxes, xyxy
+from .synthetic import HEIGHT, WIDTH, gate_network, render, rgb_uint8
+from .test_runtime import OFFSETS, REPORT
 
 F = {name: k for k, name in enumerate(REVIVAL_FEATURE_CATALOGUE)}
-FM = {name: k for k, name in enumerate(MATCH_FEATURE_CATALOGUE)}
-F14 = {name: k for k, name in enumerate(REVIVAL_FEATURES)}  # run time v1.4's weights
-FM14 = {name: k for k, name in enumerate(MATCH_FEATURES)}
+F14 = {name: k for k, name in enumerate(REVIVAL_FEATURES)}  # the default feature set
 
 
 def weights(names: dict[str, int] = F14, **named: float) -> tuple[float, ...]:
@@ -87,25 +79,13 @@ def test_features_match_hand_geometry() -> None:
     assert same[F["distance"]] == 0 and same[F["iou"]] == pytest.approx(1.0)
     assert same[F["abs_log_height_ratio"]] == 0 and same[F["age"]] == 0
     assert same[F["colour"]] == pytest.approx(0.2)
-    w = weights(F, distance=-2.0, bias=1.0)
-    np.testing.assert_allclose(association_scores(f, w), [[1.0 - 3.0, 1.0]])
+    linear = np.array(weights(F, distance=-2.0, bias=1.0))
+    eps = 1e-4  # one nearly linear unit: tanh(eps x) / eps ≈ x
+    n = len(F)
+    w = np.concatenate((np.zeros(n), np.ones(n), eps * linear, [0.0], [1.0 / eps], [0.0]))
+    np.testing.assert_allclose(association_scores(f, w, 1), [[1.0 - 3.0, 1.0]], rtol=1e-6)
     with pytest.raises(ValueError, match="ages must have shape"):
         revival_features(born, lost, np.array([1]), None, 1.0)
-
-
-def test_revive_weights_are_checked() -> None:
-    ok = RuntimeConfig(revive_frames=30, revive_weights=[1] * len(REVIVAL_FEATURES))
-    assert ok.revive_weights == (1.0,) * len(REVIVAL_FEATURES)  # stored as a tuple of floats
-    with pytest.raises(ValueError, match=r"revive_weights=\(1.0, 2.0\) must be empty or hold 8"):
-        RuntimeConfig(revive_frames=30, revive_weights=(1.0, 2.0))
-    with pytest.raises(ValueError, match="must be empty or hold 8 finite numbers"):
-        RuntimeConfig(revive_frames=30, revive_weights=(math.nan,) * 8)
-    with pytest.raises(ValueError, match="must be empty or hold 8 finite numbers"):
-        RuntimeConfig(revive_frames=30, revive_weights=0.5)
-    with pytest.raises(ValueError, match="revive_weights needs revive_frames > 0"):
-        RuntimeConfig(revive_weights=(0.0,) * 8)
-    with pytest.raises(ValueError, match="revive_threshold=99 is outside"):
-        RuntimeConfig(revive_threshold=99)
 
 
 def _gap_and_return(tracker: JitTrackTracker) -> tuple[dict, dict]:
@@ -119,32 +99,24 @@ def _gap_and_return(tracker: JitTrackTracker) -> tuple[dict, dict]:
     return first, {t.id: t.box_xywh_px for t in tracker.update(moved)}
 
 
-@pytest.mark.parametrize("bias", [3.0, 0.2], ids=["wide-gate", "narrow-gate"])
-def test_learned_score_revives_within_its_gate(trained_tiny, bias) -> None:
-    """Score = bias − 2 · distance: each person came back 12 px on, under one box size from
-    where they were, so bias 3 revives all three (each its own id: the Hungarian takes the
-    nearest) and bias 0.2 (distance < 0.1) none."""
-    runtime = dataclasses.replace(REPORT, revive_weights=weights(distance=-2.0, bias=bias))
-    tracker = JitTrackTracker(trained_tiny.model, runtime)
+def revival_pairs(tracker: JitTrackTracker) -> list:
+    """Observe ``tracker``'s revival pairs into the returned list."""
+    seen: list = []
+    tracker.observer = lambda event: seen.append(event) if event.revival is not None else None
+    return seen
+
+
+def test_observer_records_every_revival_pair(trained_tiny) -> None:
+    tracker = JitTrackTracker(trained_tiny.model, REPORT)  # a memory, no network: no revival
+    events = revival_pairs(tracker)
     first, back = _gap_and_return(tracker)
-    assert sorted(first) == [1, 2, 3] and len(back) == 3
-    if bias == 0.2:
-        assert sorted(back) == [4, 5, 6]
-    else:
-        assert sorted(back) == [1, 2, 3]
-        for tid, box in back.items():
-            np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
-
-
-def test_revival_log_records_every_pair(trained_tiny) -> None:
-    tracker = JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, revive_distance=3.0))
-    tracker.revival_log = []
-    _gap_and_return(tracker)
-    (entry,) = tracker.revival_log  # births met remembered tracks in one frame only
-    assert entry["frame"] == 4 and sorted(entry["lost_ids"]) == [1, 2, 3]
-    assert entry["features"].shape == (3, 3, len(REVIVAL_FEATURE_CATALOGUE))
-    assert entry["born"].shape == (3, 4)
-    ages = entry["features"][..., F["age"]]
+    assert sorted(back) == [4, 5, 6]
+    (event,) = events  # births met remembered tracks in one frame only
+    entry = event.revival
+    assert event.frame == 4 and sorted(entry.lost_ids) == [1, 2, 3]
+    assert entry.features.shape == (3, 3, len(REVIVAL_FEATURE_CATALOGUE))
+    assert entry.born.shape == (3, 4)
+    ages = entry.features[..., F["age"]]
     assert np.all(ages == ages[0, 0]) and ages[0, 0] >= 1  # all lost in the same frame
 
 
@@ -183,65 +155,20 @@ def _write_gap_sequence(root, name: str = "gap-000") -> None:
 
 def test_collected_pairs_are_labelled_by_ground_truth_and_fit(trained_tiny, tmp_path) -> None:
     _write_gap_sequence(tmp_path)
-    runtime = dataclasses.replace(REPORT, revive_distance=3.0)
-    tracker = JitTrackTracker(trained_tiny.model, runtime)
-    collected = collect_pairs(tracker, tmp_path / "gap-000")
-    assert tracker.revival_log is None and tracker.match_log is None  # restored
-    # Revival: one frame (5) with 3 births × 3 lost tracks; each person pairs with itself once.
-    pairs = collected["revival"]
+    tracker = JitTrackTracker(trained_tiny.model, REPORT)
+    pairs = collect_pairs(tracker, tmp_path / "gap-000")
+    assert tracker.observer is None  # restored
+    # One frame (5) with 3 births × 3 lost tracks; each person pairs with itself once.
     assert len(pairs) == 9 and pairs.known.all()
     assert int(pairs.same.sum()) == 3
     same_rows, other_rows = pairs.features[pairs.same], pairs.features[~pairs.same]
     assert same_rows[:, F["distance"]].max() < other_rows[:, F["distance"]].min()
-    w = fit_weights(pairs)
-    scores = pairs.features @ w
+    flat = fit_network(pairs, hidden=2, members=1, steps=300)
+    scores = association_scores(pairs.features, flat, 2)
     assert scores[pairs.same].min() > scores[~pairs.same].max()
     assert pairing_counts(pairs, scores, 0.0) == {"correct": 3, "wrong": 0, "unknown": 0}
-    assert pairing_counts(pairs, hand_rule_scores("revival", pairs, runtime), 0.0) == {
-        "correct": 3,
-        "wrong": 0,
-        "unknown": 0,
-    }
-    # Matching: frames 2 and 6 match 3 tracks to 3 detections of the same people.
-    match = collected["match"]
-    assert sorted(set(match.group.tolist())) == [0, 1] and len(match) == 18
-    assert match.known.all() and int(match.same.sum()) == 6
-    hand = pairing_counts(match, hand_rule_scores("match", match, runtime), 0.0)
-    assert hand == {"correct": 6, "wrong": 0, "unknown": 0}
     with pytest.raises(ValueError, match="needs both same-person and different-person pairs"):
-        fit_weights(dataclasses.replace(pairs, same=np.zeros(9, bool)))
-
-
-def test_match_features_match_hand_geometry() -> None:
-    # Aspect 1. Track: predicted box (0.5, 0.5, 0.1, 0.2), last box 0.1 to the left; the
-    # detection sits on the predicted box with height 0.1 (half) and score 0.8.
-    predicted = np.array([[0.5, 0.5, 0.1, 0.2]])
-    seen = np.array([[0.4, 0.5, 0.1, 0.2]])
-    det = np.array([[0.5, 0.5, 0.1, 0.1]])
-    f = match_features(predicted, seen, det, np.array([0.8]), None, aspect=1.0)[0, 0]
-    size = math.sqrt(0.1 * 0.2)  # of the larger box
-    assert f[FM["iou_predicted"]] == pytest.approx(0.5)  # the detection is half the box
-    assert f[FM["iou_seen"]] == pytest.approx(0.0)  # 0.1 apart, 0.1 wide: touching
-    assert f[FM["log1p_distance_predicted"]] == pytest.approx(0.0)
-    assert f[FM["log1p_distance_seen"]] == pytest.approx(math.log1p(0.1 / size))
-    assert f[FM["abs_log_height_ratio"]] == pytest.approx(math.log(2.0))
-    assert f[FM["colour"]] == UNKNOWN_COLOUR and f[FM["score"]] == pytest.approx(0.8)
-    assert f[FM["bias"]] == 1.0
-    with pytest.raises(ValueError, match="seen and moved must match predicted"):
-        match_features(predicted, seen[:0], det, np.array([0.8]), None, 1.0)
-
-
-@pytest.mark.parametrize("on", ["predicted", "seen"])
-def test_learned_matching_follows_its_weights(trained_tiny, on) -> None:
-    """Swapping two tracks' remembered boxes swaps their ids only when the learned score reads
-    the remembered box (as ``seen_weight`` 1 does for the IoU blend)."""
-    w = weights(FM14, **{f"iou_{on}": 8.0, "bias": -2.0})
-    tracker = JitTrackTracker(
-        trained_tiny.model, dataclasses.replace(REPORT, seen_weight=0.0, match_weights=w)
-    )
-    assert_ids_after_swapping_seen_boxes(tracker, swapped=on == "seen")
-    with pytest.raises(ValueError, match="match_weights needs report_detections=True"):
-        RuntimeConfig(match_weights=w)
+        fit_network(dataclasses.replace(pairs, same=np.zeros(9, bool)))
 
 
 def test_pairing_counts_match_one_to_one_by_hand() -> None:
@@ -287,11 +214,6 @@ def test_moved_features_match_hand_geometry() -> None:
     assert f[0, 0, F["log1p_speed"]] == pytest.approx(math.log1p(5 / size))
     with pytest.raises(ValueError, match="predicted must have shape"):
         revival_features(born, lost, np.array([3]), None, 2.0, predicted=predicted[:0])
-    # Matching: the detection sits on the moved last box, 20 px from where it was seen.
-    m = match_features(lost, lost, born, np.array([0.9]), None, 2.0, moved=predicted)[0, 0]
-    assert m[FM["iou_moved"]] == pytest.approx(1.0) and m[FM["iou_seen"]] == 0.0
-    assert m[FM["log1p_distance_moved"]] == pytest.approx(0.0, abs=1e-12)
-    assert m[FM["log1p_distance_seen"]] == pytest.approx(math.log1p(20 / size))
 
 
 def test_select_features_takes_named_columns() -> None:
@@ -305,21 +227,25 @@ def test_select_features_takes_named_columns() -> None:
 
 
 def test_feature_names_are_checked() -> None:
-    rc = RuntimeConfig()
-    assert rc.revive_feature_names == REVIVAL_FEATURES  # run time v1.4 by default
-    assert rc.match_feature_names == MATCH_FEATURES
+    assert DetectionRuleConfig().revive_feature_names == REVIVAL_FEATURES
     names = ["predicted_distance", "colour", "bias"]
-    ok = RuntimeConfig(revive_frames=30, revive_feature_names=names, revive_weights=[1, 2, 3])
+    count = score_weight_count(3, 1)
+    ok = DetectionRuleConfig(revive_frames=30, revive_feature_names=names, revive_hidden=1,
+                             revive_weights=[1] * count)  # fmt: skip
     assert ok.revive_feature_names == tuple(names)
-    with pytest.raises(ValueError, match=r"revive_weights=\(1.0, 2.0\) must be empty or hold 3"):
-        RuntimeConfig(revive_frames=30, revive_feature_names=names, revive_weights=(1.0, 2.0))
+    bad = rf"revive_weights=\(1.0, 2.0\) must be empty or hold {count}"
+    with pytest.raises(ValueError, match=bad):
+        DetectionRuleConfig(revive_frames=30, revive_feature_names=names, revive_hidden=1,
+                            revive_weights=(1.0, 2.0))  # fmt: skip
     for bad in (["colour", "nope", "bias"], ["colour", "bias", "colour"], ["bias", "colour"]):
         with pytest.raises(ValueError, match="must be distinct names of .* the last one 'bias'"):
-            RuntimeConfig(revive_feature_names=bad)
-    with pytest.raises(ValueError, match="match_feature_names="):
-        RuntimeConfig(match_feature_names="iou_moved,bias")
+            DetectionRuleConfig(revive_feature_names=bad)
     with pytest.raises(ValueError, match="velocity_gain=1.5 is outside"):
-        RuntimeConfig(velocity_gain=1.5)
+        DetectionRuleConfig(velocity_gain=1.5)
+    with pytest.raises(ValueError, match="revive_weights needs revive_frames > 0"):
+        DetectionRuleConfig(revive_hidden=1, revive_weights=(1.0,) * score_weight_count(8, 1))
+    with pytest.raises(ValueError, match="revive_threshold=99 is outside"):
+        DetectionRuleConfig(revive_threshold=99)
 
 
 def _tracker_with_velocity(model, gain: float, **changes) -> JitTrackTracker:
@@ -333,8 +259,8 @@ def test_velocity_follows_the_motion(trained_tiny) -> None:
         tracker = _tracker_with_velocity(trained_tiny.model, gain)
         for offset in OFFSETS:
             tracker.update(rgb_uint8(render(offset)[0]))
-        assert sorted(tracker._live.ids) == [1, 2, 3]
-        px = tracker._live.velocity * [WIDTH, HEIGHT]
+        assert sorted(t.id for t in tracker.tracklets) == [1, 2, 3]
+        px = np.stack([t.velocity for t in tracker.tracklets]) * [WIDTH, HEIGHT]
         # Each track's velocity carries its detections' sub-pixel box noise; their mean less.
         np.testing.assert_allclose(px, [[2 * expected, expected]] * 3, atol=0.75)
         np.testing.assert_allclose(px.mean(0), [2 * expected, expected], atol=0.25)
@@ -345,10 +271,8 @@ def test_revival_reads_the_moved_box(trained_tiny, gain) -> None:
     """People walk (2, 1) px per frame, vanish for 2 frames and come back where they walked
     to. A narrow gate on the distance to the moved box (< 0.2 box sizes) revives them all when
     tracks keep a velocity, none when they do not (6.7 px ≈ 0.5 box sizes from the last box)."""
-    names = ("predicted_distance", "bias")
-    tracker = _tracker_with_velocity(
-        trained_tiny.model, gain, revive_feature_names=names, revive_weights=(-2.0, 0.4)
-    )
+    gate = gate_network("predicted_distance", 0.2, below=True)
+    tracker = _tracker_with_velocity(trained_tiny.model, gain, **gate)
     for offset in OFFSETS[:4]:
         tracker.update(rgb_uint8(render(offset)[0]))
     empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
@@ -359,137 +283,6 @@ def test_revival_reads_the_moved_box(trained_tiny, gain) -> None:
     back = tracker.update(rgb_uint8(render((2 * t - 5, t - 2))[0]))
     assert len(back) == 3
     assert sorted(tr.id for tr in back) == ([1, 2, 3] if gain else [4, 5, 6])
-
-
-def _people_scores(tracker: JitTrackTracker, rgb: np.ndarray) -> np.ndarray:
-    """The three best detection scores of the track-free decoder pass on ``rgb``."""
-    import torch
-
-    model = tracker.model
-    with torch.inference_mode():
-        det = model.decode_frame(model.encode(tracker._preprocess(rgb)), 0, None)
-    return np.sort(det.logits[-1].sigmoid().numpy().ravel())[-3:]
-
-
-@pytest.mark.parametrize(
-    ("low_score", "low_threshold", "revived"),
-    [(0.05, 0.0, True), (1.0, 0.0, False), (0.05, 40.0, False)],
-    ids=["weak-revival", "off", "above-threshold"],
-)
-def test_weak_detections_only_revive_lost_ids(
-    trained_tiny, low_score, low_threshold, revived
-) -> None:
-    """The people vanish for two frames (every track dies) and come back 12 px on, their
-    detections now below the birth score. With ``revive_low_score`` they take their ids back
-    (score = 3 − 2 · distance > 0); off, or with a threshold no pair reaches, nothing is born
-    and no new id is spent."""
-    runtime = dataclasses.replace(
-        REPORT,
-        revive_weights=weights(distance=-2.0, bias=3.0),
-        revive_low_score=low_score,
-        revive_low_threshold=low_threshold,
-    )
-    tracker = JitTrackTracker(trained_tiny.model, runtime)
-    first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(render(OFFSETS[0])[0]))}
-    assert sorted(first) == [1, 2, 3]
-    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
-    for _ in range(2):
-        tracker.update(empty)
-    assert tracker.num_live_tracks == 0
-    moved = rgb_uint8(render((OFFSETS[0][0] + 12, OFFSETS[0][1]))[0])
-    scores = _people_scores(tracker, moved)
-    assert scores.min() >= 0.05 and scores.max() < 1.0
-    # Every returning person is now a weak detection: no birth can happen.
-    tracker.runtime = dataclasses.replace(runtime, birth_score=(1.0 + scores.max()) / 2)
-    back = {t.id: t.box_xywh_px for t in tracker.update(moved)}
-    if revived:
-        assert sorted(back) == [1, 2, 3]
-        for tid, box in back.items():
-            np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
-        assert tracker.num_live_tracks == 3 and not tracker._lost_ids
-    else:
-        assert back == {} and tracker.num_live_tracks == 0
-        assert sorted(tracker._lost_ids) == [1, 2, 3]  # still remembered
-    assert tracker._next_id == 4  # no new id either way
-
-
-def test_revive_low_score_is_checked() -> None:
-    with pytest.raises(ValueError, match=r"revive_low_score=1.5 is outside"):
-        RuntimeConfig(revive_low_score=1.5)
-    with pytest.raises(ValueError, match="revive_low_score=0.3 needs report_detections=True"):
-        RuntimeConfig(revive_low_score=0.3, revive_frames=30)
-    with pytest.raises(ValueError, match="revive_low_threshold=-60 is outside"):
-        RuntimeConfig(revive_low_threshold=-60)
-
-
-@pytest.mark.parametrize(
-    ("coast_score", "coast_report"),
-    [(1.0, False), (0.01, False), (0.01, True)],
-    ids=["off", "coast-unreported", "coast-reported"],
-)
-def test_unmatched_tracks_coast_on_their_own_score(trained_tiny, coast_score, coast_report) -> None:
-    """Three tracked people stay in view while every detection is put below the match
-    scores (no track is matched). Off, each track dies at its first miss; coasting, the
-    tracks live on their own scores for ``coast_frames`` = 2 misses (reported on their own
-    boxes, on the people, when ``coast_report``), die at the third, and until then are
-    matched again under their ids when the detections count again."""
-    runtime = dataclasses.replace(
-        REPORT,
-        miss_tolerance=1,
-        coast_score=coast_score,
-        coast_frames=2,
-        coast_report=coast_report,
-    )
-    tracker = JitTrackTracker(trained_tiny.model, runtime)
-    frames = [render(offset) for offset in OFFSETS]
-    for image, _, _ in frames[:3]:
-        tracks = tracker.update(rgb_uint8(image))
-    assert sorted(t.id for t in tracks) == [1, 2, 3]
-    blind = dataclasses.replace(runtime, birth_score=0.999999, confirm_score=0.999999)
-    for k in (3, 4):
-        image, gt, _ = frames[k]
-        tracker.runtime = blind
-        tracks = tracker.update(rgb_uint8(image))
-        if coast_score == 1.0:
-            assert tracker.num_live_tracks == 0 and tracks == []
-            break
-        assert tracker.num_live_tracks == 3
-        if not coast_report:
-            assert tracks == []
-            continue
-        assert sorted(t.id for t in tracks) == [1, 2, 3]
-        # Each reported box lies on one of the people (IoU with its ground truth ≥ 0.5).
-        iou, _ = pairwise_iou(xyxy(np.stack([t.box_xywh_px for t in tracks])), xyxy(gt))
-        assert (iou.max(dim=1).values >= 0.5).all(), iou
-    if coast_score < 1.0:
-        tracker.runtime = runtime  # the detections count again: the same ids come back
-        assert sorted(t.id for t in tracker.update(rgb_uint8(frames[5][0]))) == [1, 2, 3]
-        assert tracker._next_id == 4
-        tracker.runtime = blind
-        for _ in range(3):
-            tracker.update(rgb_uint8(frames[5][0]))
-        assert tracker.num_live_tracks == 0  # the third miss in a row ends a coast
-
-
-def test_coast_options_are_checked() -> None:
-    with pytest.raises(ValueError, match="coast_score=0.5 needs report_detections=True"):
-        RuntimeConfig(coast_score=0.5)
-    with pytest.raises(ValueError, match="coast_frames"):
-        RuntimeConfig(coast_frames=-1)
-    with pytest.raises(ValueError, match="coast_report=1 must be a bool"):
-        RuntimeConfig(coast_report=1)
-
-
-def test_blend_boxes_against_hand_values() -> None:
-    a = np.array([0.2, 0.2, 0.1, 0.4])
-    b = np.array([0.4, 0.6, 0.4, 0.1])
-    # Centres halfway; sizes the geometric means sqrt(0.1 * 0.4) = 0.2.
-    np.testing.assert_allclose(blend_boxes(a, b, 0.5), [0.3, 0.4, 0.2, 0.2])
-    np.testing.assert_allclose(blend_boxes(a, b, 0.0), a)
-    np.testing.assert_allclose(blend_boxes(a, b, 1.0), b)
-    np.testing.assert_allclose(
-        blend_boxes(a, b, 0.25)[2:], [0.1**0.75 * 0.4**0.25, 0.4**0.75 * 0.1**0.25]
-    )
 
 
 def _reported(tracker: JitTrackTracker, scale: float = 1.0) -> list[dict[int, np.ndarray]]:
@@ -529,44 +322,6 @@ def test_reported_sizes_are_each_ids_running_log_mean(trained_tiny) -> None:
     assert changed > 0.5  # the people grow, so the smoothed sizes lag by pixels
 
 
-def test_track_blend_moves_reported_boxes_not_ids(trained_tiny) -> None:
-    """``report_track_blend`` 1 reports each matched track on its own predicted box: the ids
-    are the same, the boxes differ from the detections' yet stay on the people."""
-    raw = _reported(JitTrackTracker(trained_tiny.model, REPORT))
-    blend_rt = dataclasses.replace(REPORT, report_track_blend=1.0)
-    blended = _reported(JitTrackTracker(trained_tiny.model, blend_rt))
-    moved = 0.0
-    for t, (before, after) in enumerate(zip(raw, blended, strict=True)):
-        assert sorted(before) == sorted(after) == [1, 2, 3]
-        for tid in before:
-            moved = max(moved, float(np.abs(after[tid] - before[tid]).max()))
-            if t:  # from the second frame on a track query predicted the box
-                a = np.r_[after[tid][:2] - after[tid][2:] / 2, after[tid][2:]]
-                b = np.r_[before[tid][:2] - before[tid][2:] / 2, before[tid][2:]]
-                assert pairwise_iou(xyxy(a), xyxy(b))[0].item() > 0.5
-    assert moved > 0.05
-
-
-@pytest.mark.parametrize("gain", [0.0, 1.0], ids=["at-rest", "moving"])
-def test_centre_blend_reads_the_last_matched_box_moved_on(trained_tiny, gain) -> None:
-    """``report_centre_blend`` 1 reports a matched track at its last matched box's centre
-    moved to this frame. People walk (2, 1) px per frame (no camera motion here): at rest
-    (no velocity) that is the previous frame's centre, one step behind; with velocity gain 1
-    the velocity is the last step, so the centre is the previous one plus a step."""
-    base = dataclasses.replace(REPORT, velocity_gain=gain)
-    raw = _reported(JitTrackTracker(trained_tiny.model, base))
-    blend_rt = dataclasses.replace(base, report_centre_blend=1.0)
-    blended = _reported(JitTrackTracker(trained_tiny.model, blend_rt))
-    for t in range(2, len(OFFSETS)):
-        assert sorted(raw[t]) == sorted(blended[t]) == [1, 2, 3]
-        for tid in raw[t]:
-            np.testing.assert_allclose(blended[t][tid][2:], raw[t][tid][2:], atol=1e-3)
-            last_step = raw[t - 1][tid][:2] - raw[t - 2][tid][:2]
-            expected = raw[t - 1][tid][:2] + gain * last_step
-            np.testing.assert_allclose(blended[t][tid][:2], expected, atol=1e-2)
-            assert np.abs(raw[t][tid][:2] - expected).max() > 0.3 or gain  # at rest it lags
-
-
 def _network_weights(f: int, hidden: int, rng: np.random.Generator) -> np.ndarray:
     mean, scale = rng.normal(size=f), rng.uniform(0.5, 2.0, size=f)
     w1, b1 = rng.normal(size=(hidden, f)), rng.normal(size=hidden)
@@ -591,26 +346,27 @@ def test_network_score_matches_a_hand_forward_pass() -> None:
             want[i, j] = sum(w2[h] * math.tanh(w1[h] @ z + b1[h]) for h in range(hidden)) + b2
     np.testing.assert_allclose(association_scores(features, flat, hidden), want, atol=1e-12)
     assert len(flat) == score_weight_count(f, hidden) == 2 * f + hidden * f + 2 * hidden + 1
-    np.testing.assert_allclose(association_scores(features, flat[:f], 0), features @ flat[:f])
-    with pytest.raises(ValueError, match="must hold 32 values for 5 features and 3 hidden"):
+    with pytest.raises(ValueError, match=r"and 0 \(≥ 1\) hidden units"):
+        association_scores(features, flat[:f], 0)
+    with pytest.raises(ValueError, match=r"must hold 32 values for 5 features and 3 \(≥"):
         association_scores(features, flat[:-1], hidden)
 
 
 def test_revive_hidden_is_checked() -> None:
     n = len(REVIVAL_FEATURES)
     count = score_weight_count(n, 2)
-    ok = RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=[0.5] * count)
+    ok = DetectionRuleConfig(revive_frames=30, revive_hidden=2, revive_weights=[0.5] * count)
     assert ok.revive_weights == (0.5,) * count
     with pytest.raises(ValueError, match=f"must be empty or hold {count} finite numbers, a 2-unit"):
-        RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=(1.0,) * n)
-    with pytest.raises(ValueError, match=r"revive_hidden=-1 is outside the accepted range \[0, 40"):
-        RuntimeConfig(revive_hidden=-1)
+        DetectionRuleConfig(revive_frames=30, revive_hidden=2, revive_weights=(1.0,) * n)
+    with pytest.raises(ValueError, match=r"revive_hidden=-1 is outside the accepted range \[1, 40"):
+        DetectionRuleConfig(revive_hidden=-1)
     zero_scale = [0.5] * count
     zero_scale[n] = 0.0
     with pytest.raises(ValueError, match=f"input scales of a network score \\(values {n}–"):
-        RuntimeConfig(revive_frames=30, revive_hidden=2, revive_weights=zero_scale)
+        DetectionRuleConfig(revive_frames=30, revive_hidden=2, revive_weights=zero_scale)
     with pytest.raises(ValueError, match="revive_hidden=1.5 must be an int"):
-        RuntimeConfig(revive_hidden=1.5)
+        DetectionRuleConfig(revive_hidden=1.5)
 
 
 def _xor_pairs(n: int = 400) -> AssociationPairs:
@@ -622,16 +378,11 @@ def _xor_pairs(n: int = 400) -> AssociationPairs:
     return AssociationPairs(features, (a * b) > 0, np.ones(n, bool), ints, ints * 0, ints * 0)
 
 
-def test_network_fit_learns_what_a_logistic_score_cannot() -> None:
+def test_network_fit_learns_an_interaction_of_features() -> None:
     pairs = _xor_pairs()
-    logistic = pairs.features @ fit_weights(pairs)
     flat = fit_network(pairs, hidden=8, members=2, steps=1500)
     network = association_scores(pairs.features, flat, 16)
-    accuracy = {
-        name: float(np.mean((s > 0) == pairs.same))
-        for name, s in (("logistic", logistic), ("network", network))
-    }
-    assert accuracy["logistic"] < 0.7 and accuracy["network"] > 0.9, accuracy
+    assert float(np.mean((network > 0) == pairs.same)) > 0.9
     # The constant bias column is fed as 0 (mean = the constant, scale 1).
     assert flat[2] == 1.0 and flat[5] == 1.0
     with pytest.raises(ValueError, match="members must be an int >= 1, got 0"):
@@ -650,8 +401,9 @@ def test_network_ensemble_is_the_mean_of_its_members() -> None:
 
 
 def test_network_revival_score_drives_the_tracker(trained_tiny) -> None:
-    """A network that outputs bias − 2 · distance through one nearly linear unit revives
-    like the logistic score with the same weights (the wide gate of the test above)."""
+    """A network that outputs bias − 2 · distance through one nearly linear unit: each person
+    came back 12 px on, under one box size from where they were, so bias 3 revives all three
+    (each its own id: the Hungarian takes the nearest); a threshold above the bias none."""
     n = len(REVIVAL_FEATURES)
     linear = np.array(weights(distance=-2.0, bias=3.0))
     eps = 1e-3  # tanh(eps x) / eps ≈ x
@@ -674,16 +426,15 @@ def test_fit_association_writes_a_network_revival_score(trained_tiny, tmp_path) 
     _write_gap_sequence(tmp_path / "val")
     model = trained_tiny.model
     saved = model.config
-    model.config = saved.replace(runtime=dataclasses.replace(REPORT, revive_distance=3.0))
+    model.config = saved.replace(runtime=REPORT)
     try:
         ckpt = save_checkpoint(tmp_path / "tiny.pt", model)
     finally:
         model.config = saved
     summary = fit_association(
-        [ckpt], tmp_path / "val", tmp_path / "fit", kinds=("revival",), revive_hidden=4,
-        revive_members=2,
-    )  # fmt: skip
-    info = summary["kinds"]["revival"]
+        [ckpt], tmp_path / "val", tmp_path / "fit", revive_hidden=4, revive_members=2
+    )
+    info = summary["revival"]
     assert info["model"] == "network 2 x 4 tanh" and info["hidden"] == 8
     assert info["per_checkpoint"][0]["fitted"] == {"correct": 3, "wrong": 0, "unknown": 0}
     fitted = load_checkpoint(tmp_path / "fit" / "tiny.assoc.pt").model

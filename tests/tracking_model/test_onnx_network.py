@@ -34,7 +34,7 @@ def shipped(request):
     """(torch tracker, its OnnxNetwork, a preprocessed frame) of a shipped file."""
     tracker = JitTrackTracker.from_checkpoint(shipped_checkpoint(request.param))
     frame = synthetic_frames(1, 256, 144, 6, np.random.default_rng(3))[0]
-    return tracker, OnnxNetwork(tracker.model, threads=1), tracker._preprocess(frame)
+    return tracker, OnnxNetwork(tracker.model, threads=1), tracker.network.preprocess(frame)
 
 
 def _tracks(n: int, d: int, seed: int) -> TrackQueries:

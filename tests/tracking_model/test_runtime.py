@@ -9,14 +9,23 @@ import pytest
 import torch
 
 from jitgym.tracking.model.box_ops import numpy_iou_cxcywh, pairwise_iou
-from jitgym.tracking.model.config import RuntimeConfig, motr_baseline
+from jitgym.tracking.model.config import (
+    DetectionRuleConfig,
+    MotrRuleConfig,
+    motr_baseline,
+)
 from jitgym.tracking.model.model import JitTrackModel
-from jitgym.tracking.model.runtime import JitTrackTracker
-from jitgym.tracking.model.track import Track
+from jitgym.tracking.model.runtime import (
+    DetectionRuleTracker,
+    JitTrackTracker,
+    MotrRuleTracker,
+)
+from jitgym.types import Track
 
-from .synthetic import HEIGHT, WIDTH, render, rgb_uint8, tiny_model_config
+from .synthetic import HEIGHT, WIDTH, gate_network, render, rgb_uint8, tiny_model_config
 
-RUNTIME = RuntimeConfig(birth_score=0.5, death_score=0.3, output_score=0.5, min_area_px=16.0)
+RUNTIME = MotrRuleConfig(birth_score=0.5, death_score=0.3, output_score=0.5, min_area_px=16.0)
+REPORT = DetectionRuleConfig(birth_score=0.5, miss_tolerance=2, revive_frames=5)
 # The scene translates by (2, 1) px per frame, a motion never seen as this exact clip in training.
 OFFSETS = [(2 * t - 5, t - 2) for t in range(6)]
 
@@ -38,20 +47,13 @@ def run(tracker: JitTrackTracker, scale: int = 1) -> list[tuple[list[Track], np.
 
 
 @pytest.mark.parametrize(
-    ("detection_check", "camera_motion", "report_detections"),
-    [(False, False, False), (True, False, False), (True, True, False), (True, True, True)],
-    ids=["motr", "detection-check", "camera-motion", "report-detections"],
+    "runtime",
+    [RUNTIME, REPORT, dataclasses.replace(REPORT, camera_motion=True)],
+    ids=["motr", "detections", "detections-camera-motion"],
 )
-def test_identities_persist_and_follow_a_translated_scene(
-    trained_tiny, detection_check, camera_motion, report_detections
-) -> None:
-    runtime = dataclasses.replace(
-        RUNTIME,
-        detection_check=detection_check,
-        camera_motion=camera_motion,
-        report_detections=report_detections,
-    )
+def test_identities_persist_and_follow_a_translated_scene(trained_tiny, runtime) -> None:
     tracker = JitTrackTracker(trained_tiny.model, runtime)
+    assert type(tracker) is (MotrRuleTracker if runtime is RUNTIME else DetectionRuleTracker)
     owner: dict[int, int] = {}  # ground-truth object → track id
     for t, (tracks, gt) in enumerate(run(tracker)):
         assert len(tracks) == 3, f"frame {t}: {tracks}"
@@ -64,9 +66,7 @@ def test_identities_persist_and_follow_a_translated_scene(
 
 
 def test_camera_motion_on_its_own_thread_gives_the_same_tracks(trained_tiny, monkeypatch) -> None:
-    runtime = dataclasses.replace(
-        RUNTIME, detection_check=True, camera_motion=True, report_detections=True
-    )
+    runtime = dataclasses.replace(REPORT, camera_motion=True)
     results = {}
     for overlap in (False, True):
         tracker = JitTrackTracker(trained_tiny.model, runtime)
@@ -75,7 +75,7 @@ def test_camera_motion_on_its_own_thread_gives_the_same_tracks(trained_tiny, mon
             [(tr.id, tr.box_xywh_px.tolist(), tr.score) for tr in tracks]
             for tracks, _ in run(tracker)
         ]
-        assert (tracker._motion_worker is not None) == overlap
+        assert (tracker.network._motion_worker is not None) == overlap
     assert results[True] == results[False]
     assert sum(len(tracks) for tracks in results[True]) == 3 * len(OFFSETS)
 
@@ -83,7 +83,7 @@ def test_camera_motion_on_its_own_thread_gives_the_same_tracks(trained_tiny, mon
         raise RuntimeError("motion estimate failed")
 
     tracker = JitTrackTracker(trained_tiny.model, runtime)
-    monkeypatch.setattr(tracker._camera_motion, "update", broken)
+    monkeypatch.setattr(tracker.network._camera_motion, "update", broken)
     image, _, _ = render(OFFSETS[0])
     with pytest.raises(RuntimeError, match="motion estimate failed"):
         tracker.update(rgb_uint8(image))  # the worker's error reaches the caller
@@ -120,7 +120,7 @@ def test_tracks_die_after_the_miss_tolerance(trained_tiny) -> None:
     # Trained with objects leaving the scene, the tiny model scores a vanished track ≤ 0.5.
     tracker = JitTrackTracker(
         trained_tiny.model,
-        RuntimeConfig(birth_score=0.5, death_score=0.5, output_score=0.5, miss_tolerance=2),
+        MotrRuleConfig(birth_score=0.5, death_score=0.5, output_score=0.5, miss_tolerance=2),
     )
     image, _, _ = render(OFFSETS[0])
     assert len(tracker.update(rgb_uint8(image))) == 3
@@ -136,13 +136,10 @@ def test_tracks_die_after_the_miss_tolerance(trained_tiny) -> None:
 def test_dead_tracks_get_their_ids_back_within_revive_frames(
     trained_tiny, revive_frames, gap
 ) -> None:
-    tracker = JitTrackTracker(
-        trained_tiny.model,
-        RuntimeConfig(
-            birth_score=0.5, death_score=0.5, output_score=0.5, miss_tolerance=2,
-            revive_frames=revive_frames, revive_iou=0.3,
-        ),
-    )  # fmt: skip
+    runtime = DetectionRuleConfig(
+        birth_score=0.5, miss_tolerance=2, revive_frames=revive_frames, **gate_network("iou", 0.3)
+    )
+    tracker = JitTrackTracker(trained_tiny.model, runtime)
     image, gt, _ = render(OFFSETS[0])
     first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(image))}
     empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
@@ -180,7 +177,7 @@ def test_track_is_a_frozen_record() -> None:
 
 
 def test_max_tracks_caps_births_without_skipping_ids(trained_tiny) -> None:
-    runtime = RuntimeConfig(birth_score=0.5, death_score=0.3, output_score=0.5, max_tracks=2)
+    runtime = MotrRuleConfig(birth_score=0.5, death_score=0.3, output_score=0.5, max_tracks=2)
     tracker = JitTrackTracker(trained_tiny.model, runtime)
     image, _, _ = render(OFFSETS[0])
     for _ in range(3):
@@ -214,24 +211,6 @@ def test_runtime_box_overlaps_match_hand_values() -> None:
     assert iou[0, 2] == 0.0
 
 
-def test_detection_check_kills_a_track_no_detection_confirms(trained_tiny) -> None:
-    """A scene whose objects vanish: with the detection check every track dies after
-    ``miss_tolerance`` frames without a confirming detection."""
-    runtime = dataclasses.replace(RUNTIME, detection_check=True, miss_tolerance=2)
-    tracker = JitTrackTracker(trained_tiny.model, runtime)
-    image, _, _ = render(OFFSETS[0])
-    assert len(tracker.update(rgb_uint8(image))) == 3
-    blank = np.full_like(rgb_uint8(image), int(np.median(rgb_uint8(image))))
-    for _ in range(2):
-        tracker.update(blank)
-    assert tracker.num_live_tracks == 0
-
-
-REPORT = dataclasses.replace(
-    RUNTIME, detection_check=True, report_detections=True, miss_tolerance=2, revive_frames=5
-)
-
-
 def test_report_detections_reports_the_track_free_pass(trained_tiny) -> None:
     """Every reported box and score is one of the track-free decoder pass's detections (score
     ≥ birth), under the id of the track it continues."""
@@ -243,7 +222,7 @@ def test_report_detections_reports_the_track_free_pass(trained_tiny) -> None:
         tracks = tracker.update(rgb)
         assert len(tracks) == 3, f"frame {t}: {tracks}"
         with torch.inference_mode():
-            det = model.decode_frame(model.encode(tracker._preprocess(rgb)), 0, None)
+            det = model.decode_frame(model.encode(tracker.network.preprocess(rgb)), 0, None)
         scores = det.logits[-1].sigmoid().numpy()
         cx, cy, w, h = (det.boxes[-1].numpy() * [WIDTH, HEIGHT, WIDTH, HEIGHT]).T
         boxes = np.stack((cx - w / 2, cy - h / 2, w, h), axis=1)
@@ -265,13 +244,14 @@ def test_report_detections_hides_unmatched_tracks_until_they_die(trained_tiny) -
     assert tracker.update(empty) == [] and tracker.num_live_tracks == 0
 
 
-@pytest.mark.parametrize("revive_distance", [0.0, 2.0], ids=["iou-only", "distance"])
+@pytest.mark.parametrize("by_distance", [False, True], ids=["iou", "distance"])
 def test_revival_by_distance_finds_people_who_moved_off_their_box(
-    trained_tiny, revive_distance
+    trained_tiny, by_distance
 ) -> None:
     """After a gap the scene is back 12 px to the right: no box overlaps its old place
-    (IoU 0 < revive_iou), but each centre lies within 1 box size of where it was."""
-    runtime = dataclasses.replace(REPORT, revive_distance=revive_distance, revive_iou=0.1)
+    (IoU 0), but each centre lies within 2 box sizes of where it was."""
+    gate = gate_network("distance", 2.0, below=True) if by_distance else gate_network("iou", 0.1)
+    runtime = dataclasses.replace(REPORT, **gate)
     tracker = JitTrackTracker(trained_tiny.model, runtime)
     image, gt, _ = render(OFFSETS[0])
     first = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(image))}
@@ -285,33 +265,12 @@ def test_revival_by_distance_finds_people_who_moved_off_their_box(
     assert float(iou.max()) == 0.0
     back = {t.id: t.box_xywh_px for t in tracker.update(rgb_uint8(moved))}
     assert len(back) == 3
-    if revive_distance == 0.0:
+    if not by_distance:
         assert sorted(back) == [4, 5, 6]
     else:
         assert sorted(back) == [1, 2, 3]
         for tid, box in back.items():  # each id went to its own object, 12 px on
             np.testing.assert_allclose(box[0] - first[tid][0], 12.0, atol=3.0)
-
-
-@pytest.mark.parametrize("recolour", [False, True], ids=["same-colours", "recoloured"])
-def test_revival_colour_cue_refuses_a_differently_dressed_person(trained_tiny, recolour) -> None:
-    runtime = dataclasses.replace(REPORT, revive_iou=0.3, revive_colour=0.3)
-    tracker = JitTrackTracker(trained_tiny.model, runtime)
-    image, gt, _ = render(OFFSETS[0])
-    assert sorted(t.id for t in tracker.update(rgb_uint8(image))) == [1, 2, 3]
-    empty = np.full((HEIGHT, WIDTH, 3), 128, dtype=np.uint8)
-    for _ in range(2):
-        tracker.update(empty)
-    again = rgb_uint8(image)
-    if recolour:  # each object wears the next object's colour
-        colours = [again[int(y) + 2, int(x) + 2].copy() for x, y, _, _ in gt]
-        for (x, y, w, h), colour in zip(gt.astype(int), colours[1:] + colours[:1], strict=True):
-            again[y : y + h, x : x + w] = colour
-    back = sorted(t.id for t in tracker.update(again))
-    if recolour:  # (the tiny detector may miss a rectangle in a colour it never saw there)
-        assert len(back) >= 2 and min(back) >= 4  # nobody revived: all new ids
-    else:
-        assert back == [1, 2, 3]
 
 
 def test_box_colours_of_a_two_coloured_person() -> None:
@@ -381,16 +340,7 @@ def test_suppress_is_greedy_nms_in_score_order() -> None:
         np.testing.assert_array_equal(_suppress(order, boxes, 0.5), kept)
 
 
-def test_report_detections_needs_the_detection_check() -> None:
-    with pytest.raises(ValueError, match="report_detections=True needs detection_check"):
-        RuntimeConfig(report_detections=True)
-    with pytest.raises(ValueError, match="revive_distance"):
-        RuntimeConfig(revive_distance=-1.0)
-
-
-def test_shared_detections_needs_report_detections_and_tracks_alike(trained_tiny) -> None:
-    with pytest.raises(ValueError, match="shared_detections=True needs report_detections"):
-        RuntimeConfig(detection_check=True, shared_detections=True)
+def test_shared_detections_track_alike(trained_tiny) -> None:
     runtime = dataclasses.replace(REPORT, shared_detections=True)
     tracker = JitTrackTracker(trained_tiny.model, runtime)
     owner: dict[int, int] = {}
@@ -417,9 +367,7 @@ def test_seen_weight_blends_the_predicted_and_the_last_matched_box() -> None:
     assert _match_iou(predicted, dets, 0.3, seen, 0.7) == [(0, 0), (1, 1)]
     assert _match_iou(predicted, dets, 0.6, seen, 0.7) == []
     with pytest.raises(ValueError, match=r"seen_weight=1.5 is outside the accepted range"):
-        RuntimeConfig(seen_weight=1.5)
-    with pytest.raises(ValueError, match=r"seen_weight=0.5 needs report_detections=True"):
-        RuntimeConfig(detection_check=True, seen_weight=0.5)
+        DetectionRuleConfig(seen_weight=1.5)
 
 
 def test_appearance_weight_and_gate_in_the_iou_matching() -> None:
@@ -450,16 +398,10 @@ def test_appearance_weight_and_gate_in_the_iou_matching() -> None:
 
 
 def test_appearance_matching_and_report_score_config_checks(trained_tiny) -> None:
-    for field, value in (("match_appearance", 0.5), ("match_appearance_gate", 0.5),
-                         ("report_score", 0.5)):  # fmt: skip
-        with pytest.raises(ValueError, match=rf"{field}={value} needs report_detections=True"):
-            RuntimeConfig(**{field: value})
     with pytest.raises(ValueError, match=r"match_appearance_gate=2.5 is outside"):
-        RuntimeConfig(match_appearance_gate=2.5)
+        DetectionRuleConfig(match_appearance_gate=2.5)
     with pytest.raises(ValueError, match=r"report_score=-0.1 is outside"):
-        RuntimeConfig(report_score=-0.1)
-    with pytest.raises(ValueError, match=r"which match_weights replaces"):
-        dataclasses.replace(REPORT, match_appearance=1.0, match_weights=(1.0,) * 8)
+        DetectionRuleConfig(report_score=-0.1)
     with pytest.raises(ValueError, match=r"need a model with an appearance head"):
         JitTrackTracker(trained_tiny.model, dataclasses.replace(REPORT, match_appearance=0.5))
     # Assigning a run time later is checked the same way (the ablation and `track run
@@ -468,8 +410,10 @@ def test_appearance_matching_and_report_score_config_checks(trained_tiny) -> Non
     with pytest.raises(ValueError, match=r"match_appearance_gate=0.5 need a model"):
         tracker.runtime = dataclasses.replace(REPORT, match_appearance_gate=0.5)
     assert tracker.runtime is REPORT
-    with pytest.raises(TypeError, match=r"runtime must be a RuntimeConfig, got dict"):
+    with pytest.raises(TypeError, match=r"runtime must be a DetectionRuleConfig, got dict"):
         tracker.runtime = {"birth_score": 0.5}
+    with pytest.raises(TypeError, match=r"must be a DetectionRuleConfig, got MotrRuleConfig"):
+        tracker.runtime = RUNTIME
 
 
 def test_report_score_hides_weak_matches_but_keeps_their_tracks(trained_tiny) -> None:
@@ -498,8 +442,8 @@ def assert_ids_after_swapping_seen_boxes(tracker: JitTrackTracker, swapped: bool
     rgb = rgb_uint8(image)
     first = {t.id: t.box_xywh_px for t in tracker.update(rgb)}
     assert sorted(first) == [1, 2, 3]
-    a, b = tracker._live.ids.index(1), tracker._live.ids.index(2)
-    tracker._live.seen_boxes[[a, b]] = tracker._live.seen_boxes[[b, a]]
+    by_id = {t.id: t for t in tracker.tracklets}
+    by_id[1].seen_box, by_id[2].seen_box = by_id[2].seen_box, by_id[1].seen_box
     second = {t.id: t.box_xywh_px for t in tracker.update(rgb)}
     assert sorted(second) == [1, 2, 3]
     owner = {1: 2, 2: 1, 3: 3} if swapped else {1: 1, 2: 2, 3: 3}

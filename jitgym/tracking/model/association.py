@@ -1,18 +1,11 @@
-"""Learned association scores (run time v1.4): is a detection the person a track holds?
+"""The revival network's inputs and score: is a birth the person a remembered lost track held?
 
-Two decisions of the run time pair detections with tracks. *Matching*
-(:attr:`~.config.RuntimeConfig.report_detections`) gives a live track this frame's detection;
-the hand rule maximises a blend of IoUs. *Revival* (:attr:`~.config.RuntimeConfig.revive_frames`)
-gives a birth the id of a remembered lost track; the hand rule gates on IoU, centre distance
-and colour. The learned rules score each pair with a logistic model over
-:data:`~.config.MATCH_FEATURES` / :data:`~.config.REVIVAL_FEATURES` (weights
-:attr:`~.config.RuntimeConfig.match_weights` / :attr:`~.config.RuntimeConfig.revive_weights`,
-fitted by :mod:`jitgym.tracking.association_fit` on a validation split).
-
-The feature functions return every feature of a catalogue
-(:data:`~.config.REVIVAL_FEATURE_CATALOGUE`, :data:`~.config.MATCH_FEATURE_CATALOGUE`);
-:func:`select_features` takes the columns a run time's weights read. Run time v1.5 adds the
-boxes moved on by each track's image velocity (:attr:`~.config.RuntimeConfig.velocity_gain`).
+:class:`~.runtime.DetectionRuleTracker` gives a birth the id of a remembered lost track where
+a small network (:attr:`~.config.DetectionRuleConfig.revive_weights`, fitted by
+:mod:`jitgym.tracking.association_fit` on a validation split) scores the pair above its
+threshold. :func:`revival_features` computes every feature of
+:data:`~.config.REVIVAL_FEATURE_CATALOGUE` for each pair; :func:`select_features` takes the
+columns the network reads; :func:`association_scores` evaluates it.
 """
 
 from __future__ import annotations
@@ -20,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .box_ops import numpy_center_distance, numpy_iou_cxcywh
-from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE, score_weight_count
+from .config import REVIVAL_FEATURE_CATALOGUE, score_weight_count
 
 UNKNOWN_COLOUR = 0.5
 """Colour distance used where a box's colours cannot be read (outside the image, or no
@@ -106,56 +99,6 @@ def revival_features(
     return feats
 
 
-def match_features(
-    predicted: np.ndarray,
-    seen: np.ndarray,
-    detections: np.ndarray,
-    scores: np.ndarray,
-    colour: np.ndarray | None,
-    aspect: float,
-    moved: np.ndarray | None = None,
-    embedding: np.ndarray | None = None,
-) -> np.ndarray:
-    """Features (M, D, F) of live tracks (their predicted boxes ``predicted`` (M, 4), last
-    matched boxes ``seen`` (M, 4) and those moved on by the tracks' velocities ``moved`` (M, 4;
-    None: not moved)) against ``detections`` (D, 4), all normalised cxcywh, with the
-    detections' ``scores`` (D,), the colour distances ``colour`` (M, D) and appearance-embedding
-    distances ``embedding`` (M, D) (NaN or None: unknown) and the image's width / height
-    ``aspect``. The order is :data:`~.config.MATCH_FEATURE_CATALOGUE`."""
-    predicted = np.reshape(predicted, (-1, 4)).astype(np.float64)
-    seen = np.reshape(seen, (-1, 4)).astype(np.float64)
-    moved = seen if moved is None else np.reshape(moved, (-1, 4)).astype(np.float64)
-    detections = np.reshape(detections, (-1, 4)).astype(np.float64)
-    m, d = len(predicted), len(detections)
-    if seen.shape != predicted.shape or moved.shape != seen.shape or np.shape(scores) != (d,):
-        raise ValueError(
-            f"seen and moved must match predicted {predicted.shape} and scores have shape "
-            f"({d},); got {seen.shape}, {moved.shape} and {np.shape(scores)}"
-        )
-    col = _known(colour, (m, d), UNKNOWN_COLOUR)
-    heights = np.abs(
-        np.log(np.maximum(detections[None, :, 3], 1e-6) / np.maximum(seen[:, None, 3], 1e-6))
-    )
-    feats = np.stack(
-        (
-            numpy_iou_cxcywh(predicted, detections),
-            numpy_iou_cxcywh(seen, detections),
-            np.log1p(numpy_center_distance(predicted, detections, aspect)),
-            np.log1p(numpy_center_distance(seen, detections, aspect)),
-            heights,
-            col,
-            np.broadcast_to(np.asarray(scores, np.float64)[None, :], (m, d)),
-            np.ones((m, d)),
-            numpy_iou_cxcywh(moved, detections),
-            np.log1p(numpy_center_distance(moved, detections, aspect)),
-            _known(embedding, (m, d), UNKNOWN_EMBEDDING),
-        ),
-        axis=-1,
-    )
-    assert feats.shape[-1] == len(MATCH_FEATURE_CATALOGUE)
-    return feats
-
-
 def select_features(
     features: np.ndarray, names: tuple[str, ...], catalogue: tuple[str, ...]
 ) -> np.ndarray:
@@ -189,21 +132,19 @@ def moved_boxes(boxes: np.ndarray, velocity: np.ndarray, frames: np.ndarray) -> 
 
 
 def association_scores(
-    features: np.ndarray, weights: tuple[float, ...] | np.ndarray, hidden: int = 0
+    features: np.ndarray, weights: tuple[float, ...] | np.ndarray, hidden: int
 ) -> np.ndarray:
-    """Log-odds (...) of the pairs' features (..., F) under ``weights`` (either learned
-    score): ``f · w`` (``hidden`` 0, F weights) or the one-hidden-layer tanh network of
-    :attr:`~.config.RuntimeConfig.revive_hidden` (:func:`~.config.score_weight_count`
-    numbers: μ, σ, W₁, b₁, w₂, b₂)."""
+    """Log-odds (...) of the pairs' features (..., F) under the one-hidden-layer tanh network
+    of ``hidden`` units whose ``weights`` (:func:`~.config.score_weight_count` numbers) are
+    μ, σ (F each), W₁ (H × F, row-major), b₁ (H), w₂ (H) and b₂:
+    ``s = w₂ · tanh(W₁ (f − μ) / σ + b₁) + b₂``."""
     f = features.shape[-1]
     w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (score_weight_count(f, hidden),):
+    if hidden < 1 or w.shape != (score_weight_count(f, hidden),):
         raise ValueError(
-            f"weights must hold {score_weight_count(f, hidden)} values for {f} features and "
-            f"{hidden} hidden units, got {w.shape}"
+            f"weights must hold {score_weight_count(f, max(hidden, 1))} values for {f} features "
+            f"and {hidden} (≥ 1) hidden units, got {w.shape}"
         )
-    if hidden == 0:
-        return features @ w
     mean, scale = w[:f], w[f : 2 * f]
     at = 2 * f + hidden * f
     w1 = w[2 * f : at].reshape(hidden, f)

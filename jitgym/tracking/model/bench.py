@@ -19,9 +19,9 @@ import torch
 
 from .allocator import keep_freed_memory
 from .config import TrackerConfig, jittrack
-from .model import JitTrackModel, TrackQueries
+from .model import JitTrackModel
 from .onnx_network import resolve_backend
-from .runtime import JitTrackTracker, _LiveTracks, torch_threads_beside_onnx
+from .runtime import JitTrackTracker, Tracklet, torch_threads_beside_onnx
 
 
 def synthetic_frames(
@@ -143,12 +143,17 @@ def _timed_run(
                 np.float32
             )
         )
-        tracker._live = _LiveTracks(
-            TrackQueries(content, boxes),
-            list(range(1, num_tracks + 1)),
-            [0] * num_tracks,
-            embedding=np.full((num_tracks, tracker.embedding_dim), np.nan),
-        )
+        tracker.tracklets = [
+            Tracklet(
+                k + 1,
+                content[k],
+                boxes[k],
+                boxes[k].numpy(),
+                boxes[k].numpy(),
+                embedding=np.full(tracker.embedding_dim, np.nan),
+            )
+            for k in range(num_tracks)
+        ]
         tracker._next_id = num_tracks + 1
     times_ms = []
     for i, frame in enumerate(frames):

@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 BACKBONE_PRECISIONS = ("float32", "bfloat16")
 """What a training run may run the CNN backbone in (``backbone_precision`` of
@@ -77,18 +77,15 @@ def _check_feature_names(config: Any, name: str, catalogue: tuple[str, ...]) -> 
 
 
 def score_weight_count(n_features: int, hidden: int) -> int:
-    """How many numbers a learned association score over ``n_features`` features holds: one
-    weight per feature (``hidden`` 0, logistic) or, for a one-hidden-layer network of
-    ``hidden`` tanh units, the input mean and scale (2F), the hidden weights and biases
-    (HF + H) and the output weights and bias (H + 1)."""
-    if hidden == 0:
-        return n_features
+    """How many numbers a revival network over ``n_features`` features with ``hidden`` tanh
+    units holds: the input mean and scale (2F), the hidden weights and biases (HF + H) and
+    the output weights and bias (H + 1)."""
     return 2 * n_features + hidden * n_features + 2 * hidden + 1
 
 
-def _check_weights(config: Any, name: str, features: tuple[str, ...], hidden: int = 0) -> None:
+def _check_weights(config: Any, name: str, features: tuple[str, ...], hidden: int) -> None:
     """Field ``name`` of ``config`` must be empty or the :func:`score_weight_count` finite
-    numbers of a score over ``features`` with ``hidden`` units; stored as a tuple of floats."""
+    numbers of a network over ``features`` with ``hidden`` units; stored as a tuple of floats."""
     weights = getattr(config, name)
     count = score_weight_count(len(features), hidden)
     if (
@@ -99,17 +96,12 @@ def _check_weights(config: Any, name: str, features: tuple[str, ...], hidden: in
             for w in weights
         )
     ):
-        shape = (
-            f"one per feature {features}"
-            if hidden == 0
-            else f"a {hidden}-unit network over the {len(features)} features {features} "
-            f"(2F + HF + 2H + 1)"
-        )
         raise ValueError(
-            f"{name}={weights!r} must be empty or hold {count} finite numbers, {shape}"
+            f"{name}={weights!r} must be empty or hold {count} finite numbers, a {hidden}-unit "
+            f"network over the {len(features)} features {features} (2F + HF + 2H + 1)"
         )
     n = len(features)
-    if hidden and weights and min(weights[n : 2 * n]) <= 0:
+    if weights and min(weights[n : 2 * n]) <= 0:
         raise ValueError(
             f"{name}: the input scales of a network score (values {n}–{2 * n - 1}) must be > 0, "
             f"got {tuple(weights[n : 2 * n])}"
@@ -367,12 +359,11 @@ REVIVAL_FEATURES: tuple[str, ...] = (
     "age_x_log1p_distance",
     "bias",
 )
-"""Features of a (birth, remembered lost track) pair read by a learned revival score
-(:attr:`RuntimeConfig.revive_weights`; computed by :func:`~.association.revival_features`): the
-centre distance in box sizes (``sqrt(w h)`` of the larger box), its ``log1p``, the IoU, the
-colour distance of the upper / lower box parts (0.5 where unknown), ``|log(h_birth / h_lost)|``,
-the frames since the track was lost (0: lost this frame), that age times ``log1p(distance)``
-(a gate that widens with time), and 1."""
+"""The geometric and colour features of a (birth, remembered lost track) pair
+(:func:`~.association.revival_features`): the centre distance in box sizes (``sqrt(w h)`` of
+the larger box), its ``log1p``, the IoU, the colour distance of the upper / lower box parts
+(0.5 where unknown), ``|log(h_birth / h_lost)|``, the frames since the track was lost (0: lost
+this frame), that age times ``log1p(distance)`` (a gate that widens with time), and 1."""
 
 REVIVAL_FEATURE_CATALOGUE: tuple[str, ...] = REVIVAL_FEATURES + (
     "predicted_distance",
@@ -382,345 +373,350 @@ REVIVAL_FEATURE_CATALOGUE: tuple[str, ...] = REVIVAL_FEATURES + (
     "log1p_speed",
     "embedding_distance",
 )
-"""Every feature a learned revival score may read (:attr:`RuntimeConfig.revive_feature_names`
-picks its own): :data:`REVIVAL_FEATURES` (run time v1.4), then (run time v1.5, needs
-``velocity_gain``) the centre distance in box sizes to the lost track's box moved on by its
-image velocity for the frames since it was last seen, its ``log1p``, the IoU with that box, the
-age times that ``log1p``, and ``log1p`` of the track's speed in box sizes per frame; the cosine
-distance (0–2; 1 where unknown) of the birth's appearance embedding to the lost track's
-running mean (needs a checkpoint with an :class:`~.appearance.AppearanceHead`)."""
+"""Every feature the revival network may read (:attr:`DetectionRuleConfig.revive_feature_names`
+picks its own, in order): :data:`REVIVAL_FEATURES`, then the centre distance in box sizes to
+the lost track's box moved on by its image velocity (``velocity_gain``) for the frames since it
+was last seen, its ``log1p``, the IoU with that box, the age times that ``log1p``, ``log1p`` of
+the track's speed in box sizes per frame, and the cosine distance (0–2; 1 where unknown) of the
+birth's appearance embedding to the lost track's running mean (needs a checkpoint with an
+:class:`~.appearance.AppearanceHead`)."""
 
-
-MATCH_FEATURES: tuple[str, ...] = (
-    "iou_predicted",
-    "iou_seen",
-    "log1p_distance_predicted",
-    "log1p_distance_seen",
-    "abs_log_height_ratio",
-    "colour",
-    "score",
-    "bias",
-)
-"""Features of a (live track, detection) pair read by a learned matching score
-(:attr:`RuntimeConfig.match_weights`; computed by :func:`~.association.match_features`): the
-IoU of the detection with the track query's predicted box and with the track's last matched
-box (moved with the camera motion), ``log1p`` of the centre distances to both in box sizes,
-``|log(h_detection / h_last)|``, the colour distance of the detection's upper / lower part to
-the track's running mean (0.5 where unknown), the detection's score, and 1."""
-
-MATCH_FEATURE_CATALOGUE: tuple[str, ...] = MATCH_FEATURES + (
-    "iou_moved",
-    "log1p_distance_moved",
-    "embedding_distance",
-)
-"""Every feature a learned matching score may read (:attr:`RuntimeConfig.match_feature_names`):
-:data:`MATCH_FEATURES`, then (run time v1.5) the IoU with the track's last matched box moved on
-by its image velocity for the frames since, ``log1p`` of the centre distance to it, and the
-cosine distance of the appearance embeddings (as in :data:`REVIVAL_FEATURE_CATALOGUE`)."""
+RULES: tuple[str, ...] = ("motr", "detections")
+"""The tracker run times: ``motr`` (:class:`MotrRuleConfig`, MOTR's published track-query rule)
+and ``detections`` (:class:`DetectionRuleConfig`, the detection-reporting rule)."""
 
 
 @dataclass(frozen=True)
 class RuntimeConfig:
-    """Track birth / death at inference (MOTR ``RuntimeTrackerBase`` and output filter)."""
+    """What both tracker run times read: births, deaths by misses, the output filter's area
+    and the one-object-one-track rules. Use a rule's own config, :class:`MotrRuleConfig` or
+    :class:`DetectionRuleConfig`; ``rule`` names it in a checkpoint header."""
+
+    rule: ClassVar[str] = ""
 
     birth_score: float = 0.7
     """A detection query with score ≥ this starts a new track."""
-    death_score: float = 0.5
-    """A track whose score stays below this for ``miss_tolerance`` frames dies (with
-    quality-aware track scores: a track whose box overlaps its object by IoU < 0.25)."""
     miss_tolerance: int = 5
-    """Consecutive low-score frames before a track dies."""
-    output_score: float = 0.7
-    """Tracks are reported by ``update`` only while their score ≥ this."""
+    """Consecutive missed frames at which a track dies."""
     min_area_px: float = 16.0
     """Tracks whose box is smaller than this (input-image pixels²) are not reported (MOTR uses
     100 px² at 1080p; objects here are 10-40 px tall at 256×144)."""
     max_tracks: int = 64
     """Upper bound on live tracks: births beyond it are skipped (best-scoring born first)."""
     duplicate_iou: float = 0.7
-    """Two live tracks whose boxes overlap by IoU > this are one object held twice: the one
-    with the lower score dies (the older one on a tie). 1 turns it off."""
+    """Two boxes overlapping by IoU > this are one object held twice: the lower-scoring one is
+    dropped. 1 turns it off."""
     birth_iou: float = 0.5
     """A detection overlapping a live track's box by IoU > this is that track, not a birth
     (MOTR's detection queries learn this; the rule covers what they miss). 1 turns it off."""
-    detection_check: bool = False
-    """Decode every frame a second time without track queries (a pure detection pass, one
-    more decoder run) and use it for track management: births come from its detections (not
-    overlapping a live track by IoU > ``birth_iou``); tracks and its detections (score ≥
-    ``confirm_score``) are matched one to one by IoU (Hungarian), a track without a match of
-    IoU ≥ ``confirm_iou`` counts a miss, and a track matched by IoU ≥ ``snap_iou`` takes that
-    detection's box as its next reference box. Identities stay with the track queries.
-    Off: MOTR's runtime."""
-    confirm_score: float = 0.3
-    """Detection score that can confirm a track (``detection_check``)."""
-    confirm_iou: float = 0.3
-    """IoU with a detection that confirms a track (``detection_check``)."""
-    snap_iou: float = 0.5
-    """IoU of a track with its matched detection above which the detection's box becomes the
-    track's next reference box (``detection_check``); 1 turns it off."""
-    camera_motion: bool = False
-    """Before decoding a frame, move the track queries' reference boxes by the camera motion
-    estimated from the previous frame (sparse optical flow + RANSAC similarity, BoT-SORT's
-    CMC; see :mod:`~.camera_motion`). Not in the paper; off: the references stay where the
-    last frame put them."""
-    revive_frames: int = 0
-    """Remember a dead track's id and last box (moved with the camera motion when
-    ``camera_motion``) for this many frames; a birth overlapping it by IoU ≥ ``revive_iou``
-    (one to one, Hungarian) takes the old id back instead of a new one (the lost-track buffer
-    of tracking-by-detection; MOTR has none). 0: off."""
-    revive_iou: float = 0.1
-    """IoU of a birth with a remembered lost track's box that revives its id
-    (``revive_frames``; low because a person who reappears after a shake has moved)."""
-    revive_distance: float = 0.0
-    """A birth whose centre lies within this many box sizes (``sqrt(w h)`` of the larger box)
-    of a remembered lost track's box may also take its id back (``revive_frames``): a small
-    person who reappears after a shake rarely overlaps where they were. Births and lost
-    tracks are matched one to one minimising distance − IoU. 0: IoU only."""
-    revive_colour: float = 0.0
-    """A revival (``revive_frames``) also needs the mean colours of the upper and lower part
-    of the birth's box to lie within this RGB distance (0–√3, colours in [0, 1]) of the lost
-    track's running mean, and the distance joins the matching cost. 0: no colour cue."""
-    report_detections: bool = False
-    """Report the detection pass's boxes, with the track queries as the association
-    (needs ``detection_check``): the track-free pass's detections with score ≥
-    ``birth_score`` (of two overlapping by IoU > ``duplicate_iou`` the better one) are matched
-    one to one to the live tracks' predicted boxes (Hungarian on IoU ≥ ``confirm_iou``), then
-    the still unmatched tracks to the detections with ``confirm_score`` ≤ score <
-    ``birth_score`` (ByteTrack's second round). A matched track is reported with its
-    detection's box and score and takes that box as its next reference; an unmatched track is
-    not reported and dies after ``miss_tolerance`` frames; an unmatched confident detection
-    is a birth (or a revived lost id). ``death_score`` and ``output_score`` are not used
-    (``report_score`` filters what is reported).
-    Off: tracks are reported with their own boxes and scores (MOTR)."""
-    seen_weight: float = 0.0
-    """With ``report_detections``: the IoU that matches a track to a detection is
-    ``(1 - w) IoU(track query's predicted box) + w IoU(track's last matched box)``, the last
-    matched box moved with the camera motion when ``camera_motion`` (a track query's own box can
-    slide onto a neighbour; the camera-compensated last box is a motion model of
-    tracking-by-detection). 0: the predicted box only."""
-    revive_weights: tuple[float, ...] = ()
-    """A learned revival score instead of the hand gates (``revive_iou``, ``revive_distance``,
-    ``revive_colour`` are then not read; ``revive_frames`` still bounds the memory): the
-    weights of ``revive_feature_names`` in a logistic score ``s = w · f(birth, lost track)``
-    (the log-odds that a birth is the person the lost track held), fitted on a validation split
-    by ``jitgym track fit-association``. A birth takes a lost id back where ``s >
-    revive_threshold``, one to one maximising ``s`` (Hungarian). Empty: the hand gates."""
-    revive_threshold: float = 0.0
-    """Log-odds above which a learned revival score (``revive_weights``) revives an id
-    (0: even odds)."""
-    revive_hidden: int = 0
-    """Run time v1.9: the learned revival score is a one-hidden-layer network instead of the
-    logistic ``w · f``: ``s = w₂ · tanh(W₁ (f − μ) / σ + b₁) + b₂`` with this many tanh units,
-    ``revive_weights`` holding μ, σ (F each), W₁ (H × F, row-major), b₁ (H), w₂ (H) and b₂
-    (:func:`score_weight_count`; fitted by ``jitgym track fit-association --revive-hidden``).
-    A distance means less after a long gap than after a short one, a colour match less when
-    the embedding disagrees: the network can weigh features by each other, the logistic score
-    only through the hand-made products in the catalogue. 0: logistic."""
-    match_weights: tuple[float, ...] = ()
-    """With ``report_detections``: a learned matching score instead of the IoU blend
-    (``seen_weight`` and ``confirm_iou`` are then not read): the weights of
-    ``match_feature_names`` in a logistic score (the log-odds that a detection is the person a
-    live track holds), fitted on a validation split by ``jitgym track fit-association``. In
-    both rounds tracks and detections are matched one to one maximising the score (Hungarian),
-    the pairs with a score > ``match_threshold``. Empty: the IoU blend."""
-    match_threshold: float = 0.0
-    """Log-odds above which a learned matching score (``match_weights``) pairs a track with a
-    detection."""
-    revive_feature_names: tuple[str, ...] = REVIVAL_FEATURES
-    """The features (of :data:`REVIVAL_FEATURE_CATALOGUE`, in order) that ``revive_weights``
-    weigh; the default is run time v1.4's set."""
-    match_feature_names: tuple[str, ...] = MATCH_FEATURES
-    """The features (of :data:`MATCH_FEATURE_CATALOGUE`, in order) that ``match_weights``
-    weigh; the default is run time v1.4's set."""
-    velocity_gain: float = 0.0
-    """Image velocity of each track (run time v1.5): on every frame a track is matched, its
-    velocity (box centre per frame, after the camera-motion compensation) moves by this
-    fraction towards the displacement of its last matched box per frame since (an
-    exponential average); births start at rest, a revived track keeps its lost velocity. The
-    matching's IoU blend (``seen_weight``) and the learned scores' ``predicted_*`` / ``*_moved``
-    features then read the last matched box moved on by it for the frames since. 0: no
-    velocity (the last matched box stays where it was seen; run time v1.4)."""
-    embedding_momentum: float = 0.9
-    """With an appearance head: a track's embedding is ``normalize(m · old + (1 − m) · new)``
-    on every frame it is matched (BoT-SORT's 0.9); a birth starts from its own, a revived
-    track from its lost one's."""
-    match_appearance: float = 0.0
-    """With ``report_detections`` and an appearance head (run time v1.6): the IoU blend that
-    assigns tracks to detections is lowered by this weight times the cosine distance of the
-    track's running embedding and the detection's (BoT-SORT's fusion of motion and
-    appearance, here additive); unknown embeddings cost nothing. Acceptance still needs the
-    blend itself ≥ ``confirm_iou``. 0: IoU only (run time v1.5)."""
-    match_appearance_gate: float = 2.0
-    """With ``report_detections``: a track and a detection whose embeddings lie farther apart
-    than this cosine distance (0–2) are never matched (DeepSORT's appearance gate); 2: off."""
-    report_score: float = 0.0
-    """With ``report_detections``: a matched track is reported only while its detection's
-    score ≥ this (a track matched in the second round by a weak detection stays alive,
-    unreported). 0: every matched track is reported (run time v1.5)."""
-    revive_low_score: float = 1.0
-    """With ``report_detections`` and a lost-track memory (run time v1.8): a detection with
-    ``revive_low_score`` ≤ score < ``birth_score`` that no live track took and that no birth
-    or kept track overlaps (IoU > ``birth_iou``; of two such the better by ``duplicate_iou``)
-    may take a remembered lost id back, matched one to one together with the births, where
-    its learned revival score exceeds ``revive_low_threshold`` (with the hand gates: where
-    they pass). It never starts a new id: a person lost under shake is taken back on the frame
-    they come back, before their detection is confident enough to be a birth. 1: off (run
-    time v1.7)."""
-    revive_low_threshold: float = 0.0
-    """Log-odds above which a weak detection (``revive_low_score``) revives a lost id (the
-    learned score; ``revive_threshold`` is the births')."""
-    coast_score: float = 1.0
-    """With ``report_detections`` (run time v1.8): a track that no detection matched but
-    whose own track query still scores ≥ this (the quality-aware score: the network's belief
-    that its predicted box is on its person) stays alive past ``miss_tolerance``, for up to
-    ``coast_frames`` misses in a row, its predicted box the next reference (MOTR's track
-    queries carry a person through a frame the detector misses; under shake that is what
-    motion-aware rectification is for). 1: off, a miss counts (run time v1.7)."""
-    coast_frames: int = 5
-    """Most consecutive unmatched frames a track may coast (``coast_score``)."""
-    coast_report: bool = False
-    """Report a coasting track with its own predicted box and score (else it is kept alive
-    unreported, and only its identity is carried)."""
-    report_track_blend: float = 0.0
-    """With ``report_detections`` (run time v1.8): a matched track is reported on its
-    detection's box moved by this fraction towards the track query's own predicted box
-    (centres linearly, sizes in log space): two decoder estimates of one person in one frame,
-    the track query's with the track's history. 0: the detection's box (run time v1.7)."""
-    report_centre_blend: float = 0.0
-    """With ``report_detections`` (run time v1.8): a matched track is reported with its box
-    centre moved by this fraction towards its last matched box's centre as moved to this frame
-    (the camera motion, and its velocity for the frames since). 0: the detection's centre."""
-    report_size_momentum: float = 0.0
-    """With ``report_detections`` (run time v1.8): the width and height of a reported box are
-    its id's running mean in log space, ``m · old + (1 − m) · new`` per reported frame (the
-    centre is the frame's own): people's sizes change slowly, a small person's single-frame
-    box size is noisy (a standard deviation of 0.1–0.2 in log size, which with the centre's
-    error pushes many boxes under IoU 0.5). An id not reported for
-    more than ``revive_frames`` frames starts again from its box. Only what is reported
-    changes; matching reads the raw boxes. 0: the frame's own size (run time v1.7)."""
-    shared_detections: bool = False
-    """With ``report_detections``: decode the track queries beside the track-free pass's
-    detection queries (blind to the tracks) instead of beside their own copy, one detection
-    set fewer per frame (:meth:`~.model.JitTrackModel.decode_frame_checked`). The reported
-    detections are unchanged; the track queries see detection queries that have not seen
-    them, which training never showed them."""
-    crop_batch_stats: bool = False
-    """With an appearance head that reads box crops: its crop CNN's batch norms normalise by
-    the statistics of this frame's candidate crops instead of the running statistics of the
-    fit (the fitted scales and shifts kept; nothing stored changes), a per-frame
-    normalisation of the crops' look (lighting, blur). Off: the fitted statistics."""
 
     def __post_init__(self) -> None:
+        if type(self) is RuntimeConfig:
+            raise TypeError(
+                "RuntimeConfig holds the fields both run times read; construct MotrRuleConfig "
+                "or DetectionRuleConfig"
+            )
         _check_range("birth_score", self.birth_score, 0.0, 1.0, closed=False)
+        _check_int("miss_tolerance", self.miss_tolerance, 1, 10_000)
+        _check_range("min_area_px", self.min_area_px, 0.0, 1e8)
+        _check_int("max_tracks", self.max_tracks, 1, 10_000)
+        _check_range("duplicate_iou", self.duplicate_iou, 0.0, 1.0)
+        _check_range("birth_iou", self.birth_iou, 0.0, 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the fields and ``rule`` (the checkpoint header form)."""
+        return {"rule": self.rule, **_to_plain(dataclasses.asdict(self))}
+
+
+@dataclass(frozen=True)
+class MotrRuleConfig(RuntimeConfig):
+    """MOTR's ``RuntimeTrackerBase`` and output filter: track queries report their own boxes
+    and scores. A detection query with score ≥ ``birth_score`` (not overlapping a live track by
+    IoU > ``birth_iou``) starts a track; a track's miss counter resets when its score ≥
+    ``birth_score`` and grows when it is < ``death_score``; at ``miss_tolerance`` misses it
+    dies. No camera-motion compensation, no lost-track memory, no appearance."""
+
+    rule: ClassVar[str] = "motr"
+
+    death_score: float = 0.5
+    """A track whose score stays below this for ``miss_tolerance`` frames dies."""
+    output_score: float = 0.7
+    """Tracks are reported only while their score ≥ this."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
         _check_range("death_score", self.death_score, 0.0, 1.0, closed=False)
         _check_range("output_score", self.output_score, 0.0, 1.0, closed=False)
         if self.death_score > self.birth_score:
             raise ValueError(
                 f"death_score={self.death_score} must not exceed birth_score={self.birth_score}"
             )
-        _check_int("miss_tolerance", self.miss_tolerance, 1, 10_000)
-        _check_range("min_area_px", self.min_area_px, 0.0, 1e8)
-        _check_int("max_tracks", self.max_tracks, 1, 10_000)
-        _check_range("duplicate_iou", self.duplicate_iou, 0.0, 1.0)
-        _check_range("birth_iou", self.birth_iou, 0.0, 1.0)
-        if not isinstance(self.detection_check, bool):
-            raise ValueError(f"detection_check={self.detection_check!r} must be a bool")
+
+
+@dataclass(frozen=True)
+class DetectionRuleConfig(RuntimeConfig):
+    """The detection-reporting rule: every frame is decoded with the track queries and once
+    without them (the track-free pass); the track-free pass's detections are reported under the
+    ids of the tracks they match.
+
+    Each frame: (1) detections with score ≥ ``birth_score`` (of two overlapping by IoU >
+    ``duplicate_iou`` the better) are matched one to one to the live tracks (Hungarian on an
+    IoU blend ≥ ``confirm_iou``, less ``match_appearance`` × the embedding distance); (2) the
+    still unmatched tracks to the detections with ``confirm_score`` ≤ score < ``birth_score``
+    (ByteTrack's second round). A matched track takes its detection's box as its next
+    reference and is reported while the detection's score ≥ ``report_score``; an unmatched
+    track is not reported and dies at ``miss_tolerance`` misses (remembered for
+    ``revive_frames``); an unmatched confident detection not overlapping a matched track by
+    IoU > ``birth_iou`` is a birth, which takes a remembered lost id back where the revival
+    network says so."""
+
+    rule: ClassVar[str] = "detections"
+
+    confirm_score: float = 0.3
+    """Lowest detection score of the second matching round."""
+    confirm_iou: float = 0.3
+    """Lowest IoU blend at which a track and a detection match."""
+    seen_weight: float = 0.0
+    """The IoU that matches a track to a detection is ``(1 - w) IoU(track query's predicted
+    box) + w IoU(track's last matched box)``, the last matched box moved with the camera motion
+    and the track's velocity (a track query's own box can slide onto a neighbour). 0: the
+    predicted box only."""
+    velocity_gain: float = 0.0
+    """On every frame a track is matched, its image velocity (box centre per frame, after the
+    camera-motion compensation) moves by this fraction towards the displacement of its last
+    matched box per frame since (an exponential average); births start at rest, a revived track
+    keeps its lost velocity. The last matched box the matching (``seen_weight``) and the
+    revival features read is moved on by it for the frames since. 0: no velocity."""
+    match_appearance: float = 0.0
+    """With an appearance head: the IoU blend that assigns tracks to detections is lowered by
+    this weight times the cosine distance of the track's running embedding and the detection's
+    (BoT-SORT's fusion of motion and appearance, here additive); unknown embeddings cost
+    nothing. 0: IoU only."""
+    match_appearance_gate: float = 2.0
+    """A track and a detection whose embeddings lie farther apart than this cosine distance
+    (0–2) are never matched (DeepSORT's appearance gate); 2: off."""
+    embedding_momentum: float = 0.9
+    """With an appearance head: a track's embedding is ``normalize(m · old + (1 − m) · new)``
+    on every frame it is matched (BoT-SORT's 0.9); a birth starts from its own, a revived track
+    from its lost one's."""
+    report_score: float = 0.0
+    """A matched track is reported only while its detection's score ≥ this (a track matched
+    in the second round by a weak detection stays alive, unreported)."""
+    report_size_momentum: float = 0.0
+    """The width and height of a reported box are its id's running mean in log space,
+    ``m · old + (1 − m) · new`` per reported frame (the centre is the frame's own): a small
+    person's single-frame box size is noisy. An id not reported for more than
+    ``revive_frames`` frames (at least 1) starts again from its box. Only what is reported
+    changes; matching reads the raw boxes. 0: the frame's own size."""
+    camera_motion: bool = False
+    """Before decoding a frame, move the track queries' reference boxes, the last matched boxes
+    and the remembered lost tracks' boxes by the camera motion estimated from the previous
+    frame (sparse optical flow + RANSAC similarity, BoT-SORT's CMC; :mod:`~.camera_motion`)."""
+    shared_detections: bool = False
+    """Decode the track queries beside the track-free pass's detection queries (blind to the
+    tracks) instead of beside their own copy, one detection set fewer per frame
+    (:meth:`~.model.JitTrackModel.decode_frame_checked`). The reported detections are
+    unchanged."""
+    crop_batch_stats: bool = False
+    """With an appearance head that reads box crops: its crop CNN's batch norms normalise by
+    the statistics of this frame's candidate crops instead of the running statistics of the
+    fit (nothing stored changes)."""
+    revive_frames: int = 0
+    """Remember a dead track (id, last matched box, velocity, colours, embedding) for this
+    many frames, its box moved with the camera motion; a birth may take its id back (the
+    lost-track buffer of tracking-by-detection; MOTR has none). 0: no memory."""
+    revive_feature_names: tuple[str, ...] = REVIVAL_FEATURES
+    """The features (of :data:`REVIVAL_FEATURE_CATALOGUE`, in order, the last ``bias``) the
+    revival network reads."""
+    revive_hidden: int = 16
+    """Tanh units of the revival network."""
+    revive_weights: tuple[float, ...] = ()
+    """The revival network ``s = w₂ · tanh(W₁ (f − μ) / σ + b₁) + b₂`` over a (birth, lost
+    track) pair's features f (``revive_feature_names``): μ, σ (F each), W₁ (H × F, row-major),
+    b₁ (H), w₂ (H) and b₂ (:func:`score_weight_count`), fitted on a validation split by
+    ``jitgym track fit-association``. Births and lost tracks are matched one to one
+    maximising ``s`` (Hungarian), the pairs with ``s > revive_threshold`` revived. Empty: no
+    id is revived (the memory is kept for observers)."""
+    revive_threshold: float = 0.0
+    """Log-odds above which the revival network revives an id."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
         _check_range("confirm_score", self.confirm_score, 0.0, 1.0)
         _check_range("confirm_iou", self.confirm_iou, 0.0, 1.0)
-        _check_range("snap_iou", self.snap_iou, 0.0, 1.0)
         _check_range("seen_weight", self.seen_weight, 0.0, 1.0)
-        _check_int("revive_frames", self.revive_frames, 0, 10_000)
-        _check_range("revive_iou", self.revive_iou, 0.0, 1.0, closed=False)
-        _check_range("revive_distance", self.revive_distance, 0.0, 100.0)
-        _check_range("revive_colour", self.revive_colour, 0.0, 2.0)
-        if not isinstance(self.camera_motion, bool):
-            raise ValueError(f"camera_motion={self.camera_motion!r} must be a bool")
-        if not isinstance(self.report_detections, bool):
-            raise ValueError(f"report_detections={self.report_detections!r} must be a bool")
-        if not isinstance(self.shared_detections, bool):
-            raise ValueError(f"shared_detections={self.shared_detections!r} must be a bool")
-        if not isinstance(self.crop_batch_stats, bool):
-            raise ValueError(f"crop_batch_stats={self.crop_batch_stats!r} must be a bool")
-        if self.shared_detections and not self.report_detections:
-            raise ValueError(
-                "shared_detections=True needs report_detections=True (the track pass's own "
-                "detection queries are then never read)"
-            )
-        if self.seen_weight > 0 and not self.report_detections:
-            raise ValueError(
-                f"seen_weight={self.seen_weight} needs report_detections=True (it weights the "
-                "matching of tracks to the reported detections)"
-            )
-        _check_int("revive_hidden", self.revive_hidden, 0, 4096)
-        for prefix, catalogue, hidden in (
-            ("revive", REVIVAL_FEATURE_CATALOGUE, self.revive_hidden),
-            ("match", MATCH_FEATURE_CATALOGUE, 0),
-        ):
-            _check_feature_names(self, f"{prefix}_feature_names", catalogue)
-            _check_weights(
-                self, f"{prefix}_weights", getattr(self, f"{prefix}_feature_names"), hidden
-            )
         _check_range("velocity_gain", self.velocity_gain, 0.0, 1.0)
-        _check_range("embedding_momentum", self.embedding_momentum, 0.0, 1.0)
         _check_range("match_appearance", self.match_appearance, 0.0, 10.0)
         _check_range("match_appearance_gate", self.match_appearance_gate, 0.0, 2.0)
+        _check_range("embedding_momentum", self.embedding_momentum, 0.0, 1.0)
         _check_range("report_score", self.report_score, 0.0, 1.0)
-        if not self.report_detections:
-            for name, off in (
-                ("match_appearance", 0.0),
-                ("match_appearance_gate", 2.0),
-                ("report_score", 0.0),
-                ("report_track_blend", 0.0),
-                ("report_centre_blend", 0.0),
-                ("report_size_momentum", 0.0),
-            ):
-                if getattr(self, name) != off:
-                    raise ValueError(
-                        f"{name}={getattr(self, name)} needs report_detections=True (it acts "
-                        f"on the matching of tracks to the reported detections; off: {off})"
-                    )
-        _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
-        _check_range("match_threshold", self.match_threshold, -50.0, 50.0)
-        _check_range("coast_score", self.coast_score, 0.0, 1.0)
-        _check_int("coast_frames", self.coast_frames, 0, 10_000)
-        if not isinstance(self.coast_report, bool):
-            raise ValueError(f"coast_report={self.coast_report!r} must be a bool")
-        if self.coast_score < 1.0 and not self.report_detections:
-            raise ValueError(
-                f"coast_score={self.coast_score} needs report_detections=True (without it every "
-                "track already lives by its own score); off: 1.0"
-            )
-        _check_range("report_track_blend", self.report_track_blend, 0.0, 1.0)
-        _check_range("report_centre_blend", self.report_centre_blend, 0.0, 1.0)
         _check_range("report_size_momentum", self.report_size_momentum, 0.0, 0.99)
-        _check_range("revive_low_score", self.revive_low_score, 0.0, 1.0)
-        _check_range("revive_low_threshold", self.revive_low_threshold, -50.0, 50.0)
-        if self.revive_low_score < 1.0 and not (self.report_detections and self.revive_frames):
-            raise ValueError(
-                f"revive_low_score={self.revive_low_score} needs report_detections=True and "
-                f"revive_frames > 0 (got {self.report_detections}, {self.revive_frames}): it "
-                "revives remembered lost ids from the reported detection pass; off: 1.0"
-            )
-        if self.match_weights and (self.match_appearance > 0 or self.match_appearance_gate < 2):
-            raise ValueError(
-                f"match_appearance={self.match_appearance} / match_appearance_gate="
-                f"{self.match_appearance_gate} act on the IoU-blend matching, which match_weights "
-                "replaces (its features can include embedding_distance); set them to 0 / 2"
-            )
-        if self.match_weights and not self.report_detections:
-            raise ValueError(
-                "match_weights needs report_detections=True (it scores the matching of tracks "
-                "to the reported detections)"
-            )
+        for name in ("camera_motion", "shared_detections", "crop_batch_stats"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
+        _check_int("revive_frames", self.revive_frames, 0, 10_000)
+        _check_feature_names(self, "revive_feature_names", REVIVAL_FEATURE_CATALOGUE)
+        _check_int("revive_hidden", self.revive_hidden, 1, 4096)
+        _check_weights(self, "revive_weights", self.revive_feature_names, self.revive_hidden)
+        _check_range("revive_threshold", self.revive_threshold, -50.0, 50.0)
         if self.revive_weights and self.revive_frames == 0:
             raise ValueError(
                 "revive_weights needs revive_frames > 0 (the lost-track memory it scores)"
             )
-        if self.report_detections and not self.detection_check:
-            raise ValueError(
-                "report_detections=True needs detection_check=True (the detections it reports "
-                "come from the track-free decoder pass)"
-            )
+
+    @property
+    def reads_appearance(self) -> bool:
+        """Whether the matching reads appearance embeddings (``match_appearance`` or a gate)."""
+        return self.match_appearance > 0 or self.match_appearance_gate < 2
+
+
+RUNTIME_CONFIGS: dict[str, type[RuntimeConfig]] = {
+    MotrRuleConfig.rule: MotrRuleConfig,
+    DetectionRuleConfig.rule: DetectionRuleConfig,
+}
+
+
+def runtime_field_names(rule: str | None = None) -> tuple[str, ...]:
+    """The fields of rule ``rule``'s config (None: of either rule), in order."""
+    classes = RUNTIME_CONFIGS.values() if rule is None else (RUNTIME_CONFIGS[rule],)
+    names: dict[str, None] = {}
+    for cls in classes:
+        names.update((f.name, None) for f in dataclasses.fields(cls))
+    return tuple(names)
+
+
+def check_runtime_changes(changes: dict[str, Any], rule: str | None = None) -> dict[str, Any]:
+    """``changes`` if every key is a field of rule ``rule``'s config (None: of either);
+    ValueError naming the others."""
+    if not isinstance(changes, dict):
+        raise ValueError(f"runtime changes must be a dict of fields, got {changes!r}")
+    known = runtime_field_names(rule)
+    bad = sorted(set(changes) - set(known))
+    if bad:
+        which = "RuntimeConfig" if rule is None else RUNTIME_CONFIGS[rule].__name__
+        raise ValueError(f"unknown {which} fields {bad}; accepted: {sorted(known)}")
+    return changes
+
+
+def replace_runtime(runtime: RuntimeConfig, **changes: Any) -> RuntimeConfig:
+    """``runtime`` with ``changes`` (fields of its own rule; validated again)."""
+    check_runtime_changes(changes, runtime.rule)
+    return dataclasses.replace(runtime, **changes)
+
+
+def runtime_from_dict(data: dict[str, Any]) -> RuntimeConfig:
+    """The run time a checkpoint header stores: ``{"rule": ..., fields}``, or a dict without
+    ``rule`` (:func:`runtime_from_stored_fields`)."""
+    if not isinstance(data, dict):
+        raise ValueError(f"runtime must be a dict of run-time fields, got {data!r}")
+    if "rule" not in data:
+        return runtime_from_stored_fields(data)
+    rest = dict(data)
+    rule = rest.pop("rule")
+    if rule not in RUNTIME_CONFIGS:
+        raise ValueError(f"runtime rule {rule!r} is not one of {list(RUNTIME_CONFIGS)}")
+    return _sub_from_dict(RUNTIME_CONFIGS[rule], rest, "runtime")
+
+
+_STORED_FIELDS: dict[str, Any] = {
+    "birth_score": 0.7,
+    "death_score": 0.5,
+    "miss_tolerance": 5,
+    "output_score": 0.7,
+    "min_area_px": 16.0,
+    "max_tracks": 64,
+    "duplicate_iou": 0.7,
+    "birth_iou": 0.5,
+    "detection_check": False,
+    "confirm_score": 0.3,
+    "confirm_iou": 0.3,
+    "snap_iou": 0.5,
+    "camera_motion": False,
+    "revive_frames": 0,
+    "revive_iou": 0.1,
+    "revive_distance": 0.0,
+    "revive_colour": 0.0,
+    "report_detections": False,
+    "seen_weight": 0.0,
+    "revive_weights": (),
+    "revive_threshold": 0.0,
+    "revive_hidden": 0,
+    "match_weights": (),
+    "match_threshold": 0.0,
+    "revive_feature_names": REVIVAL_FEATURES,
+    "match_feature_names": (),
+    "velocity_gain": 0.0,
+    "embedding_momentum": 0.9,
+    "match_appearance": 0.0,
+    "match_appearance_gate": 2.0,
+    "report_score": 0.0,
+    "revive_low_score": 1.0,
+    "revive_low_threshold": 0.0,
+    "coast_score": 1.0,
+    "coast_frames": 5,
+    "coast_report": False,
+    "report_track_blend": 0.0,
+    "report_centre_blend": 0.0,
+    "report_size_momentum": 0.0,
+    "shared_detections": False,
+    "crop_batch_stats": False,
+}
+"""The fields of a run time stored without ``rule`` (one config for every mode, ``mode`` by
+``report_detections`` / ``detection_check``) and the value a missing key stands for (the
+option off)."""
+
+_OPTIONS_WITHOUT_A_RULE: tuple[tuple[str, Any, str], ...] = (
+    ("match_weights", (), "a learned frame-to-frame matching score"),
+    ("revive_low_score", 1.0, "revival from detections below birth_score"),
+    ("coast_score", 1.0, "tracks kept alive on their own score without a detection"),
+    ("coast_report", False, "reporting tracks kept alive on their own score"),
+    ("report_track_blend", 0.0, "reported boxes blended towards the track query's box"),
+    ("report_centre_blend", 0.0, "reported centres blended towards the last matched box"),
+)
+"""Stored options no tracker run time has, with their off value and what they did."""
+
+
+def runtime_from_stored_fields(stored: dict[str, Any]) -> RuntimeConfig:
+    """The run time of a header that stores one config for every mode (:data:`_STORED_FIELDS`):
+    ``report_detections`` on gives a :class:`DetectionRuleConfig`, off a
+    :class:`MotrRuleConfig`, each with the stored values of its own fields. The other stored
+    fields are dropped when they are off or have no effect on that rule; ValueError naming
+    the field when one turns on an option neither rule has."""
+    unknown = sorted(set(stored) - set(_STORED_FIELDS))
+    if unknown:
+        raise ValueError(f"unknown runtime keys {unknown}; accepted: {sorted(_STORED_FIELDS)}")
+    old = {**_STORED_FIELDS, **{k: tuple(v) if isinstance(v, list) else v
+                                for k, v in stored.items()}}  # fmt: skip
+
+    def refuse(name: str, what: str) -> ValueError:
+        return ValueError(
+            f"stored runtime field {name}={old[name]!r} turns on {what}, which no tracker run "
+            f"time has (the rules are {list(RUNTIME_CONFIGS)}); store it off to load this file"
+        )
+
+    for name, off, what in _OPTIONS_WITHOUT_A_RULE:
+        if old[name] != off:
+            raise refuse(name, what)
+    if old["report_detections"]:
+        if not old["detection_check"]:
+            raise refuse("report_detections", "reported detections without the detection pass")
+        if old["revive_frames"] and not old["revive_weights"]:
+            raise refuse("revive_frames", "revival by hand gates (revive_iou, revive_distance)")
+        if old["revive_weights"] and old["revive_hidden"] == 0:
+            raise refuse("revive_weights", "a logistic revival score (revive_hidden=0)")
+        cls: type[RuntimeConfig] = DetectionRuleConfig
+        if not old["revive_weights"]:
+            old["revive_hidden"] = DetectionRuleConfig.revive_hidden
+    else:
+        for name, what in (
+            ("detection_check", "the detection check on MOTR's track-query rule"),
+            ("camera_motion", "camera-motion compensation on MOTR's track-query rule"),
+            ("revive_frames", "a lost-track memory on MOTR's track-query rule"),
+        ):
+            if old[name]:
+                raise refuse(name, what)
+        cls = MotrRuleConfig
+    return cls(**{f.name: old[f.name] for f in dataclasses.fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -744,7 +740,9 @@ class TrackerConfig:
     """Weight the L1 and GIoU terms of each object by ``W_drift`` (see ``LossConfig``)."""
     loss: LossConfig = field(default_factory=LossConfig)
     qim: QIMConfig = field(default_factory=QIMConfig)
-    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    runtime: RuntimeConfig = field(default_factory=MotrRuleConfig)
+    """The tracker run time: :class:`MotrRuleConfig` (the default, what training evaluates)
+    or :class:`DetectionRuleConfig`."""
 
     def __post_init__(self) -> None:
         if self.denoising not in DENOISING_KINDS:
@@ -769,7 +767,7 @@ class TrackerConfig:
     # -- serialisation (checkpoint header) -------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict of primitives (tuples become lists), the checkpoint header form."""
-        return _to_plain(dataclasses.asdict(self))
+        return {**_to_plain(dataclasses.asdict(self)), "runtime": self.runtime.to_dict()}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrackerConfig:
@@ -781,7 +779,6 @@ class TrackerConfig:
             "dn": DenoisingConfig,
             "loss": LossConfig,
             "qim": QIMConfig,
-            "runtime": RuntimeConfig,
         }
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
@@ -789,7 +786,9 @@ class TrackerConfig:
             raise ValueError(f"unknown TrackerConfig keys {unknown}; accepted: {sorted(known)}")
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
-            if key in sub:
+            if key == "runtime":
+                kwargs[key] = runtime_from_dict(value)
+            elif key in sub:
                 kwargs[key] = _sub_from_dict(sub[key], value, key)
             else:
                 kwargs[key] = value

@@ -1,92 +1,109 @@
-"""Frame-by-frame JitTrack / MOTR tracker: ``reset()``, ``update(rgb) -> list[Track]``.
+"""Frame-by-frame trackers over the frozen network: ``reset()``, ``update(rgb) -> list[Track]``.
 
-Track management follows MOTR's ``RuntimeTrackerBase``:
+Two run times, one class each, over one :class:`~.frozen_network.FrozenNetwork`:
 
-* a detection query with score ≥ ``birth_score`` starts a track with a fresh id;
-* a track's miss counter resets when its score ≥ ``birth_score`` and grows when its score
-  < ``death_score``; at ``miss_tolerance`` misses the track dies (its query is dropped);
-* of two live tracks whose boxes overlap by IoU > ``duplicate_iou`` (one object held twice),
-  the lower-scoring one dies; a detection overlapping a live track by IoU > ``birth_iou`` is
-  not born;
-* every live track's query is carried to the next frame through QIM (reference box = its
-  predicted box), so a briefly occluded object can come back with its id;
-* ``update`` reports the live tracks whose score ≥ ``output_score`` and whose box area ≥
-  ``min_area_px`` (input pixels²).
+* :class:`MotrRuleTracker` (:class:`~.config.MotrRuleConfig`): MOTR's published rule. Track
+  queries report their own boxes and scores; births and deaths by score and miss tolerance as
+  in MOTR's ``RuntimeTrackerBase``; nothing else.
+* :class:`DetectionRuleTracker` (:class:`~.config.DetectionRuleConfig`): the rule the shipped
+  checkpoints use. The track-free pass's detections are reported under the ids of the tracks
+  they match (two matching rounds, ByteTrack-style), with camera-motion compensation, image
+  velocities, appearance embeddings and a lost-track memory whose ids a small network revives.
 
-Ids come from a counter owned by the instance (1, 2, 3, …; never reused, restarted by
-``reset``). Denoising queries never exist at inference.
+:class:`JitTrackTracker` (the base) builds the one a run time names: ``JitTrackTracker(model)``
+is the tracker of ``model.config.runtime``. Tracker state is a list of :class:`Tracklet`
+objects, one per live track (and one per remembered lost track). Ids come from a counter owned
+by the instance (1, 2, 3, …; never reused, restarted by ``reset``).
+
+An :attr:`JitTrackTracker.observer` (a callable) receives a :class:`FrameEvent` after every
+frame: the frame's detections, its reported tracks and the revival pairs it decided between.
+Observing changes nothing the tracker computes.
 """
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
-from .appearance import box_crops
 from .association import (
     association_scores,
     box_speed,
     embedding_distance,
-    match_features,
     moved_boxes,
     revival_features,
     select_features,
 )
-from .box_ops import numpy_center_distance, numpy_iou_cxcywh
-from .camera_motion import CameraMotion, warp_boxes
-from .config import MATCH_FEATURE_CATALOGUE, REVIVAL_FEATURE_CATALOGUE, RuntimeConfig
+from .box_ops import numpy_iou_cxcywh
+from .camera_motion import warp_boxes
+from .config import (
+    REVIVAL_FEATURE_CATALOGUE,
+    DetectionRuleConfig,
+    MotrRuleConfig,
+    RuntimeConfig,
+)
+from .frozen_network import FrozenNetwork
 from .model import FrameOutput, JitTrackModel, TrackQueries
-from .onnx_network import OnnxNetwork, resolve_backend
 from .track import Track
 
 
-@dataclass
-class _LiveTracks:
-    """Aligned per-track state: queries (M rows), ids (M,), misses (M,), the box (M, 4) of
-    each track's last frame without a miss (what the lost-track memory keeps), its mean colours
-    (M, 6), its image velocity (M, 2; normalised centre per frame), the frame (M,) of its
-    last box and its running appearance embedding (M, E; NaN rows: none yet, E = 0: the model
-    has no appearance head)."""
+@dataclass(eq=False)
+class Tracklet:
+    """One track's state between frames (normalised cxcywh boxes).
 
-    queries: TrackQueries
-    ids: list[int] = field(default_factory=list)
-    misses: list[int] = field(default_factory=list)
-    seen_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
-    appearance: np.ndarray = field(default_factory=lambda: np.zeros((0, 6), np.float32))
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float64))
-    seen_frame: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    embedding: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float64))
+    content (d,) and reference (4,): its track query for the next frame; box: its box this
+    frame (the matched detection's, or the track query's own); seen_box: its last box without
+    a miss (what the lost-track memory keeps; moved with the camera motion); misses:
+    consecutive missed frames; velocity (2,): image velocity of its centre per frame;
+    seen_frame: the frame of ``seen_box``; embedding (E,): running appearance embedding (NaN:
+    none yet); colours (6,): running mean colours of its upper / lower part (NaN: unknown);
+    lost_age: frames since it died (remembered lost tracks only).
+    """
 
-    def __post_init__(self) -> None:
-        n = len(self.ids)
-        if len(self.seen_boxes) == 0 and n:  # not given: the reference boxes
-            self.seen_boxes = self.queries.boxes.float().cpu().numpy().reshape(-1, 4)
-        if len(self.appearance) == 0 and n:  # not given: unknown
-            self.appearance = np.full((n, 6), np.nan, dtype=np.float32)
-        if len(self.velocity) == 0 and n:  # not given: at rest, seen at frame 0
-            self.velocity = np.zeros((n, 2), dtype=np.float64)
-            self.seen_frame = np.zeros(n, dtype=np.int64)
-        if len(self.embedding) == 0 and n:  # not given: unknown
-            self.embedding = np.full((n, self.embedding.shape[-1]), np.nan)
-        sizes = {
-            "queries": self.queries.num,
-            "ids": n,
-            "miss counters": len(self.misses),
-            "seen boxes": len(self.seen_boxes),
-            "appearances": len(self.appearance),
-            "velocities": len(self.velocity),
-            "seen frames": len(self.seen_frame),
-            "embeddings": len(self.embedding),
-        }
-        if len(set(sizes.values())) != 1:
-            raise ValueError(f"live-track state is not aligned: {sizes}")
+    id: int
+    content: torch.Tensor
+    reference: torch.Tensor
+    box: np.ndarray
+    seen_box: np.ndarray
+    misses: int = 0
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2, np.float64))
+    seen_frame: int = 0
+    embedding: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float64))
+    colours: np.ndarray = field(default_factory=lambda: np.full(6, np.nan, np.float32))
+    lost_age: int = 0
+
+
+@dataclass(frozen=True)
+class RevivalPairs:
+    """The (birth, remembered lost track) pairs of one frame: ``born`` (N, 4) boxes,
+    ``lost_ids`` (M,) and ``features`` (N, M, F) in :data:`~.config.REVIVAL_FEATURE_CATALOGUE`
+    order."""
+
+    born: np.ndarray
+    lost_ids: list[int]
+    features: np.ndarray
+
+
+@dataclass(frozen=True)
+class FrameEvent:
+    """What an :attr:`JitTrackTracker.observer` receives after a frame.
+
+    frame: its number since the reset (1-based); scores (Q,) and boxes (Q, 4, normalised
+    cxcywh) of its detections (the track-free pass's; the MOTR rule's detection queries);
+    tracks: what ``update`` returned; revival: the revival pairs decided between (None: no
+    birth met a remembered lost track)."""
+
+    frame: int
+    scores: np.ndarray
+    boxes: np.ndarray
+    tracks: list[Track]
+    revival: RevivalPairs | None = None
 
 
 _PART_ROWS = ((0.2, 0.5), (0.55, 0.9))
@@ -145,7 +162,7 @@ def colour_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return parts.max(-1) if parts.size else np.zeros((len(a), len(b)))
 
 
-def _scores_boxes(out) -> tuple[np.ndarray, np.ndarray]:
+def _scores_boxes(out: FrameOutput) -> tuple[np.ndarray, np.ndarray]:
     """Last-layer scores (Q,) and normalised cxcywh boxes (Q, 4) of a frame output."""
     return out.logits[-1].sigmoid().float().cpu().numpy(), out.boxes[-1].float().cpu().numpy()
 
@@ -190,7 +207,7 @@ def _match_iou(
         overlap = (1.0 - w) * overlap + w * numpy_iou_cxcywh(
             a_seen.reshape(-1, 4), b.reshape(-1, 4)
         )
-    if distance is None:  # run time v1.5: assign on IoU, then keep the pairs above min_iou
+    if distance is None:  # assign on IoU, then keep the pairs above min_iou
         rows, cols = linear_sum_assignment(-overlap)
         pairs = zip(rows, cols, strict=True)
         return [(int(r), int(c)) for r, c in pairs if overlap[r, c] >= min_iou]
@@ -199,14 +216,6 @@ def _match_iou(
     cost = np.where(ok, appearance_weight * np.where(known, distance, 0.0) - overlap, 1e6)
     rows, cols = linear_sum_assignment(cost)
     return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
-
-
-def blend_boxes(a: np.ndarray, b: np.ndarray, weight: float) -> np.ndarray:
-    """Normalised cxcywh box between ``a`` and ``b`` (4,): centres ``(1 − w) a + w b``, sizes
-    the same blend of their logarithms (a geometric mean at ``w`` = ½)."""
-    out = (1.0 - weight) * a + weight * b
-    out[2:] = np.exp((1.0 - weight) * np.log(a[2:]) + weight * np.log(b[2:]))
-    return out
 
 
 def _overlaps(box: np.ndarray, others: np.ndarray, max_iou: float) -> bool:
@@ -219,6 +228,13 @@ def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
     return numpy_iou_cxcywh(boxes, boxes)
 
 
+def _rows(tracklets: list[Tracklet], name: str, width: int, dtype: type) -> np.ndarray:
+    """Attribute ``name`` of ``tracklets`` stacked (K, width)."""
+    if not tracklets:
+        return np.zeros((0, width), dtype=dtype)
+    return np.stack([getattr(t, name) for t in tracklets])
+
+
 def torch_threads_beside_onnx(threads: int) -> int:
     """Torch's intra-op threads for a tracker on ``threads`` CPU threads with the onnx
     backend: one fewer (at least one). Torch then runs only the small rest of a step, and the
@@ -228,141 +244,49 @@ def torch_threads_beside_onnx(threads: int) -> int:
     return max(1, threads - 1)
 
 
-def _matches_appearance(rc: RuntimeConfig) -> bool:
-    """Whether ``rc``'s IoU-blend matching reads embeddings (``match_appearance`` or a gate)."""
-    return rc.match_appearance > 0 or rc.match_appearance_gate < 2
-
-
 class JitTrackTracker:
     """Runs a frozen :class:`JitTrackModel` on a stream of RGB frames.
 
-    model: the network (put in eval mode here); runtime: birth / death / output thresholds
-    (default: the model config's ``runtime``). backend: ``torch``, ``onnx`` or ``auto`` (onnx
-    when installed), see :attr:`backend`; threads: with ``onnx``, the CPU threads of a step
-    (:class:`~.onnx_network.OnnxNetwork`; None: torch's intra-op threads).
+    model: the network (put in eval mode), or a :class:`~.frozen_network.FrozenNetwork`;
+    runtime: the run time (default: the model config's ``runtime``). ``JitTrackTracker(...)``
+    builds the class of the run time's rule (:class:`MotrRuleTracker` or
+    :class:`DetectionRuleTracker`). backend, threads: how the network runs
+    (:class:`~.frozen_network.FrozenNetwork`; ignored when ``model`` is one).
     """
+
+    config_type: ClassVar[type[RuntimeConfig]] = RuntimeConfig
+
+    def __new__(cls, model, runtime: RuntimeConfig | None = None, *args, **kwargs):
+        if cls is JitTrackTracker:
+            rc = runtime if runtime is not None else _model_of(model).config.runtime
+            trackers = {t.config_type.rule: t for t in (MotrRuleTracker, DetectionRuleTracker)}
+            if not isinstance(rc, RuntimeConfig) or rc.rule not in trackers:
+                raise TypeError(
+                    f"runtime must be a MotrRuleConfig or a DetectionRuleConfig, got "
+                    f"{type(rc).__name__}"
+                )
+            cls = trackers[rc.rule]
+        return super().__new__(cls)
 
     def __init__(
         self,
-        model: JitTrackModel,
+        model: JitTrackModel | FrozenNetwork,
         runtime: RuntimeConfig | None = None,
         backend: str = "torch",
         threads: int | None = None,
     ) -> None:
-        self.model = model.eval()
-        self._emb_dim = model.config.model.appearance_dim if model.appearance is not None else 0
-        self.runtime = runtime or model.config.runtime  # checked against the head here
-        self._device = next(model.parameters()).device
-        self.backend = resolve_backend(backend)
-        """``torch`` (the module itself) or ``onnx``: the encoder, the checked decoding and the
-        crop CNN run as ONNX Runtime graphs of the weights at construction
-        (:mod:`.onnx_network`, CPU only; a step about 30 % shorter here, the same outputs to
-        float rounding). The rest runs in torch either way. ``auto`` on a GPU model is
-        ``torch``."""
-        if self.backend == "onnx" and self._device.type != "cpu":
-            if backend != "auto":
-                raise ValueError(
-                    f"backend='onnx' runs on the CPU; this model is on {self._device} "
-                    "(use backend='torch' or move the model to the CPU)"
-                )
-            self.backend = "torch"
-        if threads is not None and threads < 1:
-            raise ValueError(f"threads={threads} must be ≥ 1 (or None: torch's threads)")
-        self._network: JitTrackModel | OnnxNetwork = model
-        if self.backend == "onnx":
-            self._network = OnnxNetwork(model, threads or torch.get_num_threads())
-        self._det_embedding = np.zeros((0, self._emb_dim))
-        self._next_id = 1
-        self._live = self._empty()
-        self._forget_lost()
-        self._camera_motion = CameraMotion()
-        self.overlap_camera_motion = True
-        """Estimate the camera motion on a second thread while the frame is encoded (the two
-        are independent; OpenCV and torch release the GIL). The outputs are the same either
-        way; with 1 or 2 torch threads the step was 3–9 % shorter (``docs/tracker.md``, Speed).
-        An instance's worker thread ends when the instance is collected."""
-        self._motion_worker: ThreadPoolExecutor | None = None
-        self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
-        self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
-        self._rgb_sums: np.ndarray | None = None
-        self._report_size: dict[int, tuple[float, float, int]] = {}
-        """Per reported id: its smoothed log width, log height and the frame they were last
-        updated (``report_size_momentum``)."""
-        self.frame_index = 0
-        """Frames processed since the last reset."""
+        if isinstance(model, FrozenNetwork):
+            self.network = model
+        else:
+            self.network = FrozenNetwork(model, backend, threads)
+        self._emb_dim = self.network.embedding_dim
+        self.runtime = runtime if runtime is not None else self.model.config.runtime
         self.torch_threads = None
-        self.match_log: list[dict] | None = None
-        """Set to a list to record, for every matching round with tracks and detections,
-        ``{"frame", "track_ids" (M,), "boxes" (D, 4 cxcywh), "features" (M, D, F)}`` (the pairs
-        a learned matching decides between)."""
-        self.revival_log: list[dict] | None = None
-        """Set to a list to record, for every frame with births and remembered lost tracks,
-        ``{"frame", "born" (N, 4 cxcywh), "lost_ids" (M,), "features" (N, M, F)}`` (the
-        pairs a revival decides between; :mod:`jitgym.tracking.association_fit` fits on them)."""
+        self.observer: Callable[[FrameEvent], None] | None = None
+        """Called with a :class:`FrameEvent` after every frame (None: nobody observes)."""
+        self.reset()
 
-    @property
-    def runtime(self) -> RuntimeConfig:
-        """The run-time settings (birth / death / matching rules). Assigning a new
-        :class:`RuntimeConfig` takes effect from the next frame; one whose matching reads
-        appearance embeddings (``match_appearance`` > 0 or ``match_appearance_gate`` < 2)
-        raises ValueError on a model without an appearance head."""
-        return self._runtime
-
-    @runtime.setter
-    def runtime(self, value: RuntimeConfig) -> None:
-        if not isinstance(value, RuntimeConfig):
-            raise TypeError(f"runtime must be a RuntimeConfig, got {type(value).__name__}")
-        if self._emb_dim == 0 and _matches_appearance(value):
-            raise ValueError(
-                f"match_appearance={value.match_appearance} / match_appearance_gate="
-                f"{value.match_appearance_gate} need a model with an appearance head (this one "
-                "has none: fit one with `jitgym track fit-appearance`); off: 0 / 2"
-            )
-        self._runtime = value
-
-    @property
-    def torch_threads(self) -> int | None:
-        """Torch's intra-op threads during :meth:`update`, set for the step and restored after
-        it (the rest of the process keeps its own setting); None: the process's setting. The
-        env's tracker backend sets one thread beside the ONNX Runtime graphs, as
-        :func:`~jitgym.tracking.shipped.load_tracker` does process-wide for a tracker given
-        its threads."""
-        return self._torch_threads
-
-    @torch_threads.setter
-    def torch_threads(self, value: int | None) -> None:
-        if value is not None and not (isinstance(value, int) and value >= 1):
-            raise ValueError(f"torch_threads must be an int >= 1 or None, got {value!r}")
-        self._torch_threads = value
-
-    @property
-    def _reads_colour(self) -> bool:
-        """Whether track colours are kept (a revival or matching rule, or a log, reads them)."""
-        rc = self.runtime
-        return (
-            rc.revive_colour > 0
-            or bool(rc.revive_weights or rc.match_weights)
-            or self.revival_log is not None
-            or self.match_log is not None
-        )
-
-    @property
-    def _matches_appearance(self) -> bool:
-        """Whether the IoU-blend matching reads embeddings (``match_appearance`` or a gate)."""
-        return _matches_appearance(self.runtime)
-
-    @property
-    def _reads_embedding(self) -> bool:
-        """Whether appearance embeddings are computed (the model has a head and the matching,
-        a learned score or a log reads them)."""
-        rc = self.runtime
-        return self._emb_dim > 0 and (
-            self._matches_appearance
-            or bool(rc.revive_weights and "embedding_distance" in rc.revive_feature_names)
-            or bool(rc.match_weights and "embedding_distance" in rc.match_feature_names)
-            or self.revival_log is not None
-            or self.match_log is not None
-        )
+    # ---- construction and settings ----------------------------------------------------------
 
     @classmethod
     def from_checkpoint(
@@ -380,33 +304,56 @@ class JitTrackTracker:
         model = load_checkpoint(path, map_location=map_location).model
         return cls(model, runtime, backend=backend, threads=threads)
 
-    def _forget_lost(self) -> None:
-        self._lost_ids: list[int] = []
-        self._lost_boxes = np.zeros((0, 4), dtype=np.float32)
-        self._lost_ages = np.zeros(0, dtype=np.int64)
-        self._lost_appearance = np.zeros((0, 6), dtype=np.float32)
-        self._lost_velocity = np.zeros((0, 2), dtype=np.float64)
-        self._lost_seen_frame = np.zeros(0, dtype=np.int64)
-        self._lost_embedding = np.zeros((0, self._emb_dim))
-        self._birth_velocity = np.zeros((0, 2))
-        """Velocities (N, 2) of this frame's births (set by :meth:`_birth_ids`)."""
-        self._birth_embedding = np.zeros((0, self._emb_dim))
-        """Embeddings (N, E) this frame's births start from (a revived track's lost one)."""
+    @property
+    def model(self) -> JitTrackModel:
+        return self.network.model
 
-    def _empty(self) -> _LiveTracks:
-        return _LiveTracks(
-            TrackQueries.empty(self.model.d_model, self._device),
-            embedding=np.zeros((0, self._emb_dim)),
-        )
+    @property
+    def backend(self) -> str:
+        """``torch`` or ``onnx``: how the network's passes run (:class:`FrozenNetwork`)."""
+        return self.network.backend
 
-    def reset(self) -> None:
-        """Forget all tracks and restart ids at 1 (call at the start of every sequence)."""
-        self._next_id = 1
-        self._live = self._empty()
-        self._forget_lost()
-        self._camera_motion.reset()
-        self._report_size = {}
-        self.frame_index = 0
+    @property
+    def overlap_camera_motion(self) -> bool:
+        """Whether the camera motion is estimated beside the encoder (same outputs)."""
+        return self.network.overlap_camera_motion
+
+    @overlap_camera_motion.setter
+    def overlap_camera_motion(self, value: bool) -> None:
+        self.network.overlap_camera_motion = bool(value)
+
+    @property
+    def runtime(self) -> RuntimeConfig:
+        """The run-time settings; assigning one of this class's config type takes effect from
+        the next frame."""
+        return self._runtime
+
+    @runtime.setter
+    def runtime(self, value: RuntimeConfig) -> None:
+        if not isinstance(value, self.config_type):
+            raise TypeError(
+                f"runtime must be a {self.config_type.__name__}, got {type(value).__name__}"
+            )
+        self._check_runtime(value)
+        self._runtime = value
+
+    def _check_runtime(self, value: RuntimeConfig) -> None:
+        """ValueError where ``value`` needs what this network lacks."""
+
+    @property
+    def torch_threads(self) -> int | None:
+        """Torch's intra-op threads during :meth:`update`, set for the step and restored after
+        it (the rest of the process keeps its own setting); None: the process's setting. The
+        env's tracker backend sets one thread beside the ONNX Runtime graphs, as
+        :func:`~jitgym.tracking.shipped.load_tracker` does process-wide for a tracker given
+        its threads."""
+        return self._torch_threads
+
+    @torch_threads.setter
+    def torch_threads(self, value: int | None) -> None:
+        if value is not None and not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"torch_threads must be an int >= 1 or None, got {value!r}")
+        self._torch_threads = value
 
     @property
     def embedding_dim(self) -> int:
@@ -416,30 +363,35 @@ class JitTrackTracker:
     @property
     def num_live_tracks(self) -> int:
         """Tracks alive (reported or within their miss tolerance)."""
-        return len(self._live.ids)
+        return len(self.tracklets)
 
-    def _preprocess(self, rgb: np.ndarray) -> torch.Tensor:
-        if (
-            not isinstance(rgb, np.ndarray)
-            or rgb.dtype != np.uint8
-            or rgb.ndim != 3
-            or rgb.shape[2] != 3
-        ):
-            shape = getattr(rgb, "shape", None)
-            dtype = getattr(rgb, "dtype", type(rgb).__name__)
-            raise ValueError(f"rgb must be a uint8 (H, W, 3) array, got {dtype} {shape}")
-        m = self.model.config.model
-        img = torch.from_numpy(np.ascontiguousarray(rgb)).to(self._device)
-        img = img.permute(2, 0, 1)[None].float().div_(255.0)
-        if img.shape[-2:] != (m.image_height, m.image_width):
-            img = F.interpolate(
-                img,
-                size=(m.image_height, m.image_width),
-                mode="bilinear",
-                align_corners=False,
-                antialias=True,
-            )
-        return img
+    # ---- state ----------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget all tracks and restart ids at 1 (call at the start of every sequence)."""
+        self._next_id = 1
+        self.tracklets: list[Tracklet] = []
+        """The live tracks (MOTR's rule: best-scoring first; the detection rule: kept ones
+        in their order, then births)."""
+        self.frame_index = 0
+        """Frames processed since the last reset."""
+        self.network.reset()
+
+    def _new_id(self) -> int:
+        tid = self._next_id
+        self._next_id += 1
+        return tid
+
+    def _queries(self) -> TrackQueries:
+        """The live tracks' queries (M rows, in :attr:`tracklets` order)."""
+        if not self.tracklets:
+            return self.network.empty_queries()
+        return TrackQueries(
+            torch.stack([t.content for t in self.tracklets]),
+            torch.stack([t.reference for t in self.tracklets]),
+        )
+
+    # ---- the step -------------------------------------------------------------------------
 
     def update(self, rgb: np.ndarray) -> list[Track]:
         """Track one frame.
@@ -459,152 +411,13 @@ class JitTrackTracker:
 
     @torch.inference_mode()
     def _update(self, rgb: np.ndarray) -> list[Track]:
-        rc = self.runtime
-        image = self._preprocess(rgb)  # validates rgb
-        height, width = rgb.shape[:2]
-        self._aspect = width / height
-        self._rgb = rgb  # the frame being tracked (the colour cues read it)
-        self._rgb_sums = None  # its colour_sums, made on first use
-        motion = None
-        if rc.camera_motion and self.overlap_camera_motion:
-            if self._motion_worker is None:
-                self._motion_worker = ThreadPoolExecutor(1, thread_name_prefix="camera-motion")
-            motion = self._motion_worker.submit(self._camera_motion.update, rgb)
-        # The encoder reads only the image, so it runs before (or beside) the track updates.
-        enc = self._network.encode(image)
-        if rc.camera_motion:
-            matrix = motion.result() if motion is not None else self._camera_motion.update(rgb)
-            self._compensate_camera_motion(matrix, width, height)
-        self._age_lost_tracks()
-        # Births come from this pass's detection queries (MOTR) or from a track-free decoding
-        # of the frame (the detection check), both decoded in one pass.
-        if rc.detection_check:
-            out, src = self._network.decode_frame_checked(
-                enc, 0, self._live.queries, shared_detections=rc.shared_detections
-            )
-        else:
-            out = src = self.model.decode_frame(enc, 0, self._live.queries)
-        scores, boxes = _scores_boxes(out)
-        n_det = out.num_det
-        src_scores, src_boxes = (scores, boxes) if src is out else _scores_boxes(src)
-        src_scores, src_boxes = src_scores[:n_det], src_boxes[:n_det]
-        if rc.report_detections:
-            track_boxes = boxes[n_det:]
-            return self._update_by_detections(
-                out, src, scores[n_det:], track_boxes, src_scores, src_boxes, width, height
-            )
+        tracks, event = self._step(rgb)
+        if self.observer is not None:
+            self.observer(event)
+        return tracks
 
-        track_boxes = boxes[n_det:]
-        confirmed = np.ones(len(self._live.ids), dtype=bool)
-        snap: dict[int, np.ndarray] = {}  # live-track index → next reference box
-        if rc.detection_check:
-            confirmed, snap = self._check_tracks(track_boxes, src_scores, src_boxes)
-        kept = self._surviving_tracks(scores[n_det:], track_boxes, confirmed)
-        born = self._births(src_scores, src_boxes, track_boxes[kept])
-        self._remember_lost(kept)
-        ids = [self._live.ids[m] for m in kept] + self._birth_ids(src_boxes[born])
-        misses = [self._live.misses[m] for m in kept] + [0] * len(born)
-        seen = [track_boxes[m] if self._live.misses[m] == 0 else self._live.seen_boxes[m]
-                for m in kept]  # fmt: skip
-        seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), src_boxes[born].reshape(-1, 4)))
-
-        self._advance(out, src, kept, born, ids, misses, seen_boxes, snap)
-
-        report_scores = np.concatenate((scores[n_det:][kept], src_scores[born]))
-        report_boxes = np.concatenate((track_boxes[kept], src_boxes[born])).reshape(-1, 4)
-        show = report_scores >= rc.output_score
-        return self._report(ids, report_scores, report_boxes, show, width, height)
-
-    def _box_colours(self, boxes: np.ndarray) -> np.ndarray:
-        """:func:`box_colours` of ``boxes`` in the frame being tracked."""
-        if self._rgb_sums is None:
-            self._rgb_sums = colour_sums(self._rgb)
-        return box_colours(self._rgb, boxes, self._rgb_sums)
-
-    def _advance(
-        self,
-        out: FrameOutput,
-        src: FrameOutput,
-        kept: list[int],
-        born: list[int],
-        ids: list[int],
-        misses: list[int],
-        seen_boxes: np.ndarray,
-        snap: dict[int, np.ndarray],
-        observed: np.ndarray | None = None,
-    ) -> None:
-        """Next frame's live tracks: the ``kept`` track queries of ``out`` and the ``born``
-        detection queries of ``src`` updated by QIM (reference = predicted box, or the box in
-        ``snap`` for a kept live-track index), with their ids, misses and seen boxes, and
-        their embeddings updated by this frame's ``observed`` ones (K, E; NaN rows: none)."""
-        device = out.logits.device
-        keep_t = torch.as_tensor([out.num_det + m for m in kept], dtype=torch.long, device=device)
-        born_t = torch.as_tensor(born, dtype=torch.long, device=device)
-        queries = self._network.propagate_pair(out, keep_t, src, born_t)
-        for k, m in enumerate(kept):
-            if m in snap:
-                queries.boxes[k] = torch.as_tensor(snap[m], dtype=queries.boxes.dtype)
-        self._live = _LiveTracks(
-            queries,
-            ids,
-            misses,
-            seen_boxes.astype(np.float32),
-            self._next_appearance(kept, misses, seen_boxes),
-            *self._next_motion(kept, misses, seen_boxes),
-            self._next_embedding(kept, observed),
-        )
-        self.frame_index += 1
-
-    def _next_embedding(self, kept: list[int], observed: np.ndarray | None) -> np.ndarray:
-        """Embeddings (K, E) of next frame's tracks (``kept`` live ones, then births): the
-        running mean ``normalize(m · old + (1 − m) · observed)`` (``embedding_momentum``),
-        the observed one where there was none, the old one where nothing was observed."""
-        old = np.concatenate(
-            (self._live.embedding[kept].reshape(len(kept), self._emb_dim), self._birth_embedding)
-        )
-        self._birth_embedding = np.zeros((0, self._emb_dim))
-        if observed is None or self._emb_dim == 0:
-            return old
-        m = self.runtime.embedding_momentum
-        with np.errstate(invalid="ignore", divide="ignore"):
-            blend = m * old + (1.0 - m) * observed
-            blend /= np.linalg.norm(blend, axis=1, keepdims=True)
-        return np.where(np.isnan(old), observed, np.where(np.isnan(observed), old, blend))
-
-    def _next_motion(
-        self, kept: list[int], misses: list[int], seen_boxes: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Velocities (K, 2) and seen frames (K,) of next frame's tracks (``kept`` live ones,
-        then births): a kept track whose box was refreshed this frame (no miss) moves its
-        velocity by ``velocity_gain`` towards its box's displacement per frame since its last
-        box; births take :attr:`_birth_velocity` (a revived track's lost velocity, else 0)."""
-        frame = self.frame_index + 1
-        velocity = np.concatenate((self._live.velocity[kept].reshape(-1, 2), self._birth_velocity))
-        seen_frame = np.concatenate((
-            self._live.seen_frame[kept],
-            np.full(len(self._birth_velocity), frame, dtype=np.int64),
-        ))  # fmt: skip
-        if len(velocity) != len(misses):
-            raise AssertionError("births and their velocities are not aligned")
-        fresh = np.flatnonzero(np.asarray(misses[: len(kept)]) == 0)
-        if fresh.size:
-            gain = self.runtime.velocity_gain
-            if gain > 0:
-                old = self._live.seen_boxes[np.asarray(kept)[fresh], :2]
-                gap = np.maximum(frame - seen_frame[fresh], 1)[:, None]
-                step = (seen_boxes[fresh, :2] - old) / gap
-                velocity[fresh] += gain * (step - velocity[fresh])
-            seen_frame[fresh] = frame
-        self._birth_velocity = np.zeros((0, 2))
-        return velocity, seen_frame
-
-    def _seen_now(self, rows: list[int]) -> np.ndarray:
-        """The last matched boxes (K, 4) of live tracks ``rows``, moved on by their velocities
-        for the frames since (as they stand when this frame is matched)."""
-        live = self._live
-        return moved_boxes(
-            live.seen_boxes[rows], live.velocity[rows], self.frame_index + 1 - live.seen_frame[rows]
-        )
+    def _step(self, rgb: np.ndarray) -> tuple[list[Track], FrameEvent]:
+        raise NotImplementedError
 
     def _report(
         self,
@@ -625,114 +438,441 @@ class JitTrackTracker:
                 reported.append(Track(tid, xywh, float(s)))
         return reported
 
-    def _update_by_detections(
-        self,
-        out: FrameOutput,
-        src: FrameOutput,
-        track_scores: np.ndarray,
-        track_boxes: np.ndarray,
-        det_scores: np.ndarray,
-        det_boxes: np.ndarray,
-        width: int,
-        height: int,
-    ) -> list[Track]:
-        """The ``report_detections`` step (see :class:`~.config.RuntimeConfig`): detections
-        (N, ...) of the track-free pass are reported under the ids of the tracks (M scores and
-        predicted boxes) they match; an unmatched track whose own score reaches
-        ``coast_score`` coasts on its predicted box."""
+    def _births(
+        self, det_scores: np.ndarray, det_boxes: np.ndarray, kept_boxes: np.ndarray
+    ) -> list[int]:
+        """Detection-query indices that start tracks: score ≥ ``birth_score``, best first, not
+        overlapping a kept track or an earlier birth by IoU > ``birth_iou``, up to
+        ``max_tracks`` live tracks."""
         rc = self.runtime
-        n_live = len(self._live.ids)
-        # Last matched boxes moved to this frame (read by report_centre_blend only).
-        moved = self._seen_now(list(range(n_live))) if rc.report_centre_blend > 0 else None
+        candidates = np.flatnonzero(det_scores >= rc.birth_score)
+        candidates = candidates[np.argsort(-det_scores[candidates], kind="stable")]
+        born: list[int] = []
+        taken = [kept_boxes.reshape(-1, 4)]
+        for q in candidates:
+            if len(kept_boxes) + len(born) >= rc.max_tracks:
+                break
+            occupied = np.concatenate(taken)
+            if (
+                len(occupied)
+                and numpy_iou_cxcywh(det_boxes[q : q + 1], occupied).max() > rc.birth_iou
+            ):
+                continue  # an object already tracked (or born this frame)
+            born.append(int(q))
+            taken.append(det_boxes[q : q + 1])
+        return born
+
+
+def _model_of(model: JitTrackModel | FrozenNetwork) -> JitTrackModel:
+    return model.model if isinstance(model, FrozenNetwork) else model
+
+
+class MotrRuleTracker(JitTrackTracker):
+    """MOTR's published run time (:class:`~.config.MotrRuleConfig`): each frame is decoded
+    once with the track queries; the track queries report their own boxes and scores.
+
+    Step: (1) each live track's miss counter resets when its score ≥ ``birth_score`` and grows
+    when it is < ``death_score``; (2) tracks at ``miss_tolerance`` misses die, and of two live
+    tracks overlapping by IoU > ``duplicate_iou`` the lower-scoring one dies (the older stays
+    on a tie); (3) detection queries with score ≥ ``birth_score`` not overlapping a kept track
+    or an earlier birth by IoU > ``birth_iou`` are born with new ids; (4) every surviving
+    query is carried to the next frame by QIM (reference box: its predicted box); the tracks
+    whose score ≥ ``output_score`` are reported."""
+
+    config_type: ClassVar[type[RuntimeConfig]] = MotrRuleConfig
+
+    def _step(self, rgb: np.ndarray) -> tuple[list[Track], FrameEvent]:
+        rc = self.runtime
+        image = self.network.preprocess(rgb)
+        height, width = rgb.shape[:2]
+        out = self.network.decode(self.network.encode(image), self._queries())
+        scores, boxes = _scores_boxes(out)
+        n_det = out.num_det
+        det_scores, det_boxes = scores[:n_det], boxes[:n_det]
+        track_scores, track_boxes = scores[n_det:], boxes[n_det:]
+
+        # Step 1: miss counters.
+        for t, s in zip(self.tracklets, track_scores, strict=True):
+            if s >= rc.birth_score:
+                t.misses = 0
+            elif s < rc.death_score:
+                t.misses += 1
+        # Step 2: deaths, then one track per object.
+        survivors = [m for m, t in enumerate(self.tracklets) if t.misses < rc.miss_tolerance]
+        survivors.sort(key=lambda m: (-track_scores[m], self.tracklets[m].id))
+        iou = _pairwise_iou(track_boxes)
+        kept: list[int] = []
+        for m in survivors:
+            if not kept or iou[m, kept].max() <= rc.duplicate_iou:
+                kept.append(m)
+        # Step 3: births.
+        born = self._births(det_scores, det_boxes, track_boxes[kept])
+        # Step 4: next frame's queries.
+        queries = self.network.propagate(out, [n_det + m for m in kept], out, born)
+        tracklets = [self.tracklets[m] for m in kept]
+        tracklets += [
+            Tracklet(self._new_id(), None, None, det_boxes[q], det_boxes[q], seen_frame=0)
+            for q in born
+        ]
+        for k, (t, box) in enumerate(
+            zip(tracklets, np.concatenate((track_boxes[kept], det_boxes[born])), strict=True)
+        ):
+            t.content, t.reference, t.box = queries.content[k], queries.boxes[k], box
+        self.tracklets = tracklets
+        self.frame_index += 1
+
+        report_scores = np.concatenate((track_scores[kept], det_scores[born]))
+        report_boxes = np.concatenate((track_boxes[kept], det_boxes[born])).reshape(-1, 4)
+        show = report_scores >= rc.output_score
+        ids = [t.id for t in tracklets]
+        tracks = self._report(ids, report_scores, report_boxes, show, width, height)
+        return tracks, FrameEvent(self.frame_index, det_scores, det_boxes, tracks)
+
+
+class DetectionRuleTracker(JitTrackTracker):
+    """The detection-reporting run time (:class:`~.config.DetectionRuleConfig`, the shipped
+    checkpoints' rule): detections of the track-free pass reported under the ids of the track
+    queries they match.
+
+    Step: (0) move the references by the camera motion; decode the frame with the track queries
+    and once without them; (1) match the confident detections to the live tracks, (2) the
+    rest of the tracks to the weak detections; (3) unmatched tracks count a miss and die at
+    ``miss_tolerance`` (into the lost-track memory); (4) unmatched confident detections are
+    born, taking a remembered lost id back where the revival network scores the pair above
+    ``revive_threshold``; (5) kept and born queries go to the next frame by QIM (a matched
+    track's reference: its detection's box); matched tracks and births are reported with
+    their detections' boxes and scores."""
+
+    config_type: ClassVar[type[RuntimeConfig]] = DetectionRuleConfig
+
+    def _check_runtime(self, value: DetectionRuleConfig) -> None:
+        if self._emb_dim == 0 and value.reads_appearance:
+            raise ValueError(
+                f"match_appearance={value.match_appearance} / match_appearance_gate="
+                f"{value.match_appearance_gate} need a model with an appearance head (this one "
+                "has none: fit one with `jitgym track fit-appearance`); off: 0 / 2"
+            )
+
+    def reset(self) -> None:
+        super().reset()
+        self.lost: list[Tracklet] = []
+        """Remembered lost tracks (``revive_frames``), in the order they died."""
+        self._report_size: dict[int, tuple[float, float, int]] = {}
+        """Per reported id: its smoothed log width, log height and the frame they were last
+        updated (``report_size_momentum``)."""
+        self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
+        self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
+        self._rgb_sums: np.ndarray | None = None
+
+    @property
+    def _revives(self) -> bool:
+        return bool(self.runtime.revive_weights)
+
+    @property
+    def _reads_colour(self) -> bool:
+        """Whether track colours are kept (the revival network or an observer reads them)."""
+        return self._revives or self.observer is not None
+
+    @property
+    def _reads_embedding(self) -> bool:
+        """Whether appearance embeddings are computed (the model has a head and the matching,
+        the revival network or an observer reads them)."""
+        rc = self.runtime
+        return self._emb_dim > 0 and (
+            rc.reads_appearance
+            or (self._revives and "embedding_distance" in rc.revive_feature_names)
+            or self.observer is not None
+        )
+
+    def _box_colours(self, boxes: np.ndarray) -> np.ndarray:
+        """:func:`box_colours` of ``boxes`` in the frame being tracked."""
+        if self._rgb_sums is None:
+            self._rgb_sums = colour_sums(self._rgb)
+        return box_colours(self._rgb, boxes, self._rgb_sums)
+
+    def _step(self, rgb: np.ndarray) -> tuple[list[Track], FrameEvent]:
+        rc = self.runtime
+        net = self.network
+        image = net.preprocess(rgb)  # validates rgb
+        height, width = rgb.shape[:2]
+        self._aspect = width / height
+        self._rgb, self._rgb_sums = rgb, None  # the frame the colour cues read
+        # Step 0: camera motion (beside the encoder), memory ages, both decodings.
+        motion = net.start_camera_motion(rgb) if rc.camera_motion else None
+        enc = net.encode(image)
+        if motion is not None:
+            self._compensate_camera_motion(motion(), width, height)
+        self._age_lost_tracks()
+        out, src = net.decode_checked(enc, self._queries(), rc.shared_detections)
+        n_det = out.num_det
+        track_boxes = _scores_boxes(out)[1][n_det:]
+        det_scores, det_boxes = (a[:n_det] for a in _scores_boxes(src))
+        tracks = self.tracklets
+
+        # Steps 1 and 2: confident detections, then weak ones, to the live tracks.
         order = np.argsort(-det_scores, kind="stable")
-        high = _suppress(order[det_scores[order] >= rc.birth_score], det_boxes, rc.duplicate_iou)
-        low = order[(det_scores[order] >= rc.confirm_score) & (det_scores[order] < rc.birth_score)]
-        low = _suppress(low, det_boxes, rc.duplicate_iou)
-        self._embed_detections(src, det_boxes, np.concatenate((high, low)))
+        s = det_scores[order]
+        high = _suppress(order[s >= rc.birth_score], det_boxes, rc.duplicate_iou)
+        low = _suppress(order[(s >= rc.confirm_score) & (s < rc.birth_score)], det_boxes,
+                        rc.duplicate_iou)  # fmt: skip
+        det_embedding = self._embed_detections(src, det_boxes, np.concatenate((high, low)))
+        track_embedding = _rows(tracks, "embedding", self._emb_dim, np.float64)
         match: dict[int, int] = {}  # live-track index → detection index
         for pool in (high, low):
-            free = [m for m in range(n_live) if m not in match]
-            if rc.match_weights or self.match_log is not None:
-                pairs = self._match_learned(track_boxes, det_scores, det_boxes, free, pool)
-            if not rc.match_weights:
-                distance = None
-                if self._matches_appearance:
-                    distance = embedding_distance(
-                        self._live.embedding[free], self._det_embedding[pool]
-                    )
-                pairs = _match_iou(
-                    track_boxes[free],
-                    det_boxes[pool],
-                    rc.confirm_iou,
-                    self._seen_now(free),
-                    rc.seen_weight,
-                    distance,
-                    rc.match_appearance,
-                    rc.match_appearance_gate,
-                )
+            free = [m for m in range(len(tracks)) if m not in match]
+            distance = None
+            if rc.reads_appearance:
+                distance = embedding_distance(track_embedding[free], det_embedding[pool])
+            pairs = _match_iou(
+                track_boxes[free],
+                det_boxes[pool],
+                rc.confirm_iou,
+                self._seen_now(free),
+                rc.seen_weight,
+                distance,
+                rc.match_appearance,
+                rc.match_appearance_gate,
+            )
             for r, c in pairs:
                 match[free[r]] = int(pool[c])
-        # Matched tracks are always kept (no miss), so these are the kept tracks' boxes.
+
+        # Step 3: misses and deaths.
         taken = np.array([det_boxes[match[m]] for m in sorted(match)]).reshape(-1, 4)
         kept = []
-        coasting: set[int] = set()  # unmatched kept tracks that live on by their own score
-        for m in range(n_live):
-            self._live.misses[m] = miss = 0 if m in match else self._live.misses[m] + 1
-            if miss < rc.miss_tolerance:
+        for m, t in enumerate(tracks):
+            t.misses = 0 if m in match else t.misses + 1
+            if t.misses < rc.miss_tolerance:
                 kept.append(m)
-            elif (
-                miss <= rc.coast_frames
-                and track_scores[m] >= rc.coast_score
-                and not _overlaps(track_boxes[m], taken, rc.birth_iou)  # not on a matched box
-            ):
-                kept.append(m)
-                coasting.add(m)
+        alive = set(kept)
+        self._remember_lost([t for m, t in enumerate(tracks) if m not in alive])
+
+        # Step 4: births, some under revived ids.
         used = set(match.values())
-        unmatched = [q for q in high if q not in used]
-        born = [q for q in unmatched if not _overlaps(det_boxes[q], taken, rc.birth_iou)]
+        born = [
+            q for q in high if q not in used and not _overlaps(det_boxes[q], taken, rc.birth_iou)
+        ]
         born = born[: max(rc.max_tracks - len(kept), 0)]
-        self._remember_lost(kept)
-        weak = self._weak_revival_candidates(det_scores, det_boxes, used, taken, born)
-        weak = weak[: max(rc.max_tracks - len(kept) - len(born), 0)]
-        candidates = born + weak
-        cand_embedding = self._det_embedding[candidates].reshape(len(candidates), self._emb_dim)
-        cand_ids = self._birth_ids(det_boxes[candidates], cand_embedding, revive_only=len(born))
-        # A weak detection that revived nothing is dropped (it never starts an id).
-        keep = [k for k, tid in enumerate(cand_ids) if tid != 0]
-        born = [candidates[k] for k in keep]
-        born_embedding = cand_embedding[keep]
-        self._birth_velocity = self._birth_velocity[keep]
-        self._birth_embedding = self._birth_embedding[keep]
-        ids = [self._live.ids[m] for m in kept] + [cand_ids[k] for k in keep]
-        misses = [self._live.misses[m] for m in kept] + [0] * len(born)
-        seen = [det_boxes[match[m]] if m in match else self._live.seen_boxes[m] for m in kept]
+        born_embedding = det_embedding[born].reshape(len(born), self._emb_dim)
+        born_ids, revived, revival = self._birth_ids(det_boxes[born], born_embedding)
+
+        # Step 5: next frame's tracks.
+        seen = [det_boxes[match[m]] if m in match else tracks[m].seen_box for m in kept]
         seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), det_boxes[born].reshape(-1, 4)))
         unseen = np.full((1, self._emb_dim), np.nan)
         observed = np.concatenate(
-            [self._det_embedding[[match[m]]] if m in match else unseen for m in kept]
+            [det_embedding[[match[m]]] if m in match else unseen for m in kept]
             + [born_embedding]
         )
+        queries = net.propagate(out, [n_det + m for m in kept], src, born)
+        for k, m in enumerate(kept):
+            if m in match:
+                queries.boxes[k] = torch.as_tensor(det_boxes[match[m]], dtype=queries.boxes.dtype)
+        self._advance(kept, born, born_ids, revived, queries, seen_boxes, observed, det_boxes,
+                      track_boxes, match)  # fmt: skip
 
-        snap = {m: det_boxes[match[m]] for m in kept if m in match}
-        self._advance(out, src, kept, born, ids, misses, seen_boxes, snap, observed)
-
+        ids = [t.id for t in self.tracklets]
         shown = np.array([match.get(m, -1) for m in kept] + born, dtype=np.int64)
         d = np.maximum(shown, 0)  # unmatched live tracks are not reported
         report_scores, report_boxes = det_scores[d], det_boxes[d]
         show = (shown >= 0) & (report_scores >= rc.report_score)
-        t_blend, c_blend = rc.report_track_blend, rc.report_centre_blend
-        for k, m in enumerate(kept):
-            if m in match and t_blend > 0:
-                report_boxes[k] = blend_boxes(report_boxes[k], track_boxes[m], t_blend)
-            if m in match and c_blend > 0:
-                report_boxes[k, :2] = (1.0 - c_blend) * report_boxes[k, :2] + c_blend * moved[m, :2]
-        if rc.coast_report and coasting:
-            for k, m in enumerate(kept):
-                if m in coasting:  # reported on its own predicted box and score
-                    report_scores[k], report_boxes[k], show[k] = track_scores[m], track_boxes[m], 1
         if rc.report_size_momentum > 0:
             self._smooth_sizes(ids, report_boxes, show)
-        return self._report(ids, report_scores, report_boxes, show, width, height)
+        reported = self._report(ids, report_scores, report_boxes, show, width, height)
+        event = FrameEvent(self.frame_index, det_scores, det_boxes, reported, revival)
+        return reported, event
+
+    def _advance(
+        self,
+        kept: list[int],
+        born: list[int],
+        born_ids: list[int],
+        revived: list[Tracklet | None],
+        queries: TrackQueries,
+        seen_boxes: np.ndarray,
+        observed: np.ndarray,
+        det_boxes: np.ndarray,
+        track_boxes: np.ndarray,
+        match: dict[int, int],
+    ) -> None:
+        """Next frame's :attr:`tracklets`: the ``kept`` live ones, then the ``born`` ones
+        (ids ``born_ids``; ``revived``: the lost track each takes back, or None), with their
+        queries, seen boxes (K, 4) and the embeddings ``observed`` this frame (K, E; NaN:
+        none) folded into their running means."""
+        old = [self.tracklets[m] for m in kept]
+        frame = self.frame_index + 1
+        n_kept = len(old)
+        misses = np.array([t.misses for t in old] + [0] * len(born), dtype=np.int64)
+        fresh = np.flatnonzero(misses == 0)
+
+        # Colours: a running mean (½ old + ½ new) refreshed where a track had no miss.
+        colours = np.concatenate(
+            (_rows(old, "colours", 6, np.float32), np.full((len(born), 6), np.nan, np.float32))
+        )
+        if self._reads_colour:
+            new = self._box_colours(seen_boxes[fresh])
+            was = colours[fresh]
+            colours[fresh] = np.where(
+                np.isnan(was), new, np.where(np.isnan(new), was, 0.5 * (was + new))
+            )
+        # Velocities: a kept track with no miss moves its velocity by velocity_gain towards its
+        # box's displacement per frame since its last box; a birth starts at rest (a revived
+        # track with its lost velocity).
+        velocity = np.concatenate((
+            _rows(old, "velocity", 2, np.float64),
+            np.array([np.zeros(2) if r is None else r.velocity for r in revived]).reshape(-1, 2),
+        ))  # fmt: skip
+        seen_frame = np.array([t.seen_frame for t in old] + [frame] * len(born), dtype=np.int64)
+        fresh_kept = fresh[fresh < n_kept]
+        if fresh_kept.size:
+            gain = self.runtime.velocity_gain
+            if gain > 0:
+                before = _rows(old, "seen_box", 4, np.float32)[fresh_kept, :2]
+                gap = np.maximum(frame - seen_frame[fresh_kept], 1)[:, None]
+                step = (seen_boxes[fresh_kept, :2] - before) / gap
+                velocity[fresh_kept] += gain * (step - velocity[fresh_kept])
+            seen_frame[fresh_kept] = frame
+        # Embeddings: normalize(m · old + (1 − m) · observed); a revived track starts from its
+        # lost one's.
+        previous = np.concatenate((
+            _rows(old, "embedding", self._emb_dim, np.float64),
+            np.array([r.embedding if r is not None else np.full(self._emb_dim, np.nan)
+                      for r in revived]).reshape(len(revived), self._emb_dim),
+        ))  # fmt: skip
+        embedding = previous
+        if self._emb_dim:
+            m = self.runtime.embedding_momentum
+            with np.errstate(invalid="ignore", divide="ignore"):
+                blend = m * previous + (1.0 - m) * observed
+                blend /= np.linalg.norm(blend, axis=1, keepdims=True)
+            embedding = np.where(
+                np.isnan(previous), observed, np.where(np.isnan(observed), previous, blend)
+            )
+
+        boxes = [det_boxes[match[m]] if m in match else track_boxes[m] for m in kept]
+        tracklets = old + [
+            Tracklet(tid, None, None, det_boxes[q], det_boxes[q])
+            for tid, q in zip(born_ids, born, strict=True)
+        ]
+        boxes += [det_boxes[q] for q in born]
+        seen32 = seen_boxes.astype(np.float32)
+        for k, t in enumerate(tracklets):
+            t.content, t.reference = queries.content[k], queries.boxes[k]
+            t.box, t.seen_box, t.misses = boxes[k], seen32[k], int(misses[k])
+            t.velocity, t.seen_frame = velocity[k], int(seen_frame[k])
+            t.embedding, t.colours = embedding[k], colours[k]
+        self.tracklets = tracklets
+        self.frame_index = frame
+
+    def _embed_detections(
+        self, src: FrameOutput, boxes: np.ndarray, rows: np.ndarray
+    ) -> np.ndarray:
+        """Appearance embeddings (Q, E) of this frame's detection queries: computed for
+        ``rows`` (the candidates) when they are read, NaN elsewhere."""
+        embedding = np.full((len(boxes), self._emb_dim), np.nan)
+        rows = np.unique(rows)
+        if not self._reads_embedding or rows.size == 0:
+            return embedding
+        colours = self._box_colours(boxes[rows])
+        embedding[rows] = self.network.embed(
+            src, rows, self._rgb, boxes[rows], colours, self.runtime.crop_batch_stats
+        )
+        return embedding
+
+    def _seen_now(self, rows: list[int]) -> np.ndarray:
+        """The last matched boxes (K, 4) of live tracks ``rows``, moved on by their velocities
+        for the frames since (as they stand when this frame is matched)."""
+        tracks = [self.tracklets[m] for m in rows]
+        frames = self.frame_index + 1 - np.array([t.seen_frame for t in tracks], np.int64)
+        return moved_boxes(
+            _rows(tracks, "seen_box", 4, np.float32), _rows(tracks, "velocity", 2, np.float64),
+            frames,
+        )  # fmt: skip
+
+    def _compensate_camera_motion(self, matrix: np.ndarray, width: int, height: int) -> None:
+        """Move the live tracks' reference and last matched boxes, and the remembered lost
+        tracks' boxes, by the image motion ``matrix`` (2, 3) since the last frame of a
+        ``width`` × ``height`` image (reference centres clipped to the image, sizes to
+        (1e-3, 1]: the decoder takes references inside it; the others are not clipped, so a
+        person shaken out of view comes back)."""
+        for group in (self.lost, self.tracklets):
+            if group:
+                warped = warp_boxes(_rows(group, "seen_box", 4, np.float32), matrix, width, height)
+                for t, box in zip(group, warped, strict=True):
+                    t.seen_box = box
+        if self.tracklets:
+            refs = torch.stack([t.reference for t in self.tracklets])
+            warped = warp_boxes(refs.float().cpu().numpy(), matrix, width, height)
+            warped[:, :2] = warped[:, :2].clip(0.0, 1.0)
+            warped[:, 2:] = warped[:, 2:].clip(1e-3, 1.0)
+            refs = torch.as_tensor(warped, dtype=refs.dtype, device=self.network.device)
+            for t, ref in zip(self.tracklets, refs, strict=True):
+                t.reference = ref
+
+    # ---- lost-track memory (``revive_frames``) ----------------------------------------------
+
+    def _age_lost_tracks(self) -> None:
+        """One more frame for every remembered lost track; forget those past ``revive_frames``."""
+        for t in self.lost:
+            t.lost_age += 1
+        self.lost = [t for t in self.lost if t.lost_age <= self.runtime.revive_frames]
+
+    def _remember_lost(self, dead: list[Tracklet]) -> None:
+        """Remember the tracks that died this frame (with their last box seen without a miss:
+        a track's own prediction drifts while it misses)."""
+        if self.runtime.revive_frames == 0:
+            return
+        for t in dead:
+            t.lost_age = 0
+        self.lost += dead
+
+    def _birth_ids(
+        self, born_boxes: np.ndarray, embeddings: np.ndarray
+    ) -> tuple[list[int], list[Tracklet | None], RevivalPairs | None]:
+        """Ids of this frame's births (N, 4 boxes; their appearance ``embeddings`` (N, E)),
+        the lost track each revives (None: a new id) and the pairs decided between. Births and
+        remembered lost tracks are matched one to one (Hungarian) maximising the revival
+        network's score, the pairs above ``revive_threshold`` revived."""
+        rc = self.runtime
+        revived: list[Tracklet | None] = [None] * len(born_boxes)
+        pairs = None
+        if len(born_boxes) and self.lost and (self._revives or self.observer is not None):
+            born_boxes = born_boxes.reshape(-1, 4)
+            lost = self.lost
+            lost_boxes = _rows(lost, "seen_box", 4, np.float32)
+            lost_velocity = _rows(lost, "velocity", 2, np.float64)
+            colour = None
+            if self._reads_colour:
+                colour = colour_distance(
+                    self._box_colours(born_boxes), _rows(lost, "colours", 6, np.float32)
+                )
+            since = self.frame_index + 1 - np.array([t.seen_frame for t in lost], np.int64)
+            features = revival_features(
+                born_boxes,
+                lost_boxes,
+                np.array([t.lost_age for t in lost], np.int64),
+                colour,
+                self._aspect,
+                predicted=moved_boxes(lost_boxes, lost_velocity, since),
+                speed=box_speed(lost_velocity, lost_boxes, self._aspect),
+                embedding=embedding_distance(
+                    embeddings, _rows(lost, "embedding", self._emb_dim, np.float64)
+                ),
+            )
+            pairs = RevivalPairs(born_boxes.copy(), [t.id for t in lost], features)
+            if self._revives:
+                chosen = select_features(
+                    features, rc.revive_feature_names, REVIVAL_FEATURE_CATALOGUE
+                )
+                score = association_scores(chosen, rc.revive_weights, rc.revive_hidden)
+                ok = score > rc.revive_threshold
+                rows, cols = linear_sum_assignment(np.where(ok, -score, 1e6))
+                for r, c in zip(rows, cols, strict=True):
+                    if ok[r, c]:
+                        revived[r] = lost[c]
+                back = {id(t) for t in revived if t is not None}
+                self.lost = [t for t in lost if id(t) not in back]
+        ids = [t.id if t is not None else self._new_id() for t in revived]
+        return ids, revived, pairs
 
     def _smooth_sizes(self, ids: list[int], boxes: np.ndarray, show: np.ndarray) -> None:
         """Replace the sizes of the shown ``boxes`` (N, 4 cxcywh, in place) by each id's
@@ -758,304 +898,3 @@ class JitTrackTracker:
         if len(self._report_size) > 4 * self.runtime.max_tracks:  # forget long-gone ids
             horizon = frame - span
             self._report_size = {i: v for i, v in self._report_size.items() if v[2] >= horizon}
-
-    def _weak_revival_candidates(
-        self,
-        det_scores: np.ndarray,
-        det_boxes: np.ndarray,
-        used: set[int],
-        taken: np.ndarray,
-        born: list[int],
-    ) -> list[int]:
-        """Detections that may only revive a lost id (``revive_low_score``): score in
-        [``revive_low_score``, ``birth_score``), best first, not matched to a live track, not
-        overlapping a kept track's or a birth's box by IoU > ``birth_iou`` (nor each other by
-        IoU > ``duplicate_iou``); none while no lost track is remembered."""
-        rc = self.runtime
-        if rc.revive_low_score >= 1.0 or not self._lost_ids:
-            return []
-        order = np.argsort(-det_scores, kind="stable")
-        s = det_scores[order]
-        weak = _suppress(order[(s >= rc.revive_low_score) & (s < rc.birth_score)], det_boxes,
-                         rc.duplicate_iou)  # fmt: skip
-        occupied = np.concatenate((taken.reshape(-1, 4), det_boxes[born].reshape(-1, 4)))
-        return [
-            int(q)
-            for q in weak
-            if q not in used and not _overlaps(det_boxes[q], occupied, rc.birth_iou)
-        ]
-
-    def _embed_detections(self, src: FrameOutput, boxes: np.ndarray, rows: np.ndarray) -> None:
-        """Appearance embeddings (Q, E) of this frame's detection queries into
-        :attr:`_det_embedding`: computed for ``rows`` (the candidates) when they are read,
-        NaN elsewhere."""
-        self._det_embedding = np.full((len(boxes), self._emb_dim), np.nan)
-        rows = np.unique(rows)
-        if not self._reads_embedding or rows.size == 0:
-            return
-        hidden = src.hidden[torch.as_tensor(rows, device=src.hidden.device)]
-        colours = torch.as_tensor(self._box_colours(boxes[rows]), device=hidden.device)
-        head = self.model.appearance
-        crops = torch.as_tensor(box_crops(self._rgb, boxes[rows])) if head.reads_crops else None
-        batch_stats = self.runtime.crop_batch_stats
-        if isinstance(self._network, OnnxNetwork):
-            embedding = self._network.embed(hidden, colours, crops, batch_stats)
-        else:
-            embedding = head(hidden, colours, crops, batch_stats)
-        self._det_embedding[rows] = embedding.float().cpu().numpy()
-
-    def _match_learned(
-        self,
-        track_boxes: np.ndarray,
-        det_scores: np.ndarray,
-        det_boxes: np.ndarray,
-        free: list[int],
-        pool: np.ndarray,
-    ) -> list[tuple[int, int]]:
-        """One-to-one pairs (row of ``free``, row of ``pool``) maximising the learned matching
-        score (those above ``match_threshold``); records the pairs in :attr:`match_log`."""
-        rc = self.runtime
-        if not free or len(pool) == 0:
-            return []
-        colour = colour_distance(self._box_colours(det_boxes[pool]), self._live.appearance[free])
-        features = match_features(
-            track_boxes[free],
-            self._live.seen_boxes[free],
-            det_boxes[pool],
-            det_scores[pool],
-            colour.T,
-            self._aspect,
-            moved=self._seen_now(free),
-            embedding=embedding_distance(self._live.embedding[free], self._det_embedding[pool]),
-        )
-        if self.match_log is not None:
-            self.match_log.append(
-                {
-                    "frame": self.frame_index + 1,
-                    "track_ids": [self._live.ids[m] for m in free],
-                    "boxes": det_boxes[pool].copy(),
-                    "features": features,
-                }
-            )
-        if not rc.match_weights:
-            return []
-        chosen = select_features(features, rc.match_feature_names, MATCH_FEATURE_CATALOGUE)
-        score = association_scores(chosen, rc.match_weights)
-        ok = score > rc.match_threshold
-        rows, cols = linear_sum_assignment(np.where(ok, -score, 1e6))
-        return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
-
-    def _next_appearance(
-        self, kept: list[int], misses: list[int], seen_boxes: np.ndarray
-    ) -> np.ndarray:
-        """Colours (K, 6) of next frame's tracks (``kept`` live ones, then births): a running
-        mean (½ old + ½ new) refreshed from this frame where a track had no miss; NaN rows
-        while ``revive_colour`` is off (nothing reads them)."""
-        app = np.concatenate((
-            self._live.appearance[kept].reshape(-1, 6),
-            np.full((len(misses) - len(kept), 6), np.nan, dtype=np.float32),
-        ))  # fmt: skip
-        if not self._reads_colour:
-            return app
-        fresh = np.flatnonzero(np.asarray(misses) == 0)
-        new = self._box_colours(seen_boxes[fresh])
-        old = app[fresh]
-        app[fresh] = np.where(np.isnan(old), new, np.where(np.isnan(new), old, 0.5 * (old + new)))
-        return app
-
-    def _compensate_camera_motion(self, matrix: np.ndarray, width: int, height: int) -> None:
-        """Move the live reference boxes (and the remembered lost tracks' boxes) by the image
-        motion ``matrix`` (2, 3) since the last frame of a ``width`` × ``height`` image
-        (reference centres clipped to the image, sizes to (1e-3, 1]: the decoder takes
-        references inside it)."""
-        # Not clipped: a person shaken out of view comes back.
-        if self._lost_boxes.size:
-            self._lost_boxes = warp_boxes(self._lost_boxes, matrix, width, height)
-        if self._live.seen_boxes.size:
-            self._live.seen_boxes = warp_boxes(self._live.seen_boxes, matrix, width, height)
-        queries = self._live.queries
-        if queries.num:
-            warped = warp_boxes(queries.boxes.float().cpu().numpy(), matrix, width, height)
-            warped[:, :2] = warped[:, :2].clip(0.0, 1.0)
-            warped[:, 2:] = warped[:, 2:].clip(1e-3, 1.0)
-            queries.boxes = torch.as_tensor(warped, dtype=queries.boxes.dtype, device=self._device)
-
-    # ---- lost-track memory (``revive_frames``) ----------------------------------------------
-
-    def _age_lost_tracks(self) -> None:
-        """One more frame for every remembered lost track; forget those past ``revive_frames``."""
-        self._lost_ages = self._lost_ages + 1
-        self._keep_lost(self._lost_ages <= self.runtime.revive_frames)
-
-    def _keep_lost(self, keep: np.ndarray) -> None:
-        """Keep the remembered lost tracks where the bool mask ``keep`` is true."""
-        self._lost_ids = [i for i, k in zip(self._lost_ids, keep, strict=True) if k]
-        self._lost_boxes, self._lost_ages = self._lost_boxes[keep], self._lost_ages[keep]
-        self._lost_appearance = self._lost_appearance[keep]
-        self._lost_velocity = self._lost_velocity[keep]
-        self._lost_seen_frame = self._lost_seen_frame[keep]
-        self._lost_embedding = self._lost_embedding[keep]
-
-    def _remember_lost(self, kept: list[int]) -> None:
-        """Remember the live tracks that died this frame (id and last box seen without a miss:
-        a track's own prediction drifts while it misses)."""
-        if self.runtime.revive_frames == 0:
-            return
-        dead = sorted(set(range(len(self._live.ids))) - set(kept))
-        if not dead:
-            return
-        self._lost_ids += [self._live.ids[m] for m in dead]
-        dead_boxes = self._live.seen_boxes[dead].reshape(-1, 4)
-        self._lost_boxes = np.concatenate((self._lost_boxes, dead_boxes))
-        dead_app = self._live.appearance[dead].reshape(-1, 6)
-        self._lost_embedding = np.concatenate((self._lost_embedding, self._live.embedding[dead]))
-        self._lost_appearance = np.concatenate((self._lost_appearance, dead_app))
-        self._lost_velocity = np.concatenate((self._lost_velocity, self._live.velocity[dead]))
-        self._lost_seen_frame = np.concatenate((self._lost_seen_frame, self._live.seen_frame[dead]))
-        self._lost_ages = np.concatenate((self._lost_ages, np.zeros(len(dead), dtype=np.int64)))
-
-    def _birth_ids(
-        self,
-        born_boxes: np.ndarray,
-        embeddings: np.ndarray | None = None,
-        revive_only: int | None = None,
-    ) -> list[int]:
-        """Ids of this frame's births (their appearance ``embeddings`` (N, E) if known): a
-        birth matched one to one (Hungarian) to a remembered lost track (by the learned
-        revival score, or the hand gates: IoU ≥ ``revive_iou`` or, with ``revive_distance``,
-        centres that close) takes its id back; the rest get new ids. Rows from
-        ``revive_only`` on are weak detections (``revive_low_score``): revived where the
-        learned score exceeds ``revive_low_threshold``, id 0 where nothing is revived."""
-        rc = self.runtime
-        n_new = len(born_boxes) if revive_only is None else revive_only
-        ids = [0] * len(born_boxes)
-        self._birth_velocity = np.zeros((len(born_boxes), 2))
-        self._birth_embedding = np.full((len(born_boxes), self._emb_dim), np.nan)
-        if len(born_boxes) and self._lost_ids:
-            born_boxes = born_boxes.reshape(-1, 4)
-            colour = None
-            if self._reads_colour:
-                colour = colour_distance(self._box_colours(born_boxes), self._lost_appearance)
-            if rc.revive_weights or self.revival_log is not None:
-                since = self.frame_index + 1 - self._lost_seen_frame
-                features = revival_features(
-                    born_boxes,
-                    self._lost_boxes,
-                    self._lost_ages,
-                    colour,
-                    self._aspect,
-                    predicted=moved_boxes(self._lost_boxes, self._lost_velocity, since),
-                    speed=box_speed(self._lost_velocity, self._lost_boxes, self._aspect),
-                    embedding=embedding_distance(embeddings, self._lost_embedding),
-                )
-            if self.revival_log is not None:
-                self.revival_log.append(
-                    {
-                        "frame": self.frame_index + 1,
-                        "born": born_boxes.copy(),
-                        "lost_ids": list(self._lost_ids),
-                        "features": features,
-                    }
-                )
-            if rc.revive_weights:
-                chosen = select_features(
-                    features, rc.revive_feature_names, REVIVAL_FEATURE_CATALOGUE
-                )
-                score = association_scores(chosen, rc.revive_weights, rc.revive_hidden)
-                ok = score > rc.revive_threshold
-                ok[n_new:] = score[n_new:] > rc.revive_low_threshold
-                cost = -score
-            else:
-                overlap = numpy_iou_cxcywh(born_boxes, self._lost_boxes)
-                ok = overlap >= rc.revive_iou
-                cost = -overlap
-                if rc.revive_distance > 0:
-                    dist = numpy_center_distance(born_boxes, self._lost_boxes, self._aspect)
-                    ok |= dist < rc.revive_distance
-                    cost = dist - overlap
-                if rc.revive_colour > 0:
-                    ok &= colour < rc.revive_colour
-                    cost = cost + colour
-            rows, cols = linear_sum_assignment(np.where(ok, cost, 1e6))
-            revived = [(r, c) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
-            for r, c in revived:
-                ids[r] = self._lost_ids[c]
-                self._birth_velocity[r] = self._lost_velocity[c]
-                self._birth_embedding[r] = self._lost_embedding[c]
-            gone = {c for _, c in revived}
-            self._keep_lost(np.array([c not in gone for c in range(len(self._lost_ids))], bool))
-        for k, tid in enumerate(ids[:n_new]):
-            if tid == 0:
-                ids[k] = self._next_id
-                self._next_id += 1
-        return ids
-
-    def _check_tracks(
-        self, track_boxes: np.ndarray, det_scores: np.ndarray, det_boxes: np.ndarray
-    ) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-        """Detection check: match tracks (M, 4) one to one with the confident detections by
-        IoU; returns which tracks are confirmed and, for those matched by IoU ≥ ``snap_iou``,
-        the detection box to use as the next reference."""
-        rc = self.runtime
-        confirmed = np.zeros(len(track_boxes), dtype=bool)
-        snap: dict[int, np.ndarray] = {}
-        strong = np.flatnonzero(det_scores >= rc.confirm_score)
-        if len(track_boxes) == 0 or strong.size == 0:
-            return confirmed, snap
-        overlap = numpy_iou_cxcywh(track_boxes, det_boxes[strong])  # (M, D)
-        rows, cols = linear_sum_assignment(-overlap)
-        for r, c in zip(rows, cols, strict=True):
-            confirmed[r] = overlap[r, c] >= rc.confirm_iou
-            if overlap[r, c] >= rc.snap_iou:
-                snap[int(r)] = det_boxes[strong[c]]
-        return confirmed, snap
-
-    def _surviving_tracks(
-        self, track_scores: np.ndarray, track_boxes: np.ndarray, confirmed: np.ndarray
-    ) -> list[int]:
-        """Live-track indices that stay alive (updating their miss counters in place), best
-        first; of two tracks holding one object (IoU > ``duplicate_iou``) the better-scoring
-        one (the older on a tie) stays."""
-        rc = self.runtime
-        survivors = []
-        for m, miss in enumerate(self._live.misses):
-            s = track_scores[m]
-            if s >= rc.birth_score and confirmed[m]:
-                miss = 0
-            elif s < rc.death_score or not confirmed[m]:
-                miss += 1
-            self._live.misses[m] = miss
-            if miss < rc.miss_tolerance:
-                survivors.append(m)
-        survivors.sort(key=lambda m: (-track_scores[m], self._live.ids[m]))
-        iou = _pairwise_iou(track_boxes)
-        kept: list[int] = []
-        for m in survivors:
-            if kept and iou[m, kept].max() > rc.duplicate_iou:
-                continue
-            kept.append(m)
-        return kept
-
-    def _births(
-        self, det_scores: np.ndarray, det_boxes: np.ndarray, kept_boxes: np.ndarray
-    ) -> list[int]:
-        """Detection-query indices that start tracks: score ≥ ``birth_score``, best first, not
-        overlapping a kept track or an earlier birth by IoU > ``birth_iou``, up to
-        ``max_tracks`` live tracks."""
-        rc = self.runtime
-        candidates = np.flatnonzero(det_scores >= rc.birth_score)
-        candidates = candidates[np.argsort(-det_scores[candidates], kind="stable")]
-        born: list[int] = []
-        taken = [kept_boxes.reshape(-1, 4)]
-        for q in candidates:
-            if len(kept_boxes) + len(born) >= rc.max_tracks:
-                break
-            occupied = np.concatenate(taken)
-            if (
-                len(occupied)
-                and numpy_iou_cxcywh(det_boxes[q : q + 1], occupied).max() > rc.birth_iou
-            ):
-                continue  # an object already tracked (or born this frame)
-            born.append(int(q))
-            taken.append(det_boxes[q : q + 1])
-        return born
