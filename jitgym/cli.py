@@ -352,11 +352,16 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
         workers=args.workers,
         max_episode_steps=args.max_episode_steps,
         progress=not args.no_progress,
+        tracker_rule=args.tracker_rule,
     )
     paths = write_outputs(result, args.out)
     if not args.no_videos:
         videos = write_videos(
-            result, args.out, args.max_episode_steps, progress=not args.no_progress
+            result,
+            args.out,
+            args.max_episode_steps,
+            progress=not args.no_progress,
+            tracker_rule=args.tracker_rule,
         )
         paths.update({f"video_{name}": path for name, path in videos.items()})
     return _report_follow(result, paths, args)
@@ -392,6 +397,13 @@ def _add_follow_commands(sub, bsub) -> None:
     bf.add_argument("--scenarios", help="comma-separated (default straight,turning,cluttered)")
     bf.add_argument("--perception", help="comma-separated backend names (default oracle)")
     bf.add_argument("--episodes", type=int, help="episodes (seeds) per combination (default 50)")
+    bf.add_argument(
+        "--tracker-rule",
+        choices=("shipped", "motr"),
+        default="shipped",
+        help="the trained trackers' run time: shipped (the file's) or motr (MOTR's track-query "
+        "rule over the same weights, no run-time add-ons)",
+    )
     _add_episode_options(bf, "episode k uses reset(seed=k)")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -48,6 +48,8 @@ class EpisodeSpec:
     """``env.reset(seed=seed)``."""
     max_episode_steps: int | None = None
     """Time limit passed to ``gymnasium.make`` (None: the registration's 500 steps)."""
+    tracker_rule: str = "shipped"
+    """The trained trackers' run time (:data:`~jitgym.tracking.shipped.TRACKER_RULES`)."""
 
 
 @dataclass(frozen=True)
@@ -140,15 +142,33 @@ def wilson_interval(successes: int, n: int, z: float = WILSON_Z_95) -> tuple[flo
     return max(0.0, (centre - half) / denominator), min(1.0, (centre + half) / denominator)
 
 
-def make_env(scenario: str, perception: str, max_episode_steps: int | None = None):
+def env_kwargs(
+    scenario: str,
+    perception: str,
+    max_episode_steps: int | None = None,
+    tracker_rule: str = "shipped",
+) -> dict[str, Any]:
+    """``gymnasium.make`` keywords of one benchmark env; a trained tracker's run time other
+    than its file's (``tracker_rule``) goes through ``perception_kwargs``."""
+    kwargs: dict[str, Any] = {"scenario": scenario, "perception": perception}
+    if tracker_rule != "shipped" and perception != "oracle":
+        kwargs["perception_kwargs"] = {"rule": tracker_rule}
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = int(max_episode_steps)
+    return kwargs
+
+
+def make_env(
+    scenario: str,
+    perception: str,
+    max_episode_steps: int | None = None,
+    tracker_rule: str = "shipped",
+):
     """The follow env as the benchmark's workers make it (the ``jitgym:`` prefix imports the
     package in a fresh process)."""
     import gymnasium as gym
 
-    kwargs: dict[str, Any] = {"scenario": scenario, "perception": perception}
-    if max_episode_steps is not None:
-        kwargs["max_episode_steps"] = int(max_episode_steps)
-    return gym.make(ENV_ID, **kwargs)
+    return gym.make(ENV_ID, **env_kwargs(scenario, perception, max_episode_steps, tracker_rule))
 
 
 def _episode_result(
@@ -184,7 +204,7 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     from policies import load_policy
 
     t_begin = time.perf_counter()
-    env = make_env(spec.scenario, spec.perception, spec.max_episode_steps)
+    env = make_env(spec.scenario, spec.perception, spec.max_episode_steps, spec.tracker_rule)
     try:
         policy = load_policy(spec.policy, env)
         obs, info = env.reset(seed=int(spec.seed))
@@ -290,6 +310,7 @@ def run_benchmark(
     workers: int = 2,
     max_episode_steps: int | None = None,
     progress: bool = True,
+    tracker_rule: str = "shipped",
 ) -> BenchmarkResult:
     """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
 
@@ -302,9 +323,12 @@ def run_benchmark(
         workers: worker processes (>= 1; 1 runs in this process).
         max_episode_steps: time limit per episode (None: the registration's).
         progress: show a tqdm bar (on stderr).
+        tracker_rule: the trained trackers' run time, ``shipped`` (the file's) or ``motr``
+            (MOTR's track-query rule over the same weights).
     """
     from jitgym.perception.backends import backend_names
     from jitgym.sim.scenarios import scenario_names
+    from jitgym.tracking.shipped import TRACKER_RULES
     from policies import policy_names
 
     if not (isinstance(episodes, int) and episodes >= 1):
@@ -313,6 +337,8 @@ def run_benchmark(
         raise ValueError(f"seed_start must be an int >= 0, got {seed_start!r}")
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if tracker_rule not in TRACKER_RULES:
+        raise ValueError(f"tracker_rule must be one of {list(TRACKER_RULES)}, got {tracker_rule!r}")
     if max_episode_steps is not None and not (
         isinstance(max_episode_steps, int) and max_episode_steps >= 1
     ):
@@ -334,7 +360,7 @@ def run_benchmark(
     from tqdm import tqdm
 
     specs = [
-        EpisodeSpec(policy, scenario, perception, seed, max_episode_steps)
+        EpisodeSpec(policy, scenario, perception, seed, max_episode_steps, tracker_rule)
         for policy in policies
         for scenario in scenarios
         for perception in perceptions
@@ -363,7 +389,7 @@ def run_benchmark(
     order = {spec: k for k, spec in enumerate(specs)}
     results.sort(
         key=lambda r: order[
-            EpisodeSpec(r.policy, r.scenario, r.perception, r.seed, max_episode_steps)
+            EpisodeSpec(r.policy, r.scenario, r.perception, r.seed, max_episode_steps, tracker_rule)
         ]
     )
     return BenchmarkResult(results, summarize(results), time.perf_counter() - t_begin)
@@ -560,6 +586,7 @@ def write_videos(
     out_dir: str | Path,
     max_episode_steps: int | None = None,
     progress: bool = True,
+    tracker_rule: str = "shipped",
 ) -> dict[str, str]:
     """Re-fly each policy's :func:`representative_episodes` episode with the onboard render and
     write ``<policy>_<scenario>_seed<k>.mp4`` (and its flight plot) to ``out_dir``; returns
@@ -568,9 +595,7 @@ def write_videos(
     out.mkdir(parents=True, exist_ok=True)
     videos: dict[str, str] = {}
     for ep in representative_episodes(result.episodes):
-        kwargs: dict[str, Any] = {"scenario": ep.scenario, "perception": ep.perception}
-        if max_episode_steps is not None:
-            kwargs["max_episode_steps"] = int(max_episode_steps)
+        kwargs = env_kwargs(ep.scenario, ep.perception, max_episode_steps, tracker_rule)
         info = run_episode_with_video(ENV_ID, ep.policy, ep.seed, out, kwargs, progress)
         videos[ep.policy] = info["video"]
     return videos
