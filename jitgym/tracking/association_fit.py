@@ -36,7 +36,6 @@ from jitgym.tracking.data.motchallenge import (
     read_motchallenge_sequence,
 )
 from jitgym.tracking.model.association import association_scores, select_features
-from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
 from jitgym.tracking.model.config import (
     REVIVAL_FEATURE_CATALOGUE,
     DetectionRuleConfig,
@@ -45,6 +44,7 @@ from jitgym.tracking.model.config import (
 )
 from jitgym.tracking.model.runtime import DetectionRuleTracker, FrameEvent
 from jitgym.tracking.shipped import frames_from_sequence
+from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
 
 MATCH_IOU = 0.5
 """IoU at which a box is a ground-truth person (the evaluation's threshold)."""

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .box_ops import numpy_center_distance, numpy_iou_cxcywh
+from jitgym.types import center_distance_cxcywh as numpy_center_distance
+from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
+
 from .config import REVIVAL_FEATURE_CATALOGUE, score_weight_count
 
 UNKNOWN_COLOUR = 0.5

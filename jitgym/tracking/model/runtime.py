@@ -32,6 +32,9 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from jitgym.types import Track
+from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
+
 from .association import (
     association_scores,
     box_speed,
@@ -40,7 +43,6 @@ from .association import (
     revival_features,
     select_features,
 )
-from .box_ops import numpy_iou_cxcywh
 from .camera_motion import warp_boxes
 from .config import (
     REVIVAL_FEATURE_CATALOGUE,
@@ -50,7 +52,6 @@ from .config import (
 )
 from .frozen_network import FrozenNetwork
 from .model import FrameOutput, JitTrackModel, TrackQueries
-from .track import Track
 
 
 @dataclass(eq=False)
