@@ -2,6 +2,14 @@
 
 Every command prints a human-readable summary; with ``--json`` it prints one JSON object on the
 last line instead.
+
+Errors: a user error (a bad value, a missing or unreadable input, a refused output folder) is
+printed as one line ``jitgym <command>: error: <message>`` on stderr with exit status 2 and no
+traceback; ``--debug`` (anywhere on the command line) prints the traceback too. A user error is
+any ``ValueError`` (:class:`jitgym.errors.JitGymUserError` among them), ``FileNotFoundError``,
+``NotADirectoryError``, ``IsADirectoryError``, ``PermissionError`` or ``ImportError`` a command
+raises; a failed write (:class:`jitgym.outputs.OutputWriteError`) is one line with status 1;
+Ctrl-C is one line with status 130.
 """
 
 from __future__ import annotations
@@ -9,6 +17,33 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
+
+USER_ERRORS = (
+    ValueError,
+    FileNotFoundError,
+    NotADirectoryError,
+    IsADirectoryError,
+    PermissionError,
+    ImportError,
+)
+"""What :func:`main` reports as a user error (one line, exit status 2)."""
+
+
+def _count(minimum: int):
+    """An argparse type: an int ≥ ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be ≥ {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"int ≥ {minimum}"
+    return parse
 
 
 def _print_result(result: dict, as_json: bool) -> None:
@@ -82,7 +117,7 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
         ground=args.ground,
     )
     t0 = time.perf_counter()
-    stats = make_dataset(spec, workers=args.workers)
+    stats = make_dataset(spec, workers=args.workers, overwrite=args.overwrite, resume=args.resume)
     result = {
         "out": str(spec.out / spec.split),
         "sequences": len(stats),
@@ -246,8 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--json", action="store_true")
     bt.set_defaults(func=_cmd_bench_tracker)
     bk = bsub.add_parser("soak", help="many resets and steps: RSS growth and exceptions")
-    bk.add_argument("--resets", type=int, default=1000)
-    bk.add_argument("--steps", type=int, default=20_000)
+    bk.add_argument("--resets", type=_count(1), default=1000, help="resets (≥ 1)")
+    bk.add_argument("--steps", type=_count(0), default=20_000, help="env steps in all (≥ 0)")
     bk.add_argument("--scenario", default="occlusion")
     bk.add_argument("--json", action="store_true")
     bk.set_defaults(func=_cmd_bench_soak)
@@ -259,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--split", required=True, choices=["train", "val", "test"])
     dm.add_argument(
         "--sequences",
-        type=int,
+        type=_count(1),
         default=None,
         help="number of sequences (default: train 60, val 10, test 20)",
     )
@@ -273,7 +308,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dm.add_argument("--jitter", default="mixed", choices=["none", "low", "medium", "high", "mixed"])
     dm.add_argument("--scenario", default="crowd")
-    dm.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")
+    dm.add_argument("--workers", type=_count(1), default=None, help="processes (default: up to 2)")
+    dm_mode = dm.add_mutually_exclusive_group()
+    dm_mode.add_argument(
+        "--overwrite", action="store_true", help="clear OUT/SPLIT first if it holds anything"
+    )
+    dm_mode.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the complete sequences in OUT/SPLIT (same settings) and render the rest",
+    )
     dm.add_argument("--json", action="store_true")
     dm.set_defaults(func=_cmd_dataset_make)
 
@@ -343,27 +387,35 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
     ):
         if getattr(args, key) is None:
             setattr(args, key, default)
-    result = run_benchmark(
-        policies=_split(args.policies),
-        scenarios=_split(args.scenarios),
-        perceptions=_split(args.perception),
-        episodes=args.episodes,
-        seed_start=args.seed_start,
-        workers=args.workers,
-        max_episode_steps=args.max_episode_steps,
-        progress=not args.no_progress,
-        tracker_rule=args.tracker_rule,
-    )
-    paths = write_outputs(result, args.out)
-    if not args.no_videos:
-        videos = write_videos(
-            result,
-            args.out,
-            args.max_episode_steps,
+    from jitgym.outputs import OutputFolder
+
+    # One run per folder: refused up front if --out holds another run (or is being written);
+    # with --overwrite the old results are removed only once the new ones are ready.
+    output = OutputFolder(args.out, overwrite=args.overwrite, resume_flag=None, defer_clear=True)
+    with output:
+        result = run_benchmark(
+            policies=_split(args.policies),
+            scenarios=_split(args.scenarios),
+            perceptions=_split(args.perception),
+            episodes=args.episodes,
+            seed_start=args.seed_start,
+            workers=args.workers,
+            max_episode_steps=args.max_episode_steps,
             progress=not args.no_progress,
             tracker_rule=args.tracker_rule,
         )
-        paths.update({f"video_{name}": path for name, path in videos.items()})
+        if args.overwrite:
+            output.clear()
+        paths = write_outputs(result, args.out)
+        if not args.no_videos:
+            videos = write_videos(
+                result,
+                args.out,
+                args.max_episode_steps,
+                progress=not args.no_progress,
+                tracker_rule=args.tracker_rule,
+            )
+            paths.update({f"video_{name}": path for name, path in videos.items()})
     return _report_follow(result, paths, args)
 
 
@@ -385,7 +437,7 @@ def _add_follow_commands(sub, bsub) -> None:
     bm = sub.add_parser("benchmark", help="closed-loop benchmarks (tables, CSV, charts)")
     bmsub = bm.add_subparsers(dest="benchmark", required=True)
     bf = bmsub.add_parser(
-        "follow", help="follow policies over seeds: success (Wilson 95 %), mislead, lost, ..."
+        "follow", help="follow policies over seeds: success (Wilson 95 %%), mislead, lost, ..."
     )
     bf.add_argument(
         "--preset",
@@ -406,6 +458,12 @@ def _add_follow_commands(sub, bsub) -> None:
     )
     _add_episode_options(bf, "episode k uses reset(seed=k)")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
+    bf.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace what --out holds (cleared once the new results are ready); without it a "
+        "non-empty --out is refused",
+    )
     bf.add_argument("--no-progress", action="store_true", help="no progress bar")
     bf.add_argument(
         "--no-videos", action="store_true", help="skip the representative-episode videos"
@@ -414,9 +472,54 @@ def _add_follow_commands(sub, bsub) -> None:
     bf.set_defaults(func=_cmd_benchmark_follow)
 
 
+def _label_commands(parser: argparse.ArgumentParser) -> None:
+    """Give every subcommand's namespace its program name (``jitgym track run``) for errors."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub.set_defaults(_prog=sub.prog)
+                _label_commands(sub)
+
+
+def _one_line(error: BaseException) -> str:
+    text = " ".join(part.strip() for part in str(error).splitlines() if part.strip())
+    return text or type(error).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    """Run one command; returns its exit status. User errors are one line on stderr and
+    status 2 (see the module docstring); ``--debug`` anywhere before ``--`` adds the
+    traceback."""
+    from jitgym.outputs import OutputWriteError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    end = argv.index("--") if "--" in argv else len(argv)
+    debug = "--debug" in argv[:end]
+    argv = [a for i, a in enumerate(argv) if not (a == "--debug" and i < end)]
+    parser = build_parser()
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of an error (anywhere)"
+    )
+    _label_commands(parser)
+    args = parser.parse_args(argv)
+    prog = getattr(args, "_prog", parser.prog)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except OutputWriteError as error:
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {_one_line(error)}", file=sys.stderr)
+        return 1
+    except USER_ERRORS as error:
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {_one_line(error)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

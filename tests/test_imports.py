@@ -12,16 +12,18 @@ Cycles: no strongly connected component of that graph may hold more than one mod
 Layers, lowest first; a module may import from its own unit and from units in lower layers only
 (a unit is a top-level module or a subpackage of ``jitgym``):
 
-0. ``types`` (shared records and box operations), ``airframe`` (the quadrotor's numbers),
-   ``viz`` (drawing, videos, plots): nothing from ``jitgym``;
-1. ``control``: the PX4-style cascade and mixer, on the airframe;
-2. ``sim``: dynamics, world, people, scenarios, the simulator (which drives ``control``);
-3. ``sensors``: camera (with the ray-cast ground), LiDAR, odometry, reading ``sim``;
-4. ``tracking``: the trackers, data sets (the synthetic one flies ``sim`` and ``sensors``);
-5. ``perception``: env-side backends (the oracle, the trackers), target lock, fusion;
-6. ``planning``: the local planner (LiDAR association from ``perception``);
-7. ``envs``: the Gymnasium env;
-8. ``rl``, ``bench``; 9. ``demo`` (on ``bench``); 10. ``cli``.
+0. ``errors`` (the user-error exception): nothing from ``jitgym``;
+1. ``outputs`` (atomic writes, the output-folder lock), on ``errors``;
+2. ``types`` (shared records and box operations), ``airframe`` (the quadrotor's numbers),
+   ``viz`` (drawing, videos, plots);
+3. ``control``: the PX4-style cascade and mixer, on the airframe;
+4. ``sim``: dynamics, world, people, scenarios, the simulator (which drives ``control``);
+5. ``sensors``: camera (with the ray-cast ground), LiDAR, odometry, reading ``sim``;
+6. ``tracking``: the trackers, data sets (the synthetic one flies ``sim`` and ``sensors``);
+7. ``perception``: env-side backends (the oracle, the trackers), target lock, fusion;
+8. ``planning``: the local planner (LiDAR association from ``perception``);
+9. ``envs``: the Gymnasium env;
+10. ``rl``, ``bench``; 11. ``demo`` (on ``bench``); 12. ``cli``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "jitgym"
 LAYERS: tuple[tuple[str, ...], ...] = (
+    ("errors",),
+    ("outputs",),
     ("types", "airframe", "viz"),
     ("control",),
     ("sim",),

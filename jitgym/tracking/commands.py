@@ -8,7 +8,8 @@ append it to :data:`TRACK_SUBCOMMANDS` or pass it through ``add_commands(..., ex
 Handlers import their heavy dependencies (TrackEval, trackers, torch) when they run, so
 building the parser stays cheap.
 
-Exit codes: 0 success, 2 bad input (missing file, malformed row; the message goes to stderr).
+Exit codes: 0 success, 2 bad input (missing file, malformed row, an unfinished or missing
+sequence in the ground-truth split; the message goes to stderr).
 """
 
 from __future__ import annotations
@@ -142,6 +143,7 @@ def add_eval_command(track_subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
+    from jitgym.tracking.data.motchallenge import check_split_complete
     from jitgym.tracking.evaluation import (
         EvaluationConfig,
         evaluate,
@@ -159,6 +161,8 @@ def _run_eval(args: argparse.Namespace) -> int:
             shake_thresholds=args.shake_thresholds,
             min_height_px=args.min_height,
         )
+        # An unfinished or missing sequence is refused, not skipped (a killed writer's).
+        check_split_complete(args.gt, args.sequences)
         results = evaluate(args.gt, args.pred, args.sequences, config)
         figure = None
         if args.jitter_png is not None:
@@ -277,7 +281,7 @@ def add_peers_command(track_subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_peers(args: argparse.Namespace) -> int:
-    from jitgym.tracking.data.motchallenge import read_motchallenge_split
+    from jitgym.tracking.data.motchallenge import check_split_complete, read_motchallenge_split
     from jitgym.tracking.peers import (
         PEER_TRACKERS,
         Detector,
@@ -318,6 +322,7 @@ def _run_peers(args: argparse.Namespace) -> int:
                 seed=args.seed,
             )
         # The model detector reads every frame; BoT-SORT reads them for its motion compensation.
+        check_split_complete(args.seq_root)
         sequences = read_motchallenge_split(
             args.seq_root, require_images=args.detector == "model" or "botsort" in names
         )
@@ -407,6 +412,7 @@ def add_compare_command(track_subparsers: argparse._SubParsersAction) -> None:
 
 def _run_compare(args: argparse.Namespace) -> int:
     from jitgym.tracking.comparison import format_comparison_table, paired_bootstrap
+    from jitgym.tracking.data.motchallenge import check_split_complete
     from jitgym.tracking.evaluation import EvaluationConfig, evaluate
 
     prefix = "jitgym track compare: error:"
@@ -419,6 +425,7 @@ def _run_compare(args: argparse.Namespace) -> int:
         return _BAD_INPUT
     try:
         config = EvaluationConfig(iou_threshold=args.iou)
+        check_split_complete(args.gt, args.sequences)
         a, b = (evaluate(args.gt, pred, args.sequences, config) for pred in args.pred)
         comparison = paired_bootstrap(
             a,

@@ -82,27 +82,48 @@ def load_tracker(
 
 
 def frames_from_sequence(seq_dir: Path) -> Iterator[np.ndarray]:
-    """RGB uint8 frames of a MOTChallenge sequence folder, in order."""
+    """RGB uint8 frames of a MOTChallenge sequence folder, in order. ``gt/gt.txt`` is not
+    needed (plain footage has none): ``seqinfo.ini`` and the images are.
+
+    Raises:
+        FileNotFoundError: the folder, its ``seqinfo.ini`` or an image is missing.
+        ValueError: a malformed ``seqinfo.ini``, or an image that does not decode (named).
+    """
     from jitgym.tracking.data.motchallenge import read_motchallenge_sequence
 
-    seq = read_motchallenge_sequence(seq_dir, classes=None)
+    seq = read_motchallenge_sequence(seq_dir, classes=None, require_gt=False)
     for t in seq.frames:
-        bgr = cv2.imread(str(seq.image_path(t)), cv2.IMREAD_COLOR)
+        path = seq.image_path(t)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
-            raise FileNotFoundError(f"cannot read frame {t} of {seq_dir}: {seq.image_path(t)}")
+            raise ValueError(f"frame {t} of {seq_dir} does not decode as an image: {path}")
         yield bgr[:, :, ::-1].copy()
 
 
 def frames_from_video(path: Path) -> Iterator[np.ndarray]:
+    """RGB uint8 frames of a video file, in order.
+
+    Raises:
+        FileNotFoundError: ``path`` is not a file.
+        ValueError: OpenCV cannot open it as a video (empty, corrupt or an unknown format),
+            or it yields no frame.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"video not found: {path}")
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise FileNotFoundError(f"cannot open video {path}")
+        raise ValueError(f"cannot open video {path}: empty, corrupt or not a video format")
     try:
+        n = 0
         while True:
             ok, bgr = cap.read()
             if not ok:
-                return
+                break
+            n += 1
             yield bgr[:, :, ::-1].copy()
+        if n == 0:
+            raise ValueError(f"no frame could be decoded from video {path} (empty or corrupt)")
     finally:
         cap.release()
 
@@ -111,32 +132,49 @@ def run_tracker(
     tracker, frames, out_txt: Path, video_path: Path | None = None, fps: float = 10.0
 ) -> int:
     """Track ``frames`` (iterable of RGB uint8), write MOT result rows to ``out_txt`` and, if
-    given, an annotated MP4. Returns the number of frames."""
-    from jitgym.viz import VideoWriter, draw_box, upscale
+    given, an annotated MP4. Returns the number of frames.
+
+    Both files are written under temporary names and renamed into place once every frame is
+    tracked (:func:`jitgym.outputs.atomic_file`): an error in a frame (e.g. one that does not
+    decode) leaves neither a partial MP4 nor a partial result file.
+
+    Raises:
+        ValueError: ``frames`` is empty (or an error the frames raise).
+    """
+    from jitgym.outputs import atomic_file, write_text_atomic
+    from jitgym.viz import VideoWriter
 
     tracker.reset()
-    rows = []
-    video = VideoWriter(video_path, fps) if video_path is not None else None
+    rows: list[str] = []
+    if video_path is None:
+        n = _track_frames(tracker, frames, rows, None)
+    else:
+        with atomic_file(video_path) as tmp, VideoWriter(tmp, fps) as video:
+            n = _track_frames(tracker, frames, rows, video)
+    write_text_atomic(out_txt, "".join(r + "\n" for r in rows))
+    return n
+
+
+def _track_frames(tracker, frames, rows: list[str], video) -> int:
+    """Track every frame into ``rows`` (and draw it into ``video``); the number of frames."""
+    from jitgym.viz import draw_box, upscale
+
     n = 0
-    try:
-        for n, rgb in enumerate(frames, start=1):
-            tracks = tracker.update(rgb)
-            for tr in tracks:
-                x, y, w, h = (float(v) for v in tr.box_xywh_px)
-                rows.append(f"{n},{tr.id},{x:.2f},{y:.2f},{w:.2f},{h:.2f},{tr.score:.4f},-1,-1,-1")
-            if video is not None:
-                scale = 2 if rgb.shape[1] < 640 else 1
-                frame = upscale(rgb, scale)
-                for tr in tracks:
-                    hue = (tr.id * 47) % 180
-                    color = cv2.cvtColor(np.uint8([[[hue, 200, 255]]]), cv2.COLOR_HSV2RGB)[0, 0]
-                    draw_box(
-                        frame, tr.box_xywh_px, tuple(int(c) for c in color), str(tr.id), scale=scale
-                    )
-                video.write(frame)
-    finally:
+    for n, rgb in enumerate(frames, start=1):
+        tracks = tracker.update(rgb)
+        for tr in tracks:
+            x, y, w, h = (float(v) for v in tr.box_xywh_px)
+            rows.append(f"{n},{tr.id},{x:.2f},{y:.2f},{w:.2f},{h:.2f},{tr.score:.4f},-1,-1,-1")
         if video is not None:
-            video.close()
-    out_txt.parent.mkdir(parents=True, exist_ok=True)
-    out_txt.write_text("".join(r + "\n" for r in rows))
+            scale = 2 if rgb.shape[1] < 640 else 1
+            frame = upscale(rgb, scale)
+            for tr in tracks:
+                hue = (tr.id * 47) % 180
+                color = cv2.cvtColor(np.uint8([[[hue, 200, 255]]]), cv2.COLOR_HSV2RGB)[0, 0]
+                draw_box(
+                    frame, tr.box_xywh_px, tuple(int(c) for c in color), str(tr.id), scale=scale
+                )
+            video.write(frame)
+    if n == 0:
+        raise ValueError("no frames to track")
     return n

@@ -18,7 +18,7 @@ def test_generator_is_deterministic_and_splits_differ(tmp_path):
     make_dataset(a, workers=2, progress=False)
     make_dataset(b, workers=1, progress=False)
     fa, fb = _files(tmp_path / "a"), _files(tmp_path / "b")
-    assert fa == fb and len(fa) == 2 * (6 + 3)
+    assert fa == fb and len(fa) == 2 * (6 + 3) + 1  # + the manifest, dataset.json
     for rel in fa:
         assert filecmp.cmp(tmp_path / "a" / rel, tmp_path / "b" / rel, shallow=False), rel
     c = DatasetSpec(out=tmp_path / "c", split="train", sequences=1, frames=6, seed=3)

@@ -25,6 +25,9 @@ the same layout with id -1.
 from __future__ import annotations
 
 import configparser
+import io
+import json
+import math
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,16 +35,19 @@ from typing import Literal
 
 import numpy as np
 
+from jitgym.outputs import is_partial, write_text_atomic
 from jitgym.tracking.data.sequence import MotSequence
 from jitgym.tracking.data.textrows import format_number, read_numeric_rows
 
 __all__ = [
     "GT_FORMAT",
+    "MANIFEST_NAME",
     "MOT_PEDESTRIAN_CLASS",
     "RESULT_FORMAT",
     "SHAKE_FORMAT",
     "MotRows",
     "SeqInfo",
+    "check_split_complete",
     "find_motchallenge_sequences",
     "mot_image_path",
     "read_mot_file",
@@ -61,6 +67,13 @@ RESULT_FORMAT = "frame,id,x,y,w,h,conf,-1,-1,-1"
 SHAKE_FORMAT = "frame,rotation_deg,displacement_px"
 MOT_PEDESTRIAN_CLASS = 1
 """The class id MOTChallenge (and TrackEval's ``MotChallenge2DBox``) scores."""
+
+MANIFEST_NAME = "dataset.json"
+"""A split folder's manifest, written by ``jitgym dataset make``: a JSON object whose
+``sequence_names`` lists the sequences the split holds when complete
+(:func:`check_split_complete` reads it)."""
+
+_MAX_SEQINFO_SIZE = 10_000_000  # frames or pixels: beyond any real sequence, within memory
 
 _SEQINFO_KEYS = ("name", "imDir", "frameRate", "seqLength", "imWidth", "imHeight", "imExt")
 
@@ -93,15 +106,20 @@ def read_seqinfo(path: Path) -> SeqInfo:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        ValueError: the ``[Sequence]`` section or one of its keys is missing or not a number.
+        ValueError: the file is not UTF-8 ini text, the ``[Sequence]`` section or one of its
+            keys is missing or not a number, or a number is out of range (``seqLength``,
+            ``imWidth``, ``imHeight`` in 1..10,000,000; ``frameRate`` finite and > 0).
     """
     if not path.is_file():
         raise FileNotFoundError(f"seqinfo.ini not found: {path}")
-    parser = configparser.ConfigParser()
+    # No interpolation: a "%" in a value is text, not a reference to another key.
+    parser = configparser.ConfigParser(interpolation=None)
     try:
-        parser.read(path, encoding="utf-8")
+        parser.read(path, encoding="utf-8-sig")
     except configparser.Error as error:
-        raise ValueError(f"{path}: not a valid ini file: {error}") from error
+        raise ValueError(f"{path}: not a valid ini file: {error}") from None
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{path}: not UTF-8 text ({error.reason})") from None
     if "Sequence" not in parser:
         raise ValueError(f"{path}: missing [Sequence] section (keys {', '.join(_SEQINFO_KEYS)})")
     section = parser["Sequence"]
@@ -118,12 +136,19 @@ def read_seqinfo(path: Path) -> SeqInfo:
         except ValueError as error:
             raise ValueError(f"{path}: {key} must be a {kind.__name__}, got {text!r}") from error
 
+    frame_rate = float(number("frameRate", float))
+    if not (math.isfinite(frame_rate) and frame_rate > 0):
+        raise ValueError(f"{path}: frameRate must be a finite number > 0, got {frame_rate!r}")
+    sizes = {key: int(number(key, int)) for key in ("seqLength", "imWidth", "imHeight")}
+    for key, value in sizes.items():
+        if not 1 <= value <= _MAX_SEQINFO_SIZE:
+            raise ValueError(f"{path}: {key} must be in 1..{_MAX_SEQINFO_SIZE}, got {value}")
     return SeqInfo(
         name=section["name"].strip(),
-        frame_rate=float(number("frameRate", float)),
-        length=int(number("seqLength", int)),
-        width=int(number("imWidth", int)),
-        height=int(number("imHeight", int)),
+        frame_rate=frame_rate,
+        length=sizes["seqLength"],
+        width=sizes["imWidth"],
+        height=sizes["imHeight"],
         im_dir=section["imDir"].strip(),
         im_ext=section["imExt"].strip(),
     )
@@ -143,9 +168,9 @@ def write_seqinfo(path: Path, info: SeqInfo) -> None:
         "imHeight": str(info.height),
         "imExt": info.im_ext,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", encoding="utf-8") as handle:
-        parser.write(handle, space_around_delimiters=False)
+    buffer = io.StringIO()
+    parser.write(buffer, space_around_delimiters=False)
+    write_text_atomic(path, buffer.getvalue())
 
 
 def mot_image_path(seq_dir: Path, frame: int, im_dir: str = "img1", im_ext: str = ".jpg") -> Path:
@@ -249,6 +274,8 @@ def read_shake_file(path: Path, length: int) -> tuple[np.ndarray, np.ndarray]:
         ValueError: a malformed line (file and line named), a frame outside ``1..length``, a
             repeated frame or a missing frame.
     """
+    if length < 0:
+        raise ValueError(f"length must be ≥ 0, got {length}")
     rows = read_numeric_rows(
         path, min_columns=3, columns=3, format_hint=SHAKE_FORMAT, header_prefix="frame"
     )
@@ -296,8 +323,7 @@ def write_shake_file(path: Path, rotation_deg: np.ndarray, displacement_px: np.n
         f"{t},{format_number(r, 6)},{format_number(d, 4)}"
         for t, (r, d) in enumerate(zip(rotation, displacement, strict=True), start=1)
     ]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_motchallenge_sequence(
@@ -306,6 +332,7 @@ def read_motchallenge_sequence(
     require_images: bool = True,
     classes: Collection[int] | None = (MOT_PEDESTRIAN_CLASS,),
     include_zero_marked: bool = False,
+    require_gt: bool = True,
 ) -> MotSequence:
     """Read one MOTChallenge sequence folder (see the module docstring for the layout).
 
@@ -313,6 +340,8 @@ def read_motchallenge_sequence(
         seq_dir: The sequence folder.
         require_images: If True, every frame's image must exist; if False, image paths are
             still listed when the image folder exists and left empty otherwise.
+        require_gt: If False, a sequence without ``gt/gt.txt`` (plain footage) reads with no
+            boxes instead of raising.
         classes: Class ids to keep, or None for all (default: pedestrians only).
         include_zero_marked: Keep rows whose consider flag (``conf``) is 0.
 
@@ -328,7 +357,11 @@ def read_motchallenge_sequence(
     if not seq_dir.is_dir():
         raise FileNotFoundError(f"MOTChallenge sequence folder not found: {seq_dir}")
     info = read_seqinfo(seq_dir / "seqinfo.ini")
-    rows = read_mot_file(seq_dir / "gt" / "gt.txt", "gt")
+    gt_path = seq_dir / "gt" / "gt.txt"
+    if require_gt or gt_path.exists():
+        rows = read_mot_file(gt_path, "gt")
+    else:
+        rows = _no_rows(gt_path)
     rows.check_frames_within(info.length)
     keep = np.ones(len(rows), dtype=bool)
     if not include_zero_marked:
@@ -354,6 +387,20 @@ def read_motchallenge_sequence(
         category=rows.category[keep],
         shake_deg=shake_deg,
         shake_px=shake_px,
+    )
+
+
+def _no_rows(path: Path) -> MotRows:
+    empty = np.zeros(0, dtype=np.int64)
+    return MotRows(
+        path=path,
+        frame=empty,
+        track_id=empty,
+        box_xywh=np.zeros((0, 4)),
+        confidence=np.zeros(0),
+        category=empty,
+        visibility=np.zeros(0),
+        line_numbers=empty,
     )
 
 
@@ -389,6 +436,50 @@ def find_motchallenge_sequences(root: str | Path) -> list[Path]:
     if not found:
         raise FileNotFoundError(f"no sequence folders with gt/gt.txt under {root}")
     return found
+
+
+def check_split_complete(root: str | Path, sequences: Collection[str] | None = None) -> None:
+    """Refuse a split folder with an unfinished or missing sequence, naming each.
+
+    Unfinished: a partial folder (``.<seq>.partial``, a writer stopped before renaming it into
+    place), or a folder that looks like a sequence (it holds ``seqinfo.ini``, ``gt/`` or
+    ``img1/``) but lacks ``seqinfo.ini`` or ``gt/gt.txt``. Missing: a sequence the split's
+    :data:`MANIFEST_NAME` lists that is not there. With ``sequences``, only those are checked.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder.
+        ValueError: naming every unfinished or missing sequence.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"MOTChallenge split folder not found: {root}")
+    wanted = None if sequences is None else set(sequences)
+    problems: dict[str, str] = {}
+    for entry in sorted(root.iterdir()):
+        if not entry.is_dir():
+            continue
+        if is_partial(entry.name):
+            name = entry.name[1:].partition(".partial")[0]
+            problems[name] = "unfinished (its writer was stopped; re-run it with --resume)"
+            continue
+        looks = any((entry / part).exists() for part in ("seqinfo.ini", "gt", "img1"))
+        lacks = [part for part in ("seqinfo.ini", "gt/gt.txt") if not (entry / part).is_file()]
+        if looks and lacks:
+            problems[entry.name] = f"incomplete (no {' or '.join(lacks)})"
+    manifest = root / MANIFEST_NAME
+    if manifest.is_file():
+        try:
+            listed = json.loads(manifest.read_text(encoding="utf-8"))["sequence_names"]
+        except (ValueError, KeyError, TypeError) as error:
+            raise ValueError(f"{manifest}: not a data-set manifest ({error})") from None
+        for name in listed:
+            if not (root / str(name)).is_dir():
+                problems.setdefault(str(name), f"missing (listed in {MANIFEST_NAME})")
+    if wanted is not None:
+        problems = {k: v for k, v in problems.items() if k in wanted}
+    if problems:
+        listing = "; ".join(f"{name}: {why}" for name, why in sorted(problems.items()))
+        raise ValueError(f"split {root} is not complete: {listing}")
 
 
 def read_motchallenge_split(
@@ -440,9 +531,7 @@ def write_motchallenge_sequence(
                 f"{t},{int(sequence.ids[t][i])},{box},1,{int(sequence.classes[t][i])},"
                 f"{format_number(sequence.visibility[t][i], 5)}"
             )
-    gt_path = seq_dir / "gt" / "gt.txt"
-    gt_path.parent.mkdir(parents=True, exist_ok=True)
-    gt_path.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+    write_text_atomic(seq_dir / "gt" / "gt.txt", "".join(line + "\n" for line in lines))
     if sequence.shake_deg is not None:
         displacement = (
             sequence.shake_px if sequence.shake_px is not None else np.zeros(sequence.length)
@@ -491,8 +580,7 @@ def write_mot_results(
         + f",{format_number(scores[i], 4)},-1,-1,-1"
         for i in order
     ]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+    write_text_atomic(path, "".join(line + "\n" for line in lines))
 
 
 def write_mot_detections(
@@ -524,5 +612,4 @@ def write_mot_detections(
         + f",{format_number(scores[i], 4)},-1,-1,-1"
         for i in order
     ]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+    write_text_atomic(path, "".join(line + "\n" for line in lines))

@@ -13,7 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["NumericRows", "format_number", "read_numeric_rows"]
+__all__ = ["MAX_WHOLE", "NumericRows", "format_number", "read_numeric_rows"]
+
+MAX_WHOLE = 2.0**53
+"""Largest magnitude of a whole-number column (frame, id, class): every whole number up to it
+is exact in a float64."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +61,12 @@ class NumericRows:
         if not_whole.size:
             row = int(not_whole[0])
             raise self.error(row, f"{name} must be a whole number, got {column[row]:g}")
+        # Beyond 2^53 a float no longer holds every whole number (and beyond 2^63 the cast to
+        # int64 is undefined): such values are refused, not wrapped.
+        too_large = np.flatnonzero(np.abs(column) > MAX_WHOLE)
+        if too_large.size:
+            row = int(too_large[0])
+            raise self.error(row, f"{name} must be within ±2^53, got {column[row]:g}")
         as_int = column.astype(np.int64)
         if minimum is not None:
             too_small = np.flatnonzero(as_int < minimum)
@@ -78,9 +88,10 @@ class NumericRows:
         index = np.arange(frame.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
         if index.size == 0:
             return
-        key = frame[index] * (int(track_id[index].max()) + 1) + track_id[index]
-        order = np.argsort(key, kind="stable")
-        repeated = np.flatnonzero(np.diff(key[order]) == 0)
+        # Sorted by (frame, id), file order within ties; no combined key, so no overflow.
+        order = np.lexsort((index, track_id[index], frame[index]))
+        f, i = frame[index][order], track_id[index][order]
+        repeated = np.flatnonzero((np.diff(f) == 0) & (np.diff(i) == 0))
         if repeated.size:
             first = int(index[order[repeated[0]]])
             second = int(index[order[repeated[0] + 1]])
@@ -127,9 +138,10 @@ def read_numeric_rows(
         The rows, in file order.
 
     Raises:
-        FileNotFoundError: ``path`` does not exist.
-        ValueError: a line has too few columns or a value that is not a finite number; the
-            message names the file, the line number, the expected format and the bad text.
+        FileNotFoundError: ``path`` does not exist (or is not a file).
+        ValueError: the file is not UTF-8 text, or a line has too few columns or a value that
+            is not a finite number; the message names the file, the line number, the expected
+            format and the bad text. A UTF-8 byte-order mark is skipped.
     """
     if not path.is_file():
         raise FileNotFoundError(f"annotation file not found: {path}")
@@ -138,42 +150,50 @@ def read_numeric_rows(
     values: list[list[float]] = []
     line_numbers: list[int] = []
     seen_data_or_header = False
-    with path.open(encoding="utf-8") as handle:
-        for line_number, raw_line in enumerate(handle, start=1):
-            text = raw_line.strip()
-            if not text:
-                continue
-            if (
-                not seen_data_or_header
-                and header_prefix is not None
-                and text.lower().startswith(header_prefix.lower())
-            ):
-                seen_data_or_header = True
-                continue
+    try:
+        content = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as error:
+        raise ValueError(
+            f"{path}: not UTF-8 text ({error.reason} at byte {error.start}); expected rows "
+            f"'{format_hint}'"
+        ) from None
+    # Line ends as Python's text files read them (\n, \r\n, \r), so line numbers match.
+    text_lines = content.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    for line_number, raw_line in enumerate(text_lines, start=1):
+        text = raw_line.strip()
+        if not text:
+            continue
+        if (
+            not seen_data_or_header
+            and header_prefix is not None
+            and text.lower().startswith(header_prefix.lower())
+        ):
             seen_data_or_header = True
-            fields = [field.strip() for field in text.split(",")]
-            if fields and fields[-1] == "":
-                fields = fields[:-1]
-            if len(fields) < min_columns:
+            continue
+        seen_data_or_header = True
+        fields = [field.strip() for field in text.split(",")]
+        if fields and fields[-1] == "":
+            fields = fields[:-1]
+        if len(fields) < min_columns:
+            raise ValueError(
+                f"{path}:{line_number}: expected at least {min_columns} comma-separated "
+                f"values '{format_hint}', got {len(fields)}: {text!r}"
+            )
+        row: list[float] = []
+        for position, field in enumerate(fields[:columns]):
+            try:
+                value = float(field)
+            except ValueError:
+                value = math.nan
+            if not math.isfinite(value):
                 raise ValueError(
-                    f"{path}:{line_number}: expected at least {min_columns} comma-separated "
-                    f"values '{format_hint}', got {len(fields)}: {text!r}"
+                    f"{path}:{line_number}: column {position + 1} of '{format_hint}' must be "
+                    f"a finite number, got {field!r} in {text!r}"
                 )
-            row: list[float] = []
-            for position, field in enumerate(fields[:columns]):
-                try:
-                    value = float(field)
-                except ValueError:
-                    value = math.nan
-                if not math.isfinite(value):
-                    raise ValueError(
-                        f"{path}:{line_number}: column {position + 1} of '{format_hint}' must be "
-                        f"a finite number, got {field!r} in {text!r}"
-                    )
-                row.append(value)
-            row.extend([fill_value] * (columns - len(row)))
-            values.append(row)
-            line_numbers.append(line_number)
+            row.append(value)
+        row.extend([fill_value] * (columns - len(row)))
+        values.append(row)
+        line_numbers.append(line_number)
     array = np.asarray(values, dtype=np.float64).reshape(len(values), columns)
     return NumericRows(
         path=path,
