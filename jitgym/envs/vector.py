@@ -36,6 +36,8 @@ from jitgym.envs.registration import MAX_EPISODE_STEPS
 from jitgym.sim import batched as B
 from jitgym.sim.frames import yaw_frame_matrix
 
+_SOURCES = {K.SRC_LIDAR: "lidar", K.SRC_BOX: "box", K.SRC_NONE: "none"}
+
 CONTACT_MARGIN_M = 0.25
 """Extra distance at which a drone's bounding sphere near an obstacle's or person's asks
 PyBullet for the exact contact (Bullet reports penetration only; this only has to be > 0)."""
@@ -86,6 +88,13 @@ class FollowVectorEnv(VectorEnv):
         self._people_dirty = True
         self._points = np.zeros((0, 0, 3), dtype=np.float32)
         self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._fusion_consts: np.ndarray | None = None
+        self._fusion_state = np.zeros(4)
+        self._fusion_scratch = np.empty((0, 4))
+        self._no_box = np.zeros(4, dtype=np.float32)
+        self._obs_kernel = tuple(self.observation_layout.names()) == K.OBS_FIELDS
+        kk = self.envs[0].camera.K
+        self._intr = np.array([kk[0, 0], kk[1, 1], kk[0, 2], kk[1, 2]], dtype=np.float64)
 
     # ---- reset ----------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -529,7 +538,7 @@ class FollowVectorEnv(VectorEnv):
             cfg, sim.drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked
         )
         env._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
-        obs = env._observation(odo, estimate, locked, scan, action)
+        obs = self._observation(env, odo, estimate, locked, pts, action)
         t4 = time.perf_counter()
         tm = env.timing
         tm["truth"] += t1 - t0
@@ -538,39 +547,111 @@ class FollowVectorEnv(VectorEnv):
         tm["task"] += t4 - t3
         return obs
 
-    def _fusion_step(self, fusion, dt, box, pose, points):
-        """TargetFusion.step with the prediction's F and Q built once per dt (the same numpy
-        calls as filterpy's predict, so the same numbers)."""
-        fusion.time_since_update += dt
-        if fusion.initialized:
-            if fusion.time_since_update > fusion.config.coast_timeout_s:
-                fusion.reset()
-            else:
-                fq = self._fq.get(dt)
-                if fq is None:  # as TargetFusion.predict builds them
-                    from filterpy.common import Q_discrete_white_noise
+    def _observation(self, env, odo, estimate, locked, points, action) -> np.ndarray:
+        """FollowEnv._observation for env i: its bookkeeping here, the vector in one numba
+        call (:func:`~jitgym.envs.vector_kernels.observation_row`)."""
+        if not self._obs_kernel:
+            return env._observation(odo, estimate, locked, env._sensor_data.lidar, action)
+        cfg = self.config
+        dt = env.sim.control_dt
+        if locked is not None:
+            env._time_since_seen = 0.0
+            env._lock_time += dt
+        else:
+            env._time_since_seen += dt
+            if env.lock.locked_id is None:
+                env._lock_time = 0.0
+        out = np.empty(self.observation_layout.size, dtype=np.float32)
+        layout = self.observation_layout
+        K.observation_row(
+            out,
+            layout.low,
+            layout.high,
+            self._no_box if locked is None else locked.box_xywh_px,
+            locked is not None,
+            0.0 if locked is None else locked.score,
+            env._lock_time,
+            env._time_since_seen,
+            estimate.initialized,
+            env.fusion.kf.x,
+            estimate.covariance,
+            odo.position,
+            odo.velocity,
+            odo.quaternion,
+            odo.body_rates,
+            points,
+            len(points),
+            np.asarray(action, dtype=np.float64),
+            cfg.lidar_sectors,
+            cfg.lidar_sector_range_m,
+            0.75,
+            cfg.camera_width,
+            cfg.camera_height,
+        )
+        return out
 
-                    cfg = fusion.config
-                    f = np.eye(6)
-                    f[:3, 3:] = np.eye(3) * dt
-                    q = np.zeros((6, 6))
-                    for axis, std in enumerate(
-                        (cfg.accel_std_xy, cfg.accel_std_xy, cfg.accel_std_z)
-                    ):
-                        idx = [axis, axis + 3]
-                        q[np.ix_(idx, idx)] = Q_discrete_white_noise(dim=2, dt=dt, var=std**2)
-                    self._fq[dt] = fq = (f, q)
-                f, q = fq
-                kf = fusion.kf
-                kf.F, kf.Q = f, q
-                kf.x = np.dot(f, kf.x)
-                kf.P = kf._alpha_sq * np.dot(np.dot(f, kf.P), f.T) + q
-        applied = False
-        if box is not None:
-            m = fusion.choose(fusion.measurements_for_box(box, pose, points), pose)
-            if m is not None:
-                applied = fusion.update(m)
-        return fusion.estimate(), applied
+    def _fusion_step(self, fusion, dt, box, pose, points):
+        """TargetFusion.step in one numba call (:func:`~jitgym.envs.vector_kernels.fusion_step`):
+        the prediction with F and Q built once per dt as TargetFusion.predict builds them, the
+        box's measurements, the choice, the gate and filterpy's update; the filter's x and P
+        are written back, so the lock and the LiDAR's region of interest read the same state."""
+        from jitgym.perception.fusion import TargetEstimate
+
+        fq = self._fq.get(dt)
+        if fq is None:  # as TargetFusion.predict builds them
+            from filterpy.common import Q_discrete_white_noise
+
+            cfg = fusion.config
+            f = np.eye(6)
+            f[:3, 3:] = np.eye(3) * dt
+            q = np.zeros((6, 6))
+            for axis, std in enumerate((cfg.accel_std_xy, cfg.accel_std_xy, cfg.accel_std_z)):
+                idx = [axis, axis + 3]
+                q[np.ix_(idx, idx)] = Q_discrete_white_noise(dim=2, dt=dt, var=std**2)
+            self._fq[dt] = fq = (f, q)
+        if self._fusion_consts is None:
+            self._fusion_consts = K.fusion_consts(fusion.config)
+        kf = fusion.kf
+        st = self._fusion_state
+        st[0] = float(fusion.initialized)
+        st[1] = fusion.time_since_update
+        x = np.array(kf.x, dtype=np.float64)
+        p = np.array(kf.P, dtype=np.float64)
+        if len(points) > len(self._fusion_scratch):
+            self._fusion_scratch = np.empty((len(points), 4))
+        K.fusion_step(
+            st,
+            x,
+            p,
+            fq[0],
+            fq[1],
+            float(kf._alpha_sq),
+            dt,
+            box is not None,
+            self._no_box if box is None else box,
+            pose.position,
+            pose.rotation,
+            self._intr,
+            points,
+            len(points),
+            self._fusion_consts,
+            self._fusion_scratch,
+        )
+        fusion.initialized = bool(st[0])
+        fusion.time_since_update = float(st[1])
+        src = int(st[3])
+        if src != K.SRC_KEEP:
+            fusion.last_source = _SOURCES[src]
+        kf.x, kf.P = x, p
+        estimate = TargetEstimate(
+            fusion.initialized,
+            x[:3].copy(),
+            x[3:].copy(),
+            p.copy(),
+            fusion.time_since_update,
+            fusion.last_source,
+        )
+        return estimate, bool(st[2])
 
     def _command_velocity(self, active: np.ndarray, cmd: np.ndarray) -> None:
         """Simulator.command_velocity_body for each active drone, with the single env's numpy

@@ -382,3 +382,337 @@ def geometric_truth(
             t[T_VISBOX], t[T_VISBOX + 1] = x0, y0
             t[T_VISBOX + 2], t[T_VISBOX + 3] = np.float32(x1 - x0), np.float32(y1 - y0)
             t[T_HAS_VIS] = 1.0
+
+
+# ---- target fusion ---------------------------------------------------------------------------
+# Fusion constants (``fusion_consts``): box shrink (float32 and 1 - shrink in float32, as numpy
+# casts the python floats against the float32 box), ground z (float32, as against the float32
+# points), cluster gap, min cluster points, LiDAR σ², surface offset, person height, box pixel σ,
+# box range relative σ, gate χ², max speed, coast timeout, initial velocity σ.
+(
+    FC_SHRINK32,
+    FC_OMS32,
+    FC_GROUND32,
+    FC_GAP,
+    FC_MIN_PTS,
+    FC_LIDAR_VAR,
+    FC_SURFACE,
+    FC_PERSON_H,
+    FC_PIX_STD,
+    FC_RANGE_REL,
+    FC_GATE,
+    FC_MAX_SPEED,
+    FC_COAST,
+    FC_INIT_VEL,
+) = range(14)
+FUSION_CONSTS = 14
+# Sources written to ``source``: 0 unchanged, 1 "lidar", 2 "box", 3 reset ("none").
+SRC_KEEP, SRC_LIDAR, SRC_BOX, SRC_NONE = 0, 1, 2, 3
+
+
+def fusion_consts(cfg) -> np.ndarray:
+    """The :class:`~jitgym.perception.fusion.FusionConfig` numbers the kernel reads."""
+    out = np.zeros(FUSION_CONSTS)
+    out[FC_SHRINK32] = np.float32(cfg.box_shrink)
+    out[FC_OMS32] = np.float32(1 - cfg.box_shrink)
+    out[FC_GROUND32] = np.float32(cfg.ground_z_m)
+    out[FC_GAP] = cfg.cluster_gap_m
+    out[FC_MIN_PTS] = cfg.min_cluster_points
+    out[FC_LIDAR_VAR] = cfg.lidar_pos_std_m**2
+    out[FC_SURFACE] = cfg.surface_offset_m
+    out[FC_PERSON_H] = cfg.person_height_m
+    out[FC_PIX_STD] = cfg.box_pixel_std
+    out[FC_RANGE_REL] = cfg.box_range_rel_std
+    out[FC_GATE] = cfg.gate_chi2
+    out[FC_MAX_SPEED] = cfg.max_speed_mps
+    out[FC_COAST] = cfg.coast_timeout_s
+    out[FC_INIT_VEL] = cfg.init_vel_std_mps
+    return out
+
+
+@nb.njit(cache=True)
+def _mahalanobis2(x, P, m, cov):
+    """y · solve(P[:3, :3] + R, y) with y = m − x[:3] (TargetFusion.mahalanobis2)."""
+    s = np.empty((3, 3))
+    y = np.empty(3)
+    for a in range(3):
+        y[a] = m[a] - x[a]
+        for b in range(3):
+            s[a, b] = P[a, b] + cov[a, b]
+    sol = np.linalg.solve(s, y)
+    return y[0] * sol[0] + y[1] * sol[1] + y[2] * sol[2]
+
+
+@nb.njit(cache=True)
+def fusion_step(
+    state, x, P, F, Q, alpha_sq, dt, has_box, box, lens, rcam, intr, points, npts, c, scratch
+):
+    """TargetFusion.step for one env, in place: ``state`` = [initialised, time since update,
+    applied (out), source (out)], ``x`` (6,), ``P`` (6, 6); the prediction with ``F`` and
+    ``Q``; for a box (float32 (4,)), its LiDAR measurements (points (n, 3) float32 in the
+    box, clustered along the ray) or its box-range one, the chosen candidate, the gate and the
+    Kalman update as filterpy computes it. ``scratch`` (n, 4) holds the points in the box."""
+    state[2] = 0.0
+    state[3] = SRC_KEEP
+    state[1] += dt
+    if state[0] != 0.0:
+        if state[1] > c[FC_COAST]:  # TargetFusion.reset
+            state[0] = 0.0
+            state[1] = 0.0
+            state[3] = SRC_NONE
+            for a in range(6):
+                x[a] = 0.0
+                for b in range(6):
+                    P[a, b] = 100.0 if a == b else 0.0
+        else:
+            xn = F @ x
+            Pn = alpha_sq * ((F @ P) @ F.T) + Q
+            x[:] = xn
+            P[:, :] = Pn
+    if not has_box:
+        return
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    bx, by, bw, bh = box[0], box[1], box[2], box[3]
+    sh, oms = np.float32(c[FC_SHRINK32]), np.float32(c[FC_OMS32])
+    u_lo, u_hi = np.float64(bx + sh * bw), np.float64(bx + oms * bw)
+    v_lo, v_hi = np.float64(by + sh * bh), np.float64(by + oms * bh)
+    gz = np.float32(c[FC_GROUND32])
+    m = 0
+    for k in range(npts):
+        if not points[k, 2] > gz:
+            continue
+        px, py, pz = np.float64(points[k, 0]), np.float64(points[k, 1]), np.float64(points[k, 2])
+        dx, dy, dz = px - lens[0], py - lens[1], pz - lens[2]
+        pcx = dx * rcam[0, 0] + dy * rcam[1, 0] + dz * rcam[2, 0]
+        pcy = dx * rcam[0, 1] + dy * rcam[1, 1] + dz * rcam[2, 1]
+        pcz = dx * rcam[0, 2] + dy * rcam[1, 2] + dz * rcam[2, 2]
+        if not pcz > 0.1:
+            continue
+        u = fx * pcx / pcz + cx
+        v = fy * pcy / pcz + cy
+        if u >= u_lo and u <= u_hi and v >= v_lo and v <= v_hi:
+            scratch[m, 0], scratch[m, 1], scratch[m, 2] = px, py, pz
+            scratch[m, 3] = math.sqrt(dx * dx + dy * dy + dz * dz)
+            m += 1
+    # Candidates: (position (3), covariance (3, 3), points) per cluster, or the box-range one.
+    cand = np.empty((m + 1, 3))
+    cand_cov = np.empty((m + 1, 3, 3))
+    cand_n = np.zeros(m + 1, dtype=np.int64)
+    nc = 0
+    if m:
+        order = np.argsort(scratch[:m, 3])
+        start = 0
+        for q in range(1, m + 1):
+            if q == m or scratch[order[q], 3] - scratch[order[q - 1], 3] > c[FC_GAP]:
+                cnt = q - start
+                if cnt >= c[FC_MIN_PTS]:
+                    s0, s1, s2 = np.float32(0.0), np.float32(0.0), np.float32(0.0)
+                    for r in range(start, q):
+                        s0 += np.float32(scratch[order[r], 0])
+                        s1 += np.float32(scratch[order[r], 1])
+                        s2 += np.float32(scratch[order[r], 2])
+                    c0 = np.float64(s0 / np.float32(cnt))
+                    c1 = np.float64(s1 / np.float32(cnt))
+                    c2 = np.float64(s2 / np.float32(cnt))
+                    r0, r1, r2 = c0 - lens[0], c1 - lens[1], c2 - lens[2]
+                    nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                    r0, r1, r2 = r0 / nr, r1 / nr, r2 / nr
+                    cand[nc, 0] = c0 + c[FC_SURFACE] * r0
+                    cand[nc, 1] = c1 + c[FC_SURFACE] * r1
+                    cand[nc, 2] = c2 + c[FC_SURFACE] * r2
+                    for a in range(3):
+                        for b in range(3):
+                            cand_cov[nc, a, b] = c[FC_LIDAR_VAR] if a == b else 0.0
+                    cand_n[nc] = cnt
+                    nc += 1
+                start = q
+    source = SRC_LIDAR
+    if nc == 0:
+        h = np.float64(bh)
+        if h < 2.0:
+            return
+        w = np.float64(bw)
+        depth = fy * c[FC_PERSON_H] / h
+        rc0 = (np.float64(bx) + w / 2 - cx) / fx * depth
+        rc1 = (np.float64(by) + h / 2 - cy) / fy * depth
+        rc2 = 1.0 * depth
+        for a in range(3):
+            cand[0, a] = lens[a] + (rcam[a, 0] * rc0 + rcam[a, 1] * rc1 + rcam[a, 2] * rc2)
+        lat = depth * c[FC_PIX_STD] / fx
+        diag = np.array([lat**2, lat**2, (c[FC_RANGE_REL] * depth) ** 2])
+        cov = (rcam * diag) @ rcam.T
+        cand_cov[0] = cov
+        nc = 1
+        source = SRC_BOX
+    # Choose.
+    best = 0
+    if state[0] != 0.0:
+        best_d = np.inf
+        for q in range(nc):
+            d2 = _mahalanobis2(x, P, cand[q], cand_cov[q])
+            if d2 < best_d:
+                best, best_d = q, d2
+    else:
+        best_d = np.inf
+        for q in range(nc):
+            e0, e1, e2 = cand[q, 0] - lens[0], cand[q, 1] - lens[1], cand[q, 2] - lens[2]
+            d = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - 0.05 * cand_n[q]
+            if d < best_d:
+                best, best_d = q, d
+    z = cand[best]
+    R = cand_cov[best]
+    if state[0] == 0.0:
+        for a in range(6):
+            x[a] = z[a] if a < 3 else 0.0
+            for b in range(6):
+                P[a, b] = 0.0
+        for a in range(3):
+            for b in range(3):
+                P[a, b] = R[a, b]
+            P[3 + a, 3 + a] = c[FC_INIT_VEL] ** 2
+        P[5, 5] = 0.3**2
+        state[0] = 1.0
+    else:
+        if _mahalanobis2(x, P, z, R) > c[FC_GATE]:
+            return
+        j0, j1 = z[0] - x[0], z[1] - x[1]
+        if math.sqrt(j0 * j0 + j1 * j1) > max(0.5, c[FC_MAX_SPEED] * state[1]):
+            return
+        # filterpy: y = z − Hx; S = H P Hᵀ + R; K = P Hᵀ S⁻¹; x += K y;
+        # P = (I − K H) P (I − K H)ᵀ + K R Kᵀ.
+        pht = P[:, :3].copy()
+        S = pht[:3, :] + R
+        Kg = pht @ np.linalg.inv(S)
+        y = z - x[:3]
+        x[:] = x + Kg @ y
+        ikh = np.eye(6)
+        ikh[:, :3] -= Kg
+        P[:, :] = (ikh @ P) @ ikh.T + (Kg @ R) @ Kg.T
+    state[1] = 0.0
+    state[2] = 1.0
+    state[3] = source
+
+
+# ---- observation -----------------------------------------------------------------------------
+OBS_FIELDS = (
+    "box",
+    "box_score",
+    "box_visible",
+    "track_age",
+    "time_since_seen",
+    "target_rel_pos",
+    "target_vel",
+    "target_pos_std",
+    "estimate_valid",
+    "drone_vel",
+    "roll_pitch",
+    "yaw_rate",
+    "altitude",
+    "lidar_sectors",
+    "prev_action",
+)
+"""The layout :func:`observation_row` writes (the default fields, in order)."""
+
+
+@nb.njit(cache=True)
+def observation_row(
+    out,
+    low,
+    high,
+    box,
+    has_box,
+    score,
+    track_age,
+    since_seen,
+    est_init,
+    x,
+    P,
+    odo_pos,
+    odo_vel,
+    odo_quat,
+    rates,
+    points,
+    npts,
+    action,
+    n_sec,
+    sec_range,
+    band,
+    width,
+    height,
+):
+    """FollowEnv._observation into ``out`` (float32, the default layout): the locked box in
+    image fractions (float32 arithmetic, as numpy does it on the float32 box), the fused
+    estimate in the yaw frame, odometry, :func:`~jitgym.envs.follow_env.lidar_sectors` of the
+    scan, the previous action; non-finite values to 0, clipped to the bounds."""
+    vals = np.empty(out.shape[0])
+    if has_box:
+        bx, by, bw, bh = box[0], box[1], box[2], box[3]
+        two, fw, fh = np.float32(2.0), np.float32(width), np.float32(height)
+        vals[0] = (bx + bw / two) / fw
+        vals[1] = (by + bh / two) / fh
+        vals[2] = bw / fw
+        vals[3] = bh / fh
+    else:
+        vals[0] = vals[1] = vals[2] = vals[3] = 0.0
+    vals[4] = score
+    vals[5] = 1.0 if has_box else 0.0
+    vals[6] = track_age / 10.0
+    vals[7] = since_seen / 5.0
+    qx, qy, qz, qw = odo_quat[0], odo_quat[1], odo_quat[2], odo_quat[3]
+    roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx))))
+    yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    cy_, sy_ = math.cos(yaw), math.sin(yaw)
+    if est_init:
+        e0, e1, e2 = x[0] - odo_pos[0], x[1] - odo_pos[1], x[2] - odo_pos[2]
+        vals[8] = cy_ * e0 + sy_ * e1 + 0.0 * e2
+        vals[9] = -sy_ * e0 + cy_ * e1 + 0.0 * e2
+        vals[10] = 0.0 * e0 + 0.0 * e1 + 1.0 * e2
+        vals[11] = cy_ * x[3] + sy_ * x[4] + 0.0 * x[5]
+        vals[12] = -sy_ * x[3] + cy_ * x[4] + 0.0 * x[5]
+        vals[13] = 0.0 * x[3] + 0.0 * x[4] + 1.0 * x[5]
+        for a in range(3):
+            vals[14 + a] = math.sqrt(max(P[a, a], 0.0))
+    else:
+        for a in range(6):
+            vals[8 + a] = 0.0
+        for a in range(3):
+            vals[14 + a] = 10.0
+    vals[17] = 1.0 if est_init else 0.0
+    vals[18] = cy_ * odo_vel[0] + sy_ * odo_vel[1] + 0.0 * odo_vel[2]
+    vals[19] = -sy_ * odo_vel[0] + cy_ * odo_vel[1] + 0.0 * odo_vel[2]
+    vals[20] = 0.0 * odo_vel[0] + 0.0 * odo_vel[1] + 1.0 * odo_vel[2]
+    vals[21] = roll
+    vals[22] = pitch
+    vals[23] = rates[2]
+    vals[24] = odo_pos[2]
+    s0 = 25
+    for k in range(n_sec):
+        vals[s0 + k] = 1.0
+    two_pi = 2 * np.pi
+    half = np.pi / n_sec
+    width_s = two_pi / n_sec
+    for k in range(npts):
+        dx = np.float64(points[k, 0]) - odo_pos[0]
+        dy = np.float64(points[k, 1]) - odo_pos[1]
+        dz = np.float64(points[k, 2]) - odo_pos[2]
+        if not abs(dz) <= band:
+            continue
+        rng = math.hypot(dx, dy)
+        ang = (math.atan2(dy, dx) - yaw + half) % two_pi
+        idx = min(int(ang / width_s), n_sec - 1)
+        r = min(rng / sec_range, 1.0)
+        if r < vals[s0 + idx]:
+            vals[s0 + idx] = r
+    a0 = s0 + n_sec
+    for k in range(4):
+        vals[a0 + k] = action[k]
+    for k in range(out.shape[0]):
+        v = np.float32(vals[k])
+        if not math.isfinite(v):
+            v = np.float32(0.0)
+        if v < low[k]:
+            v = low[k]
+        if v > high[k]:
+            v = high[k]
+        out[k] = v

@@ -141,7 +141,18 @@ def cast_segments(origin, deltas, prims, groups, ground_body, out_ids, out_frac,
     """
     ox, oy, oz = origin[0], origin[1], origin[2]
     n_groups = groups.shape[0]
-    # Per group: does the segment's origin lie inside its bounding sphere (then always test)?
+    # Per group, once for all segments (they share the origin): the bounding sphere's centre
+    # from the origin, its squared distance and radius, and whether the origin lies inside it
+    # (then the group is always tested).
+    gm = np.empty((n_groups, 6))
+    for g in range(n_groups):
+        gr = groups[g, 5]
+        mx, my, mz = groups[g, 2] - ox, groups[g, 3] - oy, groups[g, 4] - oz
+        m2 = mx * mx + my * my + mz * mz
+        gm[g, 0], gm[g, 1], gm[g, 2] = mx, my, mz
+        gm[g, 3] = m2
+        gm[g, 4] = gr * gr
+        gm[g, 5] = 1.0 if m2 > gr * gr else 0.0
     for k in range(deltas.shape[0]):
         dx, dy, dz = deltas[k, 0], deltas[k, 1], deltas[k, 2]
         best = 1.0
@@ -153,19 +164,20 @@ def cast_segments(origin, deltas, prims, groups, ground_body, out_ids, out_frac,
                 best = t
                 best_id = ground_body
         dd = dx * dx + dy * dy + dz * dz
+        sdd = -1.0
         for g in range(n_groups):
-            gr = groups[g, 5]
-            mx, my, mz = groups[g, 2] - ox, groups[g, 3] - oy, groups[g, 4] - oz
-            proj = mx * dx + my * dy + mz * dz  # |d| × distance along the ray
-            m2 = mx * mx + my * my + mz * mz
-            if m2 > gr * gr:
+            if gm[g, 5] != 0.0:
+                proj = gm[g, 0] * dx + gm[g, 1] * dy + gm[g, 2] * dz  # |d| × along the ray
                 if proj <= 0.0:
                     continue
                 # Squared distance of the sphere's centre from the ray line, × |d|².
-                if m2 * dd - proj * proj > gr * gr * dd:
+                gr2dd = gm[g, 4] * dd
+                if gm[g, 3] * dd - proj * proj > gr2dd:
                     continue
                 # Nearest possible hit beyond the current best.
-                if proj - gr * math.sqrt(dd) > best * dd:
+                if sdd < 0.0:
+                    sdd = math.sqrt(dd)
+                if proj - groups[g, 5] * sdd > best * dd:
                     continue
             first = int(groups[g, 0])
             for j in range(first, first + int(groups[g, 1])):
