@@ -228,7 +228,8 @@ def read_mot_file(path: Path, kind: Literal["gt", "result", "det"]) -> MotRows:
         FileNotFoundError: the file does not exist.
         ValueError: naming the file and line of a malformed row: too few columns (8 for
             ground truth, 7 otherwise), a non-numeric value, a frame < 1, an identity < 0 (not
-            for ``det``) or not whole, a negative width or height, or (not for ``det``) an
+            for ``det``) or not whole, a frame, identity or class not a whole number within
+            ±2^53, a negative width or height, or (not for ``det``) an
             identity repeated within a frame.
     """
     if kind not in ("gt", "result", "det"):
@@ -243,7 +244,9 @@ def read_mot_file(path: Path, kind: Literal["gt", "result", "det"]) -> MotRows:
     if kind == "gt":
         category = rows.integer_column(7, "class")
     else:
-        category = np.where(np.isnan(category_column), 1, category_column).astype(np.int64)
+        missing = np.isnan(category_column)
+        rows.values[missing, 7] = 1.0  # a 7-column result file reads as class 1
+        category = rows.integer_column(7, "class")
     visibility = np.where(np.isnan(rows.column(8)), 1.0, rows.column(8))
     if kind != "det":
         rows.check_unique_per_frame(frame, track_id)
