@@ -403,6 +403,9 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
             max_episode_steps=args.max_episode_steps,
             progress=not args.no_progress,
             tracker_rule=args.tracker_rule,
+            vec_env=args.vec_env,
+            ray_caster="analytic" if args.vec_env == "batched" else "bullet",
+            num_envs=args.num_envs,
         )
         if args.overwrite:
             output.clear()
@@ -414,6 +417,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
                 args.max_episode_steps,
                 progress=not args.no_progress,
                 tracker_rule=args.tracker_rule,
+                ray_caster="analytic" if args.vec_env == "batched" else "bullet",
             )
             paths.update({f"video_{name}": path for name, path in videos.items()})
     return _report_follow(result, paths, args)
@@ -456,6 +460,14 @@ def _add_follow_commands(sub, bsub) -> None:
         help="the trained trackers' run time: shipped (the file's) or motr (MOTR's track-query "
         "rule over the same weights, no run-time add-ons)",
     )
+    bf.add_argument(
+        "--vec-env",
+        choices=("single", "batched"),
+        default="single",
+        help="batched: the oracle combinations fly in the batched vector env (--num-envs slots, "
+        "this process) and every episode casts rays analytically, as the batched env does",
+    )
+    bf.add_argument("--num-envs", type=int, default=16, help="slots of the batched env")
     _add_episode_options(bf, "episode k uses reset(seed=k)")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument(

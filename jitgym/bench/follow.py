@@ -50,6 +50,8 @@ class EpisodeSpec:
     """Time limit passed to ``gymnasium.make`` (None: the registration's 500 steps)."""
     tracker_rule: str = "shipped"
     """The trained trackers' run time (:data:`~jitgym.tracking.shipped.TRACKER_RULES`)."""
+    ray_caster: str = "bullet"
+    """The env's ``ray_caster`` (the batched env casts analytically)."""
 
 
 @dataclass(frozen=True)
@@ -147,10 +149,13 @@ def env_kwargs(
     perception: str,
     max_episode_steps: int | None = None,
     tracker_rule: str = "shipped",
+    ray_caster: str = "bullet",
 ) -> dict[str, Any]:
     """``gymnasium.make`` keywords of one benchmark env; a trained tracker's run time other
     than its file's (``tracker_rule``) goes through ``perception_kwargs``."""
     kwargs: dict[str, Any] = {"scenario": scenario, "perception": perception}
+    if ray_caster != "bullet":
+        kwargs["ray_caster"] = ray_caster
     if tracker_rule != "shipped" and perception != "oracle":
         kwargs["perception_kwargs"] = {"rule": tracker_rule}
     if max_episode_steps is not None:
@@ -163,12 +168,15 @@ def make_env(
     perception: str,
     max_episode_steps: int | None = None,
     tracker_rule: str = "shipped",
+    ray_caster: str = "bullet",
 ):
     """The follow env as the benchmark's workers make it (the ``jitgym:`` prefix imports the
     package in a fresh process)."""
     import gymnasium as gym
 
-    return gym.make(ENV_ID, **env_kwargs(scenario, perception, max_episode_steps, tracker_rule))
+    return gym.make(
+        ENV_ID, **env_kwargs(scenario, perception, max_episode_steps, tracker_rule, ray_caster)
+    )
 
 
 def _episode_result(
@@ -204,7 +212,9 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     from policies import load_policy
 
     t_begin = time.perf_counter()
-    env = make_env(spec.scenario, spec.perception, spec.max_episode_steps, spec.tracker_rule)
+    env = make_env(
+        spec.scenario, spec.perception, spec.max_episode_steps, spec.tracker_rule, spec.ray_caster
+    )
     try:
         policy = load_policy(spec.policy, env)
         obs, info = env.reset(seed=int(spec.seed))
@@ -311,6 +321,9 @@ def run_benchmark(
     max_episode_steps: int | None = None,
     progress: bool = True,
     tracker_rule: str = "shipped",
+    vec_env: str = "single",
+    ray_caster: str = "bullet",
+    num_envs: int = 16,
 ) -> BenchmarkResult:
     """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
 
@@ -325,6 +338,11 @@ def run_benchmark(
         progress: show a tqdm bar (on stderr).
         tracker_rule: the trained trackers' run time, ``shipped`` (the file's) or ``motr``
             (MOTR's track-query rule over the same weights).
+        vec_env: ``single`` (one env per episode, in the workers) or ``batched``: the
+            combinations with oracle perception fly in the batched vector env, ``num_envs``
+            slots in this process (:mod:`jitgym.bench.follow_batched`; its episodes are the
+            single env's with ``ray_caster="analytic"``), the others in single envs.
+        ray_caster: the single envs' ``ray_caster`` (``bullet`` or ``analytic``).
     """
     from jitgym.perception.backends import backend_names
     from jitgym.sim.scenarios import scenario_names
@@ -337,6 +355,12 @@ def run_benchmark(
         raise ValueError(f"seed_start must be an int >= 0, got {seed_start!r}")
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if vec_env not in ("single", "batched"):
+        raise ValueError(f"vec_env must be 'single' or 'batched', got {vec_env!r}")
+    if ray_caster not in ("bullet", "analytic"):
+        raise ValueError(f"ray_caster must be 'bullet' or 'analytic', got {ray_caster!r}")
+    if not (isinstance(num_envs, int) and num_envs >= 1):
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
     if tracker_rule not in TRACKER_RULES:
         raise ValueError(f"tracker_rule must be one of {list(TRACKER_RULES)}, got {tracker_rule!r}")
     if max_episode_steps is not None and not (
@@ -360,7 +384,9 @@ def run_benchmark(
     from tqdm import tqdm
 
     specs = [
-        EpisodeSpec(policy, scenario, perception, seed, max_episode_steps, tracker_rule)
+        EpisodeSpec(
+            policy, scenario, perception, seed, max_episode_steps, tracker_rule, ray_caster
+        )
         for policy in policies
         for scenario in scenarios
         for perception in perceptions
@@ -370,8 +396,27 @@ def run_benchmark(
     results: list[EpisodeResult] = []
     bar = tqdm(total=len(specs), desc="benchmark follow", unit="ep", disable=not progress)
     try:
+        if vec_env == "batched":
+            from jitgym.bench.follow_batched import BATCHED_PERCEPTIONS, run_batched_episodes
+
+            batched = [s for s in specs if s.perception in BATCHED_PERCEPTIONS]
+            specs_single = [s for s in specs if s.perception not in BATCHED_PERCEPTIONS]
+            for spec, info, reason, measured in run_batched_episodes(
+                batched,
+                lambda s: env_kwargs(s.scenario, s.perception, s.max_episode_steps),
+                num_envs,
+                on_done=lambda: bar.update(1),
+            ):
+                results.append(
+                    _episode_result(
+                        spec.policy, spec.scenario, spec.perception, spec.seed, info, reason,
+                        **measured,
+                    )
+                )
+        else:
+            specs_single = specs
         if workers == 1:
-            for spec in specs:
+            for spec in specs_single:
                 results.append(run_episode(spec))
                 bar.update(1)
         else:
@@ -380,18 +425,14 @@ def run_benchmark(
                 _single_threaded_children(),
                 ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool,
             ):
-                futures = [pool.submit(run_episode, spec) for spec in specs]
+                futures = [pool.submit(run_episode, spec) for spec in specs_single]
                 for future in as_completed(futures):
                     results.append(future.result())
                     bar.update(1)
     finally:
         bar.close()
-    order = {spec: k for k, spec in enumerate(specs)}
-    results.sort(
-        key=lambda r: order[
-            EpisodeSpec(r.policy, r.scenario, r.perception, r.seed, max_episode_steps, tracker_rule)
-        ]
-    )
+    order = {(s.policy, s.scenario, s.perception, s.seed): k for k, s in enumerate(specs)}
+    results.sort(key=lambda r: order[(r.policy, r.scenario, r.perception, r.seed)])
     return BenchmarkResult(results, summarize(results), time.perf_counter() - t_begin)
 
 
@@ -587,15 +628,17 @@ def write_videos(
     max_episode_steps: int | None = None,
     progress: bool = True,
     tracker_rule: str = "shipped",
+    ray_caster: str = "bullet",
 ) -> dict[str, str]:
     """Re-fly each policy's :func:`representative_episodes` episode with the onboard render and
     write ``<policy>_<scenario>_seed<k>.mp4`` (and its flight plot) to ``out_dir``; returns
-    policy → video path. Episodes depend only on their seed, so the replay is the same flight."""
+    policy → video path. Episodes depend only on their seed (and the ``ray_caster`` they flew
+    with: ``analytic`` for the batched env's), so the replay is the same flight."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     videos: dict[str, str] = {}
     for ep in representative_episodes(result.episodes):
-        kwargs = env_kwargs(ep.scenario, ep.perception, max_episode_steps, tracker_rule)
+        kwargs = env_kwargs(ep.scenario, ep.perception, max_episode_steps, tracker_rule, ray_caster)
         info = run_episode_with_video(ENV_ID, ep.policy, ep.seed, out, kwargs, progress)
         videos[ep.policy] = info["video"]
     return videos

@@ -729,6 +729,12 @@ class FollowVectorEnv(VectorEnv):
             sim.collision = kind
             self._state[i, B.COLLIDED] = 1.0
 
+    def sensor_data(self, i: int):
+        """Env ``i``'s latest sensor data (:meth:`FollowEnv.sensor_data`: LiDAR points, odometry,
+        the fused estimate, tracks, the locked track; no ground truth), for policies such as the
+        planner that read the sensors rather than the observation."""
+        return self.envs[i].sensor_data()
+
     def close_extras(self, **kwargs) -> None:
         for env in self.envs:
             env.close()
