@@ -252,7 +252,7 @@ class FollowVectorEnv(VectorEnv):
         rewards = np.zeros(n, dtype=np.float64)
         terms = np.zeros(n, dtype=bool)
         truncs = np.zeros(n, dtype=bool)
-        infos: dict = {}
+        env_infos: list[tuple[int, dict]] = []
         resetting = self._autoreset.copy()
         active = ~resetting
         a = np.clip(np.nan_to_num(actions, nan=0.0), -1.0, 1.0)
@@ -303,7 +303,7 @@ class FollowVectorEnv(VectorEnv):
             if resetting[i]:
                 o, info = self._reset_one(i, None, None)
                 obs[i] = o
-                infos = self._add_info(infos, info, i)
+                env_infos.append((i, info))
                 continue
             ai = a[i]
             o = self._observe_one(i, ai, sensed)
@@ -323,12 +323,44 @@ class FollowVectorEnv(VectorEnv):
             rewards[i] = r
             terms[i] = term
             truncs[i] = trunc
-            infos = self._add_info(infos, info, i)
+            env_infos.append((i, info))
+        infos = self._batch_infos(env_infos)
         if self._people_dirty:
             self._build_people()
         self._autoreset = terms | truncs
         self._last_obs = obs
         return obs, rewards, terms, truncs, infos
+
+    def _batch_infos(self, env_infos: list[tuple[int, dict]]) -> dict:
+        """What ``VectorEnv._add_info`` builds from the envs' infos added in this order (the
+        same keys, key order, masks, dtypes and values), one array per key."""
+        n = self.num_envs
+        by_key: dict[str, list[tuple[int, object]]] = {}
+        for i, info in env_infos:
+            for key, value in info.items():
+                by_key.setdefault(key, []).append((i, value))
+        out: dict = {}
+        for key, items in by_key.items():
+            first = items[0][1]
+            if isinstance(first, dict):
+                array = self._batch_infos([(i, v) for i, v in items])
+            else:
+                if key == "final_obs":
+                    array = np.full(n, fill_value=None, dtype=object)
+                elif type(first) in (int, float, bool) or issubclass(type(first), np.number):
+                    array = np.zeros(n, dtype=type(first))
+                elif isinstance(first, np.ndarray):
+                    array = np.zeros((n, *first.shape), dtype=first.dtype)
+                else:
+                    array = np.full(n, fill_value=None, dtype=object)
+                for i, v in items:
+                    array[i] = v
+            mask = np.zeros(n, dtype=np.bool_)
+            for i, _ in items:
+                mask[i] = True
+            out[key] = array
+            out[f"_{key}"] = mask
+        return out
 
     # ---- sensing --------------------------------------------------------------------------
     def _build_scene(self) -> None:
@@ -479,7 +511,13 @@ class FollowVectorEnv(VectorEnv):
         t2 = time.perf_counter()
         self.timing["lidar"] += t1 - t0
         self.timing["truth"] += t2 - t1
-        return {"odo": odos, "pose": poses, "npoints": npoints}
+        return {
+            "odo": odos,
+            "pose": poses,
+            "npoints": npoints,
+            "truth_rows": self._truth.tolist(),
+            "truth32": self._truth.astype(np.float32),
+        }
 
     def _observe_one(self, i: int, action: np.ndarray, sensed: dict) -> np.ndarray:
         """The rest of FollowEnv._sense_and_observe for env i, on the batched sensing."""
@@ -497,21 +535,22 @@ class FollowVectorEnv(VectorEnv):
         pts = self._points[i, : sensed["npoints"][i]].copy()
         scan = LidarScan(None, pts, np.zeros(0, np.int32), np.zeros(0, np.float32), pts[:0])
         gts = []
+        rows, boxes = sensed["truth_rows"], sensed["truth32"]
         for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
-            t = self._truth[j]
+            t = rows[j]
             p = self._person_objs[j]
-            vis_box = t[K.T_VISBOX : K.T_VISBOX + 4].astype(np.float32) if t[K.T_HAS_VIS] else None
-            if vis_box is None and p.role != "target":
+            if not t[K.T_HAS_VIS] and p.role != "target":
                 continue  # nothing reads a person without a visible box but the target's row
+            b = boxes[j]  # float32 views of this step's truth (a fresh array every step)
             gts.append(
                 PersonGroundTruth(
                     p.body_id,
                     p.role,
-                    vis_box,
-                    t[K.T_FULL : K.T_FULL + 4].astype(np.float32) if t[K.T_HAS_FULL] else None,
-                    t[K.T_BOX3D : K.T_BOX3D + 4].astype(np.float32) if t[K.T_HAS_BOX3D] else None,
-                    float(t[K.T_VIS]),
-                    float(t[K.T_DEPTH]),
+                    b[K.T_VISBOX : K.T_VISBOX + 4] if t[K.T_HAS_VIS] else None,
+                    b[K.T_FULL : K.T_FULL + 4] if t[K.T_HAS_FULL] else None,
+                    b[K.T_BOX3D : K.T_BOX3D + 4] if t[K.T_HAS_BOX3D] else None,
+                    t[K.T_VIS],
+                    t[K.T_DEPTH],
                 )
             )
         frame = Frame(sim.time, None, true_pose, gts)

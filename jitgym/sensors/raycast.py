@@ -31,12 +31,17 @@ GROUP_COLS = 6
 
 
 @nb.njit(cache=True, inline="always")
-def _hit_box(p, ox, oy, oz, dx, dy, dz, tmax):
-    # Local frame: o' = Rᵀ (o − c), d' = Rᵀ d; R stored row-major at p[5:14].
+def _local_origin(p, ox, oy, oz, out):
+    """o' = Rᵀ (o − c) of prim ``p`` (R stored row-major at p[5:14]) into ``out`` (3,)."""
     rx, ry, rz = ox - p[2], oy - p[3], oz - p[4]
-    lox = p[5] * rx + p[8] * ry + p[11] * rz
-    loy = p[6] * rx + p[9] * ry + p[12] * rz
-    loz = p[7] * rx + p[10] * ry + p[13] * rz
+    out[0] = p[5] * rx + p[8] * ry + p[11] * rz
+    out[1] = p[6] * rx + p[9] * ry + p[12] * rz
+    out[2] = p[7] * rx + p[10] * ry + p[13] * rz
+
+
+@nb.njit(cache=True, inline="always")
+def _hit_box(p, lox, loy, loz, dx, dy, dz, tmax):
+    # Local frame: o' = Rᵀ (o − c) (given), d' = Rᵀ d; R stored row-major at p[5:14].
     ldx = p[5] * dx + p[8] * dy + p[11] * dz
     ldy = p[6] * dx + p[9] * dy + p[12] * dz
     ldz = p[7] * dx + p[10] * dy + p[13] * dz
@@ -89,11 +94,7 @@ def _hit_sphere(cx, cy, cz, r, ox, oy, oz, dx, dy, dz, tmax):
 
 
 @nb.njit(cache=True, inline="always")
-def _hit_cylinder(p, ox, oy, oz, dx, dy, dz, tmax):
-    rx, ry, rz = ox - p[2], oy - p[3], oz - p[4]
-    lox = p[5] * rx + p[8] * ry + p[11] * rz
-    loy = p[6] * rx + p[9] * ry + p[12] * rz
-    loz = p[7] * rx + p[10] * ry + p[13] * rz
+def _hit_cylinder(p, lox, loy, loz, dx, dy, dz, tmax):
     ldx = p[5] * dx + p[8] * dy + p[11] * dz
     ldy = p[6] * dx + p[9] * dy + p[12] * dz
     ldz = p[7] * dx + p[10] * dy + p[13] * dz
@@ -153,6 +154,13 @@ def cast_segments(origin, deltas, prims, groups, ground_body, out_ids, out_frac,
         gm[g, 3] = m2
         gm[g, 4] = gr * gr
         gm[g, 5] = 1.0 if m2 > gr * gr else 0.0
+    # Per prim of the groups, once for all segments: the origin in the prim's local frame.
+    lo = np.empty((prims.shape[0], 3))
+    for g in range(n_groups):
+        first = int(groups[g, 0])
+        for j in range(first, first + int(groups[g, 1])):
+            if prims[j, 0] != 2.0:
+                _local_origin(prims[j], ox, oy, oz, lo[j])
     for k in range(deltas.shape[0]):
         dx, dy, dz = deltas[k, 0], deltas[k, 1], deltas[k, 2]
         best = 1.0
@@ -184,9 +192,9 @@ def cast_segments(origin, deltas, prims, groups, ground_body, out_ids, out_frac,
                 p = prims[j]
                 kind = p[0]
                 if kind == 0.0:
-                    t = _hit_box(p, ox, oy, oz, dx, dy, dz, best)
+                    t = _hit_box(p, lo[j, 0], lo[j, 1], lo[j, 2], dx, dy, dz, best)
                 elif kind == 1.0:
-                    t = _hit_cylinder(p, ox, oy, oz, dx, dy, dz, best)
+                    t = _hit_cylinder(p, lo[j, 0], lo[j, 1], lo[j, 2], dx, dy, dz, best)
                 else:
                     t = _hit_sphere(p[2], p[3], p[4], p[14], ox, oy, oz, dx, dy, dz, best)
                 if t >= 0.0 and t < best:
