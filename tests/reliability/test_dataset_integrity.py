@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -117,14 +118,21 @@ def test_track_eval_refuses_unfinished_and_missing_sequences(tmp_path, cli):
     # and (this project's writers) a partial folder; and a sequence the manifest lists.
     (split / "half" / "img1").mkdir(parents=True)
     (split / ".jit-test-001.partial" / "img1").mkdir(parents=True)
-    manifest = json.loads((split / "dataset.json").read_text())
-    manifest["sequence_names"].append("jit-test-002")
-    (split / "dataset.json").write_text(json.dumps(manifest))
     code, err = cli(["track", "eval", "--gt", str(split), "--pred", str(pred)])
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith("jitgym track eval: error: split")
     assert "half: incomplete (no seqinfo.ini or gt/gt.txt)" in err[0]
-    assert "jit-test-001: unfinished" in err[0] and "jit-test-002: missing" in err[0]
+    assert "jit-test-001: unfinished" in err[0]
+    code, err = cli(["track", "eval", "--gt", str(split), "--pred", str(pred),
+                     "--sequences", "jit-test-000"])  # fmt: skip
+    assert code == 0, err  # the complete sequence asked for by name still scores
+    for folder in ("half", ".jit-test-001.partial"):
+        shutil.rmtree(split / folder)
+    manifest = json.loads((split / "dataset.json").read_text())
+    manifest["sequence_names"].append("jit-test-002")
+    (split / "dataset.json").write_text(json.dumps(manifest))
+    code, err = cli(["track", "eval", "--gt", str(split), "--pred", str(pred)])
+    assert code == 2 and "jit-test-002: missing (listed in dataset.json)" in err[0], err
 
 
 def test_benchmark_follow_into_another_runs_out_is_refused(tmp_path, cli):
@@ -177,7 +185,7 @@ def test_a_stopped_dataset_make_ends_its_pool_workers(tmp_path, sig):
     )  # fmt: skip
     try:
         _wait_for(lambda: len(_children(run.pid)) >= 2, what="two pool workers")
-        _wait_for(lambda: any((tmp_path / "test").glob(".*.partial/img1/*.jpg")), what="frames")
+        _wait_for(lambda: any((tmp_path / "test").rglob("*.jpg")), what="frames")
         workers = _children(run.pid)
         run.send_signal(sig)
         run.wait(timeout=30)
