@@ -456,7 +456,10 @@ def format_table(summary: Sequence[SummaryRow]) -> str:
 
 
 def _write_csv(path: Path, rows: Sequence[Any]) -> None:
-    with path.open("w", newline="", encoding="utf-8") as handle:
+    """Written whole or not at all (a temporary name renamed into place)."""
+    from jitgym.outputs import atomic_file
+
+    with atomic_file(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as handle:
         if not rows:
             return
         writer = csv.DictWriter(handle, fieldnames=[f.name for f in fields(rows[0])])
