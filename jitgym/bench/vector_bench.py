@@ -1,6 +1,6 @@
 """`jitgym bench env --num-envs N[,N...]`: the batched vector env side by side with the single
-env and with SubprocVecEnv(2) of single envs, in one process and one run (the ratios are what
-counts: this machine's speed drifts)."""
+env and with SubprocVecEnv(2) of single envs, in one process and one run, the single env's and
+the batched env's runs interleaved (the ratios are what counts: this machine's speed drifts)."""
 
 from __future__ import annotations
 
@@ -41,50 +41,64 @@ def _subproc_rate(scenario: str, perception: str, runs: int, steps: int, seed: i
     return median(rates)
 
 
-def _batched(scenario: str, perception: str, n_envs: int, runs: int, steps: int, seed: int):
-    import jitgym  # noqa: F401
+class _Batched:
+    """One batched env of ``n_envs`` slots: built and warmed up, then timed one run at a time."""
 
-    rss0 = _rss_mb()
-    venv = gym.make_vec(
-        "jitgym/Follow-v0",
-        num_envs=n_envs,
-        vectorization_mode="vector_entry_point",
-        scenario=scenario,
-        perception=perception,
-    )
-    u = venv.unwrapped
-    rng = np.random.default_rng(seed)
-    venv.reset(seed=seed)
-    for _ in range(5):  # compile (or load the cache) and settle
-        venv.step(rng.uniform(-0.3, 0.3, (n_envs, 4)).astype(np.float32))
-    rss1 = _rss_mb()
-    batch_steps = max(20, steps // n_envs)
-    rates, stages = [], []
-    for _ in range(runs):
+    def __init__(self, scenario: str, perception: str, n_envs: int, steps: int, seed: int):
+        import jitgym  # noqa: F401
+
+        rss0 = _rss_mb()
+        self.venv = gym.make_vec(
+            "jitgym/Follow-v0",
+            num_envs=n_envs,
+            vectorization_mode="vector_entry_point",
+            scenario=scenario,
+            perception=perception,
+        )
+        self.n = n_envs
+        self.rng = np.random.default_rng(seed)
+        self.venv.reset(seed=seed)
+        for _ in range(5):  # compile (or load the cache) and settle
+            self._step()
+        self.memory_per_env_mb = (_rss_mb() - rss0) / n_envs
+        self.batch_steps = max(20, steps // n_envs)
+        self.rates: list[float] = []
+        self.stages: list[dict[str, float]] = []
+
+    def _step(self) -> None:
+        self.venv.step(self.rng.uniform(-0.3, 0.3, (self.n, 4)).astype(np.float32))
+
+    def run(self) -> float:
+        u = self.venv.unwrapped
         u.timing = dict.fromkeys(u.timing, 0.0)
         for e in u.envs:
             e.timing = dict.fromkeys(e.timing, 0.0)
         t0 = time.perf_counter()
-        for _ in range(batch_steps):
-            venv.step(rng.uniform(-0.3, 0.3, (n_envs, 4)).astype(np.float32))
+        for _ in range(self.batch_steps):
+            self._step()
         dt = time.perf_counter() - t0
-        n = batch_steps * n_envs
-        rates.append(n / dt)
+        n = self.batch_steps * self.n
+        self.rates.append(n / dt)
         st = {k: sum(e.timing[k] for e in u.envs) for k in u.timing}
         for k in ("physics", "lidar", "truth"):
             st[k] += u.timing[k]
         st["other"] = dt - sum(st.values())
-        stages.append({k: 1e3 * v / n for k, v in st.items()})
-    venv.close()
-    return {
-        "num_envs": n_envs,
-        "steps_per_s": round(median(rates), 1),
-        "ms_per_env_step_by_stage": {
-            k: round(median([s[k] for s in stages]), 4) for k in stages[0] if k != "render"
-        },
-        "memory_per_env_mb": round((rss1 - rss0) / n_envs, 2),
-        "batch_steps_per_run": batch_steps,
-    }
+        self.stages.append({k: 1e3 * v / n for k, v in st.items()})
+        return self.rates[-1]
+
+    def result(self, ratios: list[float]) -> dict:
+        self.venv.close()
+        stages = self.stages
+        return {
+            "num_envs": self.n,
+            "steps_per_s": round(median(self.rates), 1),
+            "x_single": round(median(ratios), 2),
+            "ms_per_env_step_by_stage": {
+                k: round(median([s[k] for s in stages]), 4) for k in stages[0] if k != "render"
+            },
+            "memory_per_env_mb": round(self.memory_per_env_mb, 2),
+            "batch_steps_per_run": self.batch_steps,
+        }
 
 
 def bench_vector(
@@ -97,9 +111,24 @@ def bench_vector(
     subproc: bool = True,
 ) -> dict:
     """Steps/s (medians over ``runs``) of the single env, SubprocVecEnv(2) of single envs and
-    the batched env at each N, with ratios to the single env."""
-    single = bench_env(perception=perception, scenario=scenario, runs=runs, steps=steps, seed=seed)
-    base = single["steps_per_s"]
+    the batched env at each N. The runs interleave: run r of the single env, then run r of
+    the batched env at each N, so that the machine's drift hits all alike; ``x_single`` is the
+    median over runs of (batched run r) / (single run r)."""
+    import jitgym  # noqa: F401
+
+    batched = [_Batched(scenario, perception, n, steps, seed) for n in num_envs]
+    single_rates: list[float] = []
+    single_stages: list[dict] = []
+    ratios: list[list[float]] = [[] for _ in batched]
+    for r in range(runs):
+        one = bench_env(
+            perception=perception, scenario=scenario, runs=1, steps=steps, seed=seed + r
+        )
+        single_rates.append(one["steps_per_s"])
+        single_stages.append(one["ms_per_step_by_stage"])
+        for k, b in enumerate(batched):
+            ratios[k].append(b.run() / one["steps_per_s"])
+    base = median(single_rates)
     out = {
         "benchmark": "env_vector",
         "perception": perception,
@@ -107,18 +136,16 @@ def bench_vector(
         "runs": runs,
         "steps_per_run": steps,
         "single": {
-            "steps_per_s": base,
-            "ms_per_step_by_stage": single["ms_per_step_by_stage"],
+            "steps_per_s": round(base, 1),
+            "ms_per_step_by_stage": {
+                k: round(median([s[k] for s in single_stages]), 3) for k in single_stages[0]
+            },
         },
     }
     if subproc:
         sp = _subproc_rate(scenario, perception, runs, steps, seed)
         out["subproc2"] = {"steps_per_s": round(sp, 1), "x_single": round(sp / base, 2)}
-    out["batched"] = []
-    for n in num_envs:
-        r = _batched(scenario, perception, n, runs, steps, seed)
-        r["x_single"] = round(r["steps_per_s"] / base, 2)
-        out["batched"].append(r)
+    out["batched"] = [b.result(ratios[k]) for k, b in enumerate(batched)]
     out["target_x_single"] = 10
     out["machine"] = machine()
     return out
