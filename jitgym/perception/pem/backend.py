@@ -57,6 +57,7 @@ class PemBackend:
             np.array([g.full_box for g in people], dtype=np.float64).reshape(-1, 4),
             np.array([g.visibility for g in people], dtype=np.float64),
             shake,
+            np.array([g.role == "target" for g in people], dtype=bool),
         )
         return [Track(tid, box.astype(np.float32), score) for tid, box, score in out]
 

@@ -5,8 +5,10 @@ by the Hungarian method on IoU (pairs below ``PAIR_IOU`` are not matches). A can
 (visible, box at least ``MIN_BOX_HEIGHT_PX`` tall) with a match is detected, under the matched
 track's id; unmatched tracks are false positives.
 
-Each table is a binned estimate shrunk toward its pooled value (a pseudo-count of
-``PSEUDO_COUNT`` samples), and each keeps the factors chosen by two-fold held-out likelihood
+The probability and rate tables are small GLMs over the bins (:func:`_glm_table`: main effects
+and pairwise interactions, L2-penalised); the box-error cells are binned estimates shrunk toward
+the pooled value (a pseudo-count of ``PSEUDO_COUNT`` samples). Each table keeps the factors
+chosen by two-fold held-out likelihood
 (episodes split by parity): forward selection adds the factor that raises the held-out
 log-likelihood most and stops when none does. The box error's family (Gaussian or Laplace) is
 chosen the same way.
@@ -21,13 +23,16 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from jitgym.perception.pem.model import (
+    BINARY_FACTORS,
     BOX_FACTORS,
     DETECTION_FACTORS,
     FP_FACTORS,
+    FP_SURVIVAL_FACTORS,
     SWITCH_FACTORS,
     Bins,
     PemModel,
     Table,
+    centre_distance,
     max_overlap,
 )
 from jitgym.types import iou_xywh
@@ -35,6 +40,7 @@ from jitgym.types import iou_xywh
 PAIR_IOU = 0.4
 MIN_BOX_HEIGHT_PX = 4.0
 PSEUDO_COUNT = 4.0
+L2_PENALTY = 1.0
 SCORE_QUANTILES = 21
 MAX_FP_BOXES = 4000
 DEFAULT_BINS = Bins(
@@ -44,6 +50,8 @@ DEFAULT_BINS = Bins(
     overlap=(0.0, 0.05, 0.2, 0.4, 0.6),
     unseen=(2.0, 3.0, 6.0, 11.0, 31.0),
     people=(0.0, 1.0, 3.0, 6.0, 11.0, 21.0),
+    age=(0.0, 5.0, 20.0, 50.0, 100.0, 200.0),
+    centre=(0.0, 0.1, 0.2, 0.35, 0.5),
 )
 
 
@@ -69,6 +77,8 @@ class Paired:
     """Matched id (−1 when not detected)."""
     prev_id: np.ndarray
     """Id at the last detection (−1: none)."""
+    age: np.ndarray
+    """Frames since the person's first detection (0: none before)."""
     partner_prev_id: np.ndarray
     """Id the most-overlapping other person had in the previous frame (−1: none)."""
     box: np.ndarray
@@ -103,6 +113,7 @@ def pair_episodes(episodes: list[dict], image_size: tuple[int, int] = (256, 144)
         people, tracks, frames = ep["people"], ep["tracks"], ep["frames"]
         shake_of = dict(zip(frames[:, 0].astype(int), frames[:, 1], strict=True))
         last: dict[int, tuple[int, int, np.ndarray]] = {}  # body → (frame, id, error)
+        first: dict[int, int] = {}  # body → frame of its first detection
         ids_prev: dict[int, int] = {}  # body → id in the previous frame
         fp_prev: set[int] = set()
         for t in frames[:, 0].astype(int):
@@ -162,12 +173,14 @@ def pair_episodes(episodes: list[dict], image_size: tuple[int, int] = (256, 144)
                 cols["gap"].append(0 if prev is None else t - prev[0])
                 cols["track_id"].append(tid)
                 cols["prev_id"].append(-1 if prev is None else prev[1])
+                cols["age"].append(0 if prev is None else t - first[b])
                 cols["partner_prev_id"].append(-1 if j < 0 else ids_prev.get(int(bodies[j]), -1))
                 cols["box"].append(box)
                 cols["score"].append(score)
                 cols["error"].append(err)
                 cols["prev_error"].append(prev[2] if seen else np.full(4, np.nan))
                 if detected:
+                    first.setdefault(b, t)
                     last[b] = (t, tid, err)
             unmatched = sorted(set(range(len(tr))) - set(match[match >= 0].tolist()))
             fp_now = set()
@@ -204,7 +217,8 @@ def pair_episodes(episodes: list[dict], image_size: tuple[int, int] = (256, 144)
 # ---- binned estimates with held-out factor selection ----------------------------------------
 def _indices(bins: Bins, factors: tuple[str, ...], columns: dict[str, np.ndarray]) -> tuple:
     return tuple(
-        columns["seen"].astype(int) if f == "seen" else bins.index(f, columns[f]) for f in factors
+        columns[f].astype(int) if f in BINARY_FACTORS else bins.index(f, columns[f])
+        for f in factors
     )
 
 
@@ -231,18 +245,57 @@ def _cell_sums(values: np.ndarray, idx: tuple, shape: tuple) -> np.ndarray:
     return sums.reshape((*shape, *rest))
 
 
-def _bernoulli_table(y: np.ndarray, idx: tuple, shape: tuple, prior: float) -> np.ndarray:
+def _bernoulli_table(y: np.ndarray, idx: tuple, shape: tuple, prior) -> np.ndarray:
+    """Shrunk cell means: (sum + PSEUDO_COUNT · prior) / (count + PSEUDO_COUNT); ``prior``
+    broadcasts against the cells."""
     k = _cell_sums(y, idx, shape)
     n = _cell_sums(np.ones(len(y)), idx, shape)
     return (k + PSEUDO_COUNT * prior) / (n + PSEUDO_COUNT)
 
 
+def _glm_table(y: np.ndarray, idx: tuple, shape: tuple, family: str) -> np.ndarray:
+    """Per-cell probability (``family="bernoulli"``, logit link) or rate (``"poisson"``, log
+    link) of a GLM over the cells' bins: an intercept, a main effect per bin of each factor and
+    an interaction per bin pair of each factor pair, with an L2 penalty of ``L2_PENALTY`` on all
+    but the intercept. Fitted on per-cell sums, so its cost follows the number of cells; a sparse
+    cell borrows from its row's and column's effects instead of taking its few samples' mean."""
+    from scipy.optimize import minimize
+
+    k = _cell_sums(y, idx, shape).reshape(-1)
+    n = _cell_sums(np.ones(len(y)), idx, shape).reshape(-1)
+    pooled = (k.sum() + 0.5) / (n.sum() + 1.0)
+    link0 = np.log(pooled / (1 - pooled)) if family == "bernoulli" else np.log(pooled)
+    if not shape:
+        return np.asarray(1 / (1 + np.exp(-link0)) if family == "bernoulli" else np.exp(link0))
+    grid = np.indices(shape).reshape(len(shape), -1)
+    blocks = [np.eye(size)[grid[a]] for a, size in enumerate(shape)]
+    for a in range(len(shape)):
+        for b in range(a + 1, len(shape)):
+            pair = grid[a] * shape[b] + grid[b]
+            blocks.append(np.eye(shape[a] * shape[b])[pair])
+    x = np.hstack(blocks)
+
+    def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
+        eta = link0 + w[0] + x @ w[1:]
+        if family == "bernoulli":
+            ll = k * eta - n * np.logaddexp(0.0, eta)
+            resid = k - n / (1 + np.exp(-eta))
+        else:
+            rate = np.exp(eta)
+            ll = k * eta - n * rate
+            resid = k - n * rate
+        grad = -np.concatenate([[resid.sum()], x.T @ resid])
+        grad[1:] += 2 * L2_PENALTY * w[1:]
+        return float(-ll.sum() + L2_PENALTY * np.dot(w[1:], w[1:])), grad
+
+    w = minimize(loss, np.zeros(1 + x.shape[1]), jac=True, method="L-BFGS-B").x
+    eta = (link0 + w[0] + x @ w[1:]).reshape(shape)
+    return 1 / (1 + np.exp(-eta)) if family == "bernoulli" else np.exp(eta)
+
+
 def _bernoulli_ll(y: np.ndarray, p: np.ndarray) -> float:
     p = np.clip(p, 1e-6, 1 - 1e-6)
     return float(np.sum(y * np.log(p) + (1 - y) * np.log(1 - p)))
-
-
-_poisson_table = _bernoulli_table  # the same shrunk cell mean: a rate per cell
 
 
 def _poisson_ll(y: np.ndarray, rate: np.ndarray) -> float:
@@ -280,16 +333,15 @@ def _fit_bernoulli(
     y = y.astype(np.float64)
 
     def held_out(factors, train, test):
-        prior = float(y[train].mean()) if train.any() else 0.5
         idx = _indices(bins, factors, columns)
-        table = _bernoulli_table(
-            y[train], tuple(i[train] for i in idx), _shape(bins, factors), prior
+        table = _glm_table(
+            y[train], tuple(i[train] for i in idx), _shape(bins, factors), "bernoulli"
         )
         return _bernoulli_ll(y[test], table[tuple(i[test] for i in idx)])
 
     factors, quality = _select(candidates, held_out, fold)
     prior = float(y.mean()) if len(y) else 0.5
-    table = _bernoulli_table(y, _indices(bins, factors, columns), _shape(bins, factors), prior)
+    table = _glm_table(y, _indices(bins, factors, columns), _shape(bins, factors), "bernoulli")
     quality["samples"] = int(len(y))
     quality["rate"] = round(prior, 5)
     return Table(factors, table), quality
@@ -370,6 +422,9 @@ def fit_pem(
         "shake": p.shake,
         "overlap": p.overlap,
         "seen": p.seen.astype(int),
+        "target": (p.role == 0).astype(int),
+        "age": p.age,
+        "centre": centre_distance(p.full, image_size),
     }
 
     # 1. detection
@@ -431,28 +486,27 @@ def fit_pem(
 
     def fp_held_out(factors, train, test):
         idx = _indices(bins, factors, fcols)
-        table = _poisson_table(
-            births[train],
-            tuple(i[train] for i in idx),
-            _shape(bins, factors),
-            float(births[train].mean()),
+        table = _glm_table(
+            births[train], tuple(i[train] for i in idx), _shape(bins, factors), "poisson"
         )
         return _poisson_ll(births[test], table[tuple(i[test] for i in idx)])
 
     fp_factors, quality["fp_birth"] = _select(FP_FACTORS, fp_held_out, ffold)
     fp_birth = Table(
         fp_factors,
-        _poisson_table(
-            births,
-            _indices(bins, fp_factors, fcols),
-            _shape(bins, fp_factors),
-            float(births.mean()),
-        ),
+        _glm_table(births, _indices(bins, fp_factors, fcols), _shape(bins, fp_factors), "poisson"),
     )
-    alive, survived = p.fp_alive_prev.sum(), p.fp_survived.sum()
-    fp_survival = float(min((survived + 0.5) / (alive + 1.0), 0.99))
+    # survival: one Bernoulli row per false positive of the previous frame
+    alive = p.fp_alive_prev.astype(int)
+    rows = np.repeat(np.arange(len(alive)), alive)
+    lived = np.concatenate([np.arange(a) < s for a, s in zip(alive, p.fp_survived, strict=True)])
+    scols = {"shake": p.frame_shake[rows], "people": p.frame_people[rows]}
+    survival_table, quality["fp_survival"] = _fit_bernoulli(
+        lived.astype(float), scols, FP_SURVIVAL_FACTORS, (p.frame_episode % 2)[rows], bins
+    )
+    survival_table = Table(survival_table.factors, np.minimum(survival_table.values, 0.99))
     quality["fp_birth"]["fp_per_frame"] = round(float(p.frame_fp.mean()), 4)
-    quality["fp_birth"]["survival"] = round(fp_survival, 4)
+    quality["fp_birth"]["survival"] = quality["fp_survival"]["rate"]
     width, height = image_size
     born = p.fp_born.astype(bool)
     fb = p.fp_box[born]
@@ -487,7 +541,7 @@ def fit_pem(
         p_keep=p_keep,
         score_quantiles=score_q,
         fp_birth=fp_birth,
-        fp_survival=fp_survival,
+        fp_survival=survival_table,
         fp_boxes=fp_boxes,
         min_box_height_px=MIN_BOX_HEIGHT_PX,
         quality=quality,
@@ -497,8 +551,8 @@ def fit_pem(
 
 
 def _col_index(bins: Bins, factor: str, columns: dict, mask: np.ndarray) -> np.ndarray:
-    if factor == "seen":
-        return columns["seen"][mask].astype(int)
+    if factor in BINARY_FACTORS:
+        return columns[factor][mask].astype(int)
     return bins.index(factor, columns[factor][mask])
 
 

@@ -6,19 +6,21 @@ box with height ``h``, the overlap ``o`` of its box with the other people's) and
 rotation since the last frame (shake ``s``):
 
 1. **Detection.** A person with a visible box is detected with probability
-   ``p_detect[v, h, s, seen]`` (``seen``: detected in the previous frame); the factors each
+   ``p_detect[v, h, s, seen, c]`` (``seen``: detected in the previous frame); the factors each
    table keeps were chosen by held-out likelihood when it was fitted.
 2. **Box.** The reported box is the full box moved by a centre error (in box widths / heights)
    and scaled by a log-size error, each component drawn from its fitted distribution for the
    person's bins and correlated with the previous frame's error by the fitted AR(1)
    coefficient.
 3. **Identity.** A person detected in the previous frame keeps its id unless the switch hazard
-   ``p_switch[o, s, v, h]`` fires; then, with probability ``swap_share``, it exchanges ids with
-   the person its box overlaps most (who must hold an id), else it gets a fresh id. A person
+   ``p_switch[o, s, v, h, a, c]`` (``a``: frames since its first detection, ``c``: its box
+   centre's distance from the image centre) fires; then, with
+   probability ``swap_share``, it exchanges ids with the person its box overlaps most (who
+   must hold an id), else it gets a fresh id. A person
    returning after ``k`` unseen frames keeps its old id with probability ``p_keep[k]``.
 4. **Score.** Drawn from the fitted score quantiles of the visibility bin.
 5. **False positives.** Spurious tracks are born at a Poisson rate (``fp_birth[s]``), live on
-   with probability ``fp_survival`` per frame, and take box and score from the recorded
+   with probability ``fp_survival[s]`` per frame, and take box and score from the recorded
    false positives.
 
 Every number above lives in a JSON file (``format: jitgym-pem/1``), written by
@@ -39,10 +41,15 @@ import numpy as np
 from jitgym.types import iou_xywh
 
 FORMAT = "jitgym-pem/1"
-DETECTION_FACTORS = ("visibility", "height", "shake", "seen")
+BINARY_FACTORS = ("seen", "target")
+"""Factors that are flags, not binned values: ``seen`` (detected in the previous frame) and
+``target`` (the person the drone follows: the env's tracker always holds it from the first
+frame and keeps it centred, which makes its errors unlike a passer-by's)."""
+DETECTION_FACTORS = ("visibility", "height", "shake", "seen", "centre", "target")
 BOX_FACTORS = ("height", "shake", "visibility")
-SWITCH_FACTORS = ("overlap", "shake", "visibility", "height")
+SWITCH_FACTORS = ("overlap", "shake", "visibility", "height", "age", "centre", "target")
 FP_FACTORS = ("shake", "people")
+FP_SURVIVAL_FACTORS = ("shake",)
 BOX_COMPONENTS = ("dx", "dy", "dlogw", "dlogh")
 PAIR_IOU = 0.4
 """A track is a person's detection when its box and the person's full box overlap by at least
@@ -61,13 +68,17 @@ class Bins:
     unseen: tuple[float, ...]
     people: tuple[float, ...]
     """Candidate people (visible, tall enough) in the frame."""
+    age: tuple[float, ...]
+    """Frames since a person's first detection."""
+    centre: tuple[float, ...]
+    """Distance of a box's centre from the image centre, in image widths / heights."""
 
     def index(self, name: str, values: np.ndarray) -> np.ndarray:
         edges = np.asarray(getattr(self, name), dtype=np.float64)
         return np.clip(np.searchsorted(edges, values, side="right") - 1, 0, len(edges) - 1)
 
     def size(self, name: str) -> int:
-        return 2 if name == "seen" else len(getattr(self, name))
+        return 2 if name in BINARY_FACTORS else len(getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -116,7 +127,7 @@ class PemModel:
     score_quantiles: np.ndarray
     """(len(bins.visibility), Q) quantiles of a detected person's track score."""
     fp_birth: Table
-    fp_survival: float
+    fp_survival: Table
     fp_boxes: np.ndarray
     """(K, 5) recorded false positives: centre x, centre y, width, height (image shares), score."""
     min_box_height_px: float
@@ -139,7 +150,7 @@ class PemModel:
             "p_keep": self.p_keep.tolist(),
             "score_quantiles": self.score_quantiles.tolist(),
             "fp_birth": self.fp_birth.to_json(),
-            "fp_survival": self.fp_survival,
+            "fp_survival": self.fp_survival.to_json(),
             "fp_boxes": np.round(self.fp_boxes, 5).tolist(),
             "min_box_height_px": self.min_box_height_px,
             "quality": self.quality,
@@ -198,7 +209,7 @@ class PemModel:
             p_keep=np.asarray(_require(d, "p_keep", list, what), dtype=np.float64),
             score_quantiles=np.asarray(_require(d, "score_quantiles", list, what), np.float64),
             fp_birth=Table.from_json(_require(d, "fp_birth", dict, what), what),
-            fp_survival=float(_require(d, "fp_survival", (float, int), what)),
+            fp_survival=Table.from_json(_require(d, "fp_survival", dict, what), what),
             fp_boxes=np.asarray(_require(d, "fp_boxes", list, what), dtype=np.float64).reshape(
                 -1, 5
             ),
@@ -216,6 +227,7 @@ class PemModel:
             ("box_scale", self.box_scale, BOX_FACTORS, (4,)),
             ("p_switch", self.p_switch, SWITCH_FACTORS, ()),
             ("fp_birth", self.fp_birth, FP_FACTORS, ()),
+            ("fp_survival", self.fp_survival, FP_SURVIVAL_FACTORS, ()),
         ):
             unknown = set(table.factors) - set(factors)
             if unknown:
@@ -229,6 +241,7 @@ class PemModel:
             ("p_detect", self.p_detect.values),
             ("p_switch", self.p_switch.values),
             ("p_keep", self.p_keep),
+            ("fp_survival", self.fp_survival.values),
         ):
             if np.any(p < 0) or np.any(p > 1):
                 raise ValueError(f"{name} holds probabilities outside [0, 1]")
@@ -242,8 +255,8 @@ class PemModel:
             raise ValueError(f"p_keep needs {len(self.bins.unseen)} values")
         if self.score_quantiles.ndim != 2 or len(self.score_quantiles) != len(self.bins.visibility):
             raise ValueError("score_quantiles needs one row per visibility bin")
-        if not (0 <= self.swap_share <= 1 and 0 <= self.fp_survival < 1):
-            raise ValueError("swap_share must be in [0, 1] and fp_survival in [0, 1)")
+        if not 0 <= self.swap_share <= 1:
+            raise ValueError("swap_share must be in [0, 1]")
         if len(self.image_size) != 2 or min(self.image_size) < 1:
             raise ValueError(f"image_size must be (width, height) >= 1, got {self.image_size}")
 
@@ -255,6 +268,15 @@ def _require(d: dict, key: str, kind, what: str):
     if not isinstance(value, kind) or isinstance(value, bool):
         raise TypeError(f"{key!r} has type {type(value).__name__}")
     return value
+
+
+def centre_distance(boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """Per xywh box (N, 4): its centre's distance from the image centre, the offsets measured in
+    image widths and heights."""
+    width, height = image_size
+    dx = (boxes[:, 0] + boxes[:, 2] / 2) / width - 0.5
+    dy = (boxes[:, 1] + boxes[:, 3] / 2) / height - 0.5
+    return np.hypot(dx, dy)
 
 
 def max_overlap(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -273,6 +295,8 @@ def max_overlap(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 @dataclass
 class _Person:
     track_id: int | None = None
+    first_seen: int | None = None
+    """Frame of the person's first detection."""
     last_seen: int = -(10**9)
     error: np.ndarray | None = None
 
@@ -292,7 +316,7 @@ class PemSampler:
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
         bins = self.model.bins
-        names = ("visibility", "height", "shake", "overlap", "unseen", "people")
+        names = ("visibility", "height", "shake", "overlap", "unseen", "people", "age", "centre")
         self._edges = {k: np.asarray(getattr(bins, k), dtype=np.float64) for k in names}
         self._edge_lists = {k: list(getattr(bins, k)) for k in names}
         m = self.model
@@ -307,11 +331,16 @@ class PemSampler:
         return self._next_id - 1
 
     def step(
-        self, bodies: np.ndarray, full_boxes: np.ndarray, visibility: np.ndarray, shake_deg: float
+        self,
+        bodies: np.ndarray,
+        full_boxes: np.ndarray,
+        visibility: np.ndarray,
+        shake_deg: float,
+        targets: np.ndarray | None = None,
     ) -> list[tuple[int, np.ndarray, float]]:
         """One frame. ``bodies`` (N,) ints, ``full_boxes`` (N, 4) px xywh (rows of people in
-        front of the camera), ``visibility`` (N,) in [0, 1]; returns ``(id, box xywh, score)``
-        per reported track."""
+        front of the camera), ``visibility`` (N,) in [0, 1], ``targets`` (N,) bools (the
+        followed person; None: nobody); returns ``(id, box xywh, score)`` per reported track."""
         m, rng, k = self.model, self.rng, self.strength
         self.frame += 1
         t = self.frame
@@ -329,7 +358,15 @@ class PemSampler:
                 "height": self._bin("height", full[:, 3]),
                 "shake": np.full(n, self._bin1("shake", shake_deg)),
                 "overlap": None if overlap is None else self._bin("overlap", overlap),
+                "centre": self._bin("centre", self._centre_distance(full)),
                 "seen": seen,
+                "target": np.zeros(n, np.int64) if targets is None else np.asarray(targets, int),
+                "age": self._bin(
+                    "age",
+                    np.fromiter(
+                        (0 if s.first_seen is None else t - s.first_seen for s in states), float, n
+                    ),
+                ),
             }
             p_det = m.p_detect.lookup(idx)
             if k != 1.0:  # strength scales the miss probability
@@ -367,6 +404,9 @@ class PemSampler:
         out.extend(self._false_positives(shake_deg, crowd))
         return out
 
+    def _centre_distance(self, full: np.ndarray) -> np.ndarray:
+        return centre_distance(full, self.model.image_size)
+
     def _bin(self, name: str, values: np.ndarray) -> np.ndarray:
         edges = self._edges[name]
         return np.maximum(np.searchsorted(edges, values, side="right") - 1, 0)
@@ -401,6 +441,8 @@ class PemSampler:
                     s.track_id = self._fresh_id()
         elif draw[1] >= m.p_keep[self._bin1("unseen", t - s.last_seen)]:
             s.track_id = self._fresh_id()
+        if s.first_seen is None:
+            s.first_seen = t
 
     def _box_errors(
         self,
@@ -445,13 +487,14 @@ class PemSampler:
 
     def _false_positives(self, shake_deg: float, crowd: int) -> list[tuple[int, np.ndarray, float]]:
         m, rng = self.model, self.rng
-        if self.fps:
-            alive = rng.random(len(self.fps)) < m.fp_survival
-            self.fps = [fp for fp, a in zip(self.fps, alive, strict=True) if a]
         idx = {
             "shake": np.array([self._bin1("shake", shake_deg)]),
             "people": np.array([self._bin1("people", crowd)]),
         }
+        if self.fps:
+            survival = float(m.fp_survival.lookup(idx)[0])
+            alive = rng.random(len(self.fps)) < survival
+            self.fps = [fp for fp, a in zip(self.fps, alive, strict=True) if a]
         rate = float(m.fp_birth.lookup(idx)[0]) * self.strength
         if len(m.fp_boxes):
             for _ in range(int(rng.poisson(rate))):

@@ -30,7 +30,8 @@ def replay_pem(model: PemModel, episode: dict, seed: int, strength: float = 1.0)
     for t, shake in episode["frames"]:
         p = people[people[:, 0] == t]
         p = p[np.all(np.isfinite(p[:, 4:8]), axis=1)]
-        for tid, box, score in sampler.step(p[:, 1].astype(int), p[:, 4:8], p[:, 3], shake):
+        out = sampler.step(p[:, 1].astype(int), p[:, 4:8], p[:, 3], shake, p[:, 2] == 0)
+        for tid, box, score in out:
             rows.append([t, tid, *box, score])
     return {**episode, "tracks": np.array(rows, dtype=np.float64).reshape(-1, len(TRACK_COLUMNS))}
 
