@@ -227,6 +227,7 @@ def _checkpoint_and_val_split(tiny_data, tmp_path):
         DatasetSpec(out=tiny_data, split="val", sequences=1, frames=6, seed=9),
         workers=1,
         progress=False,
+        resume=True,  # the second caller finds the split made: same settings, kept
     )
     return ckpt
 
