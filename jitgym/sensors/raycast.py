@@ -155,12 +155,35 @@ def cast_segments(origin, deltas, prims, groups, ground_body, out_ids, out_frac,
         gm[g, 4] = gr * gr
         gm[g, 5] = 1.0 if m2 > gr * gr else 0.0
     # Per prim of the groups, once for all segments: the origin in the prim's local frame.
-    lo = np.empty((prims.shape[0], 3))
+    # Per prim of the groups, once for all segments: the origin in the prim's local frame and
+    # the prim's bounding sphere against the origin (centre from the origin, squared distance,
+    # squared radius with a margin so that rounding never culls a hit, origin outside it).
+    p0, p1 = prims.shape[0], 0
+    for g in range(n_groups):
+        first = int(groups[g, 0])
+        p0 = min(p0, first)
+        p1 = max(p1, first + int(groups[g, 1]))
+    lo = np.empty((max(p1 - p0, 0), 9))
     for g in range(n_groups):
         first = int(groups[g, 0])
         for j in range(first, first + int(groups[g, 1])):
-            if prims[j, 0] != 2.0:
-                _local_origin(prims[j], ox, oy, oz, lo[j])
+            p = prims[j]
+            q = lo[j - p0]
+            if p[0] != 2.0:
+                _local_origin(p, ox, oy, oz, q)
+            if p[0] == 0.0:
+                r = math.sqrt(p[14] * p[14] + p[15] * p[15] + p[16] * p[16])
+            elif p[0] == 1.0:
+                r = math.sqrt(p[14] * p[14] + p[16] * p[16])
+            else:
+                r = p[14]
+            r = r * (1.0 + 1e-9) + 1e-9
+            mx, my, mz = p[2] - ox, p[3] - oy, p[4] - oz
+            m2 = mx * mx + my * my + mz * mz
+            q[3], q[4], q[5] = mx, my, mz
+            q[6] = m2
+            q[7] = r * r
+            q[8] = 1.0 if m2 > r * r else 0.0
     for k in range(deltas.shape[0]):
         dx, dy, dz = deltas[k, 0], deltas[k, 1], deltas[k, 2]
         best = 1.0
@@ -189,12 +212,17 @@ def cast_segments(origin, deltas, prims, groups, ground_body, out_ids, out_frac,
                     continue
             first = int(groups[g, 0])
             for j in range(first, first + int(groups[g, 1])):
+                q = lo[j - p0]
+                if q[8] != 0.0:  # the prim's bounding sphere: missed, or behind the origin
+                    proj = q[3] * dx + q[4] * dy + q[5] * dz
+                    if proj <= 0.0 or q[6] * dd - proj * proj > q[7] * dd:
+                        continue
                 p = prims[j]
                 kind = p[0]
                 if kind == 0.0:
-                    t = _hit_box(p, lo[j, 0], lo[j, 1], lo[j, 2], dx, dy, dz, best)
+                    t = _hit_box(p, q[0], q[1], q[2], dx, dy, dz, best)
                 elif kind == 1.0:
-                    t = _hit_cylinder(p, lo[j, 0], lo[j, 1], lo[j, 2], dx, dy, dz, best)
+                    t = _hit_cylinder(p, q[0], q[1], q[2], dx, dy, dz, best)
                 else:
                     t = _hit_sphere(p[2], p[3], p[4], p[14], ox, oy, oz, dx, dy, dz, best)
                 if t >= 0.0 and t < best:
