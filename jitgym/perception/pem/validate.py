@@ -19,6 +19,8 @@ from jitgym.perception.pem.record import TRACK_COLUMNS
 ROLES = ("target", "distractor", "bystander")
 TOLERANCE = {"recall_points": 5.0, "relative": 0.25}
 MIN_BIN_SAMPLES = 50
+TERCILES = ("low", "mid", "high", "all")
+"""Rows of the tables: the frames of each camera-shake tercile, then all frames."""
 
 
 def replay_pem(model: PemModel, episode: dict, seed: int, strength: float = 1.0) -> dict:
@@ -84,11 +86,12 @@ def _vis_labels() -> list[str]:
 def fidelity_rows(
     paired: Paired, episodes: int, source: str, edges: np.ndarray
 ) -> list[FidelityRow]:
-    """One row per shake tercile (edges: the two inner tercile boundaries, deg)."""
+    """One row per shake tercile and one of all frames (edges: the two inner tercile
+    boundaries, deg)."""
     labels = _vis_labels()
     t_rows = np.digitize(paired.shake, edges)
     t_frames = np.digitize(paired.frame_shake, edges)
-    names = ("low", "mid", "high")
+    names = TERCILES
     vis_bin = DEFAULT_BINS.index("visibility", paired.visibility)
     cont = paired.detected & paired.seen & (paired.prev_id >= 0)
     switch = cont & (paired.track_id != paired.prev_id) & (paired.role == 0)
@@ -96,14 +99,14 @@ def fidelity_rows(
     centre_err = np.hypot(paired.error[:, 0] * w, paired.error[:, 1] * h)
     out = []
     for k, name in enumerate(names):
-        sel = t_rows == k
+        sel = t_rows == k if name != "all" else np.ones(len(t_rows), bool)
         recall, counts = {}, {}
         for b, label in enumerate(labels):
             m = sel & paired.candidate & (vis_bin == b)
             counts[label] = int(m.sum())
             recall[label] = float(paired.detected[m].mean()) if m.sum() >= MIN_BIN_SAMPLES else None
         det = sel & paired.detected
-        fr = t_frames == k
+        fr = t_frames == k if name != "all" else np.ones(len(t_frames), bool)
         out.append(
             FidelityRow(
                 source=source,
@@ -187,15 +190,15 @@ def format_fidelity(result: dict) -> str:
     labels = _vis_labels()
     lines = [
         f"Shake terciles (deg): < {result['shake_tercile_edges_deg'][0]}, "
-        f"< {result['shake_tercile_edges_deg'][1]}, above; {result['episodes']} held-out episodes "
-        f"({result['replicates']} PEM replays each).",
+        f"< {result['shake_tercile_edges_deg'][1]}, above; all: every frame; "
+        f"{result['episodes']} held-out episodes ({result['replicates']} PEM replays each).",
         "",
         "| shake | source | "
         + " | ".join(f"recall v {b}" for b in labels)
         + " | target id switches / ep | median centre error px | FP / frame |",
         "|" + " --- |" * (len(labels) + 5),
     ]
-    for k in range(3):
+    for k in range(len(TERCILES)):
         for source in ("tracker", "pem", "oracle"):
             r = result["rows"][source][k]
             rec = [
@@ -261,7 +264,7 @@ def plot_fidelity(result: dict, path) -> None:
         ("target id switches / episode", "median centre error (px)", "false positives / frame"),
         strict=True,
     ):
-        x = np.arange(3)
+        x = np.arange(len(TERCILES))
         for j, (source, colour) in enumerate(colours.items()):
             ax.bar(
                 x + (j - 1) * 0.27,
@@ -270,7 +273,7 @@ def plot_fidelity(result: dict, path) -> None:
                 color=colour,
                 label=source,
             )
-        ax.set_xticks(x, ["low", "mid", "high"])
+        ax.set_xticks(x, list(TERCILES))
         ax.set_title(title)
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(f"{result['tracker']}: tracker vs perception-error model vs oracle (held-out)")
