@@ -87,6 +87,7 @@ class FollowVectorEnv(VectorEnv):
         self._seeded = False
         self._people_dirty = True
         self._points = np.zeros((0, 0, 3), dtype=np.float32)
+        self._roi_index = np.zeros((0, 0), dtype=np.int32)
         self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._fusion_consts: np.ndarray | None = None
         self._fusion_state = np.zeros(4)
@@ -429,7 +430,9 @@ class FollowVectorEnv(VectorEnv):
             scan_start[i] = (li._scan_index * lcfg.rays_per_scan) % lcfg.pattern_size
             li._scan_index += 1
         counts = np.zeros(n, dtype=np.int64)
-        K.roi_counts(e0.lidar.pattern, rot, roi, counts, active)
+        if self._roi_index.shape != (n, lcfg.pattern_size):
+            self._roi_index = np.zeros((n, lcfg.pattern_size), dtype=np.int32)
+        K.roi_counts(e0.lidar.pattern, rot, roi, counts, active, self._roi_index)
         total = counts + lcfg.rays_per_scan
         noise_start = np.zeros(n, dtype=np.int64)
         noise_start[1:] = np.cumsum(np.where(active, total, 0))[:-1]
@@ -462,7 +465,8 @@ class FollowVectorEnv(VectorEnv):
             np.array(lcfg.mount_offset_m, dtype=np.float64),
             scan_start,
             lcfg.rays_per_scan,
-            roi,
+            counts,
+            self._roi_index,
             noise,
             noise_start,
             lcfg.max_range_m,

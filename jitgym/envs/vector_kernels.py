@@ -132,9 +132,10 @@ def update_person_prims(
 
 
 @nb.njit(cache=True)
-def roi_counts(pattern, rot, roi, counts, active):
+def roi_counts(pattern, rot, roi, counts, active, roi_index):
     """Pattern directions inside each drone's region-of-interest cone (``roi[i]``: world
-    direction (3), cos of the half angle, flag)."""
+    direction (3), cos of the half angle, flag): their number ``counts[i]`` and their indices
+    ``roi_index[i, :counts[i]]`` in pattern order (what :func:`lidar_scans` casts)."""
     for i in range(rot.shape[0]):
         counts[i] = 0
         if not active[i] or roi[i, 4] == 0.0:
@@ -147,6 +148,7 @@ def roi_counts(pattern, rot, roi, counts, active):
         n = 0
         for k in range(pattern.shape[0]):
             if pattern[k, 0] * lx + pattern[k, 1] * ly + pattern[k, 2] * lz > cth:
+                roi_index[i, n] = k
                 n += 1
         counts[i] = n
 
@@ -159,7 +161,8 @@ def lidar_scans(
     mount,
     scan_start,
     rays_per_scan,
-    roi,
+    roi_count,
+    roi_index,
     noise,
     noise_start,
     max_range,
@@ -196,19 +199,13 @@ def lidar_scans(
                     pattern[q, 0] * r[a, 0] + pattern[q, 1] * r[a, 1] + pattern[q, 2] * r[a, 2]
                 )
             n += 1
-        if roi[i, 4] != 0.0:
-            lx = r[0, 0] * roi[i, 0] + r[1, 0] * roi[i, 1] + r[2, 0] * roi[i, 2]
-            ly = r[0, 1] * roi[i, 0] + r[1, 1] * roi[i, 1] + r[2, 1] * roi[i, 2]
-            lz = r[0, 2] * roi[i, 0] + r[1, 2] * roi[i, 1] + r[2, 2] * roi[i, 2]
-            for q in range(m):
-                if pattern[q, 0] * lx + pattern[q, 1] * ly + pattern[q, 2] * lz > roi[i, 3]:
-                    for a in range(3):
-                        dirs[n, a] = (
-                            pattern[q, 0] * r[a, 0]
-                            + pattern[q, 1] * r[a, 1]
-                            + pattern[q, 2] * r[a, 2]
-                        )
-                    n += 1
+        for c in range(roi_count[i]):  # the region of interest's directions (roi_counts)
+            q = roi_index[i, c]
+            for a in range(3):
+                dirs[n, a] = (
+                    pattern[q, 0] * r[a, 0] + pattern[q, 1] * r[a, 1] + pattern[q, 2] * r[a, 2]
+                )
+            n += 1
         for k in range(n):
             for a in range(3):
                 deltas[k, a] = (origin[a] + dirs[k, a] * max_range) - origin[a]
