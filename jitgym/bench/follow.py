@@ -384,9 +384,7 @@ def run_benchmark(
     from tqdm import tqdm
 
     specs = [
-        EpisodeSpec(
-            policy, scenario, perception, seed, max_episode_steps, tracker_rule, ray_caster
-        )
+        EpisodeSpec(policy, scenario, perception, seed, max_episode_steps, tracker_rule, ray_caster)
         for policy in policies
         for scenario in scenarios
         for perception in perceptions
@@ -409,7 +407,12 @@ def run_benchmark(
             ):
                 results.append(
                     _episode_result(
-                        spec.policy, spec.scenario, spec.perception, spec.seed, info, reason,
+                        spec.policy,
+                        spec.scenario,
+                        spec.perception,
+                        spec.seed,
+                        info,
+                        reason,
                         **measured,
                     )
                 )

@@ -44,104 +44,106 @@ def run_batched_episodes(
     num_envs: int = 16,
     on_done: Callable[[], None] | None = None,
 ) -> Iterator[tuple[Any, dict[str, Any], str, dict[str, Any]]]:
-    """Fly ``specs`` (:class:`~jitgym.bench.follow.EpisodeSpec` of one group each call or
-    mixed: they are grouped here) in batched envs of up to ``num_envs`` slots.
+    """Fly ``specs`` (:class:`~jitgym.bench.follow.EpisodeSpec`; grouped here by policy,
+    scenario, perception and time limit) in batched envs of up to ``num_envs`` slots.
 
     ``make_kwargs(spec)``: the ``gymnasium.make_vec`` keywords of a spec's env. Yields per
     episode (spec, last step's info, termination reason, measured fields) in completion order.
     """
+    groups: dict[tuple, list[Any]] = {}
+    for spec in specs:
+        key = (spec.policy, spec.scenario, spec.perception, spec.max_episode_steps)
+        groups.setdefault(key, []).append(spec)
+    for group in groups.values():
+        yield from _fly_group(group, make_kwargs(group[0]), num_envs, on_done)
+
+
+def _fly_group(
+    group: list[Any],
+    kwargs: dict[str, Any],
+    num_envs: int,
+    on_done: Callable[[], None] | None,
+) -> Iterator[tuple[Any, dict[str, Any], str, dict[str, Any]]]:
+    """The episodes of one group in one batched env (see :func:`run_batched_episodes`)."""
     import gymnasium as gym
 
     import jitgym  # noqa: F401  (registers the ids)
     from policies import load_policy
 
-    groups: dict[tuple, list[Any]] = {}
-    for spec in specs:
-        key = (spec.policy, spec.scenario, spec.perception, spec.max_episode_steps)
-        groups.setdefault(key, []).append(spec)
-    for (policy_name, _, _, _), group in groups.items():
-        kwargs = make_kwargs(group[0])
-        n = max(1, min(num_envs, len(group)))
-        venv = gym.make_vec(
-            "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
-        )
-        u = venv.unwrapped
-        try:
-            d_star = u.config.follow_distance_m
-            policies = [load_policy(policy_name, u.envs[i]) for i in range(n)]
-            queue = list(group)
-            slot_spec: list[Any] = [None] * n
-            acc: list[dict[str, Any]] = [{} for _ in range(n)]
+    n = max(1, min(num_envs, len(group)))
+    venv = gym.make_vec(
+        "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+    )
+    u = venv.unwrapped
+    try:
+        d_star = u.config.follow_distance_m
+        policies = [load_policy(group[0].policy, u.envs[i]) for i in range(n)]
+        queue = list(group)
+        slot_spec: list[Any] = [None] * n
+        acc: list[dict[str, Any]] = [{} for _ in range(n)]
 
-            def start(slots: list[int], obs: np.ndarray | None) -> np.ndarray:
-                seeds: list[int | None] = [None] * n
-                mask = np.zeros(n, dtype=bool)
-                for i in slots:
-                    spec = queue.pop(0)
-                    slot_spec[i] = spec
-                    seeds[i] = int(spec.seed)
-                    mask[i] = True
-                if obs is None:  # the first reset: every slot
-                    obs, _ = venv.reset(seed=seeds)
-                else:
-                    obs, _ = venv.reset(seed=seeds, options={"reset_mask": mask})
-                for i in slots:
-                    policies[i].reset()
-                    acc[i] = {
-                        "reward": 0.0,
-                        "dist": 0.0,
-                        "view": 0,
-                        "locked": 0,
-                        "steps": 0,
-                        "predict_ms": [],
-                        "t0": time.perf_counter(),
-                    }
-                return obs
+        def start(slots: list[int], obs: np.ndarray | None) -> np.ndarray:
+            """Reset ``slots`` with the next seeds (every slot when ``obs`` is None)."""
+            seeds: list[int | None] = [None] * n
+            mask = np.zeros(n, dtype=bool)
+            for i in slots:
+                spec = queue.pop(0)
+                slot_spec[i] = spec
+                seeds[i] = int(spec.seed)
+                mask[i] = True
+            if obs is None:
+                obs, _ = venv.reset(seed=seeds)
+            else:
+                obs, _ = venv.reset(seed=seeds, options={"reset_mask": mask})
+            for i in slots:
+                policies[i].reset()
+                acc[i] = {"reward": 0.0, "dist": 0.0, "view": 0, "locked": 0, "steps": 0}
+                acc[i]["predict_ms"] = []
+                acc[i]["t0"] = time.perf_counter()
+            return obs
 
-            obs = start(list(range(n)), None)
-            zero = np.zeros(u.single_action_space.shape, dtype=np.float32)
-            while any(s is not None for s in slot_spec):
-                actions = np.zeros((n, *zero.shape), dtype=np.float32)
-                for i in range(n):
-                    if slot_spec[i] is None:
-                        continue
-                    t0 = time.perf_counter()
-                    actions[i] = policies[i].predict(obs[i].copy())
-                    acc[i]["predict_ms"].append((time.perf_counter() - t0) * 1e3)
-                obs, rewards, terms, truncs, infos = venv.step(actions)
-                finished = []
-                for i in range(n):
-                    spec = slot_spec[i]
-                    if spec is None:
-                        continue
-                    a = acc[i]
-                    a["reward"] += float(rewards[i])
-                    a["dist"] += abs(float(infos["distance_m"][i]) - d_star)
-                    a["view"] += int(bool(infos["target_in_view"][i]))
-                    a["locked"] += int(bool(infos["locked_is_target"][i]))
-                    a["steps"] += 1
-                    if not (terms[i] or truncs[i]):
-                        continue
-                    info = _slot_info(infos, i)
-                    reason = info.get("termination_reason") or (
-                        "time_limit" if truncs[i] else ""
-                    )
-                    steps = max(a["steps"], 1)
-                    measured = {
-                        "mean_distance_error_m": a["dist"] / steps,
-                        "fraction_in_view": a["view"] / steps,
-                        "fraction_locked_on_target": a["locked"] / steps,
-                        "total_reward": a["reward"],
-                        "length": a["steps"],
-                        "policy_ms_median": float(np.median(a["predict_ms"])),
-                        "wall_s": time.perf_counter() - a["t0"],
-                    }
-                    yield spec, info, reason, measured
-                    if on_done is not None:
-                        on_done()
-                    slot_spec[i] = None
-                    finished.append(i)
-                if finished and queue:
-                    obs = start(finished[: len(queue)], obs)
-        finally:
-            venv.close()
+        obs = start(list(range(n)), None)
+        shape = u.single_action_space.shape
+        while any(s is not None for s in slot_spec):
+            actions = np.zeros((n, *shape), dtype=np.float32)
+            for i in range(n):
+                if slot_spec[i] is None:
+                    continue  # no seed left for this slot: it idles (autoresets, unread)
+                t0 = time.perf_counter()
+                actions[i] = policies[i].predict(obs[i].copy())
+                acc[i]["predict_ms"].append((time.perf_counter() - t0) * 1e3)
+            obs, rewards, terms, truncs, infos = venv.step(actions)
+            finished = []
+            for i in range(n):
+                spec = slot_spec[i]
+                if spec is None:
+                    continue
+                a = acc[i]
+                a["reward"] += float(rewards[i])
+                a["dist"] += abs(float(infos["distance_m"][i]) - d_star)
+                a["view"] += int(bool(infos["target_in_view"][i]))
+                a["locked"] += int(bool(infos["locked_is_target"][i]))
+                a["steps"] += 1
+                if not (terms[i] or truncs[i]):
+                    continue
+                info = _slot_info(infos, i)
+                reason = info.get("termination_reason") or ("time_limit" if truncs[i] else "")
+                steps = max(a["steps"], 1)
+                measured = {
+                    "mean_distance_error_m": a["dist"] / steps,
+                    "fraction_in_view": a["view"] / steps,
+                    "fraction_locked_on_target": a["locked"] / steps,
+                    "total_reward": a["reward"],
+                    "length": a["steps"],
+                    "policy_ms_median": float(np.median(a["predict_ms"])),
+                    "wall_s": time.perf_counter() - a["t0"],
+                }
+                yield spec, info, reason, measured
+                if on_done is not None:
+                    on_done()
+                slot_spec[i] = None
+                finished.append(i)
+            if finished and queue:
+                obs = start(finished[: len(queue)], obs)
+    finally:
+        venv.close()

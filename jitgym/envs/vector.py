@@ -31,10 +31,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from jitgym.envs import vector_kernels as K
-from jitgym.envs.follow_env import STAGES, FollowEnv
+from jitgym.envs.follow_env import STAGES, FollowEnv, SensorData
 from jitgym.envs.registration import MAX_EPISODE_STEPS
+from jitgym.envs.task import truth_step
+from jitgym.perception.fusion import TargetEstimate
+from jitgym.sensors.lidar import LidarScan
 from jitgym.sim import batched as B
 from jitgym.sim.frames import yaw_frame_matrix
+from jitgym.types import Frame, PersonGroundTruth
 
 _SOURCES = {K.SRC_LIDAR: "lidar", K.SRC_BOX: "box", K.SRC_NONE: "none"}
 
@@ -525,11 +529,6 @@ class FollowVectorEnv(VectorEnv):
 
     def _observe_one(self, i: int, action: np.ndarray, sensed: dict) -> np.ndarray:
         """The rest of FollowEnv._sense_and_observe for env i, on the batched sensing."""
-        from jitgym.envs.follow_env import SensorData
-        from jitgym.envs.task import truth_step
-        from jitgym.sensors.lidar import LidarScan
-        from jitgym.types import Frame, PersonGroundTruth
-
         env = self.envs[i]
         cfg = env.config
         sim = env.sim
@@ -638,8 +637,6 @@ class FollowVectorEnv(VectorEnv):
         the prediction with F and Q built once per dt as TargetFusion.predict builds them, the
         box's measurements, the choice, the gate and filterpy's update; the filter's x and P
         are written back, so the lock and the LiDAR's region of interest read the same state."""
-        from jitgym.perception.fusion import TargetEstimate
-
         fq = self._fq.get(dt)
         if fq is None:  # as TargetFusion.predict builds them
             from filterpy.common import Q_discrete_white_noise
