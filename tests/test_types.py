@@ -79,12 +79,3 @@ def test_track_box_is_read_only_float32() -> None:
     assert t == Track(3, np.array([1.0, 2.0, 3.0, 4.0]), 0.5)
     with pytest.raises(ValueError, match="4 values"):
         Track(1, [1, 2, 3], 0.5)
-
-
-def test_old_names_are_the_same_functions() -> None:
-    from jitgym.tracking.model import box_ops
-    from jitgym.tracking.model.track import Track as OldTrack
-
-    assert box_ops.numpy_iou_cxcywh is iou_cxcywh
-    assert box_ops.numpy_center_distance is center_distance_cxcywh
-    assert OldTrack is Track

@@ -1,10 +1,9 @@
-"""Where identities are lost, from a tracker's result files (the numbers behind run time v1.4 in
-docs/tracker.md).
+"""Where identities are lost, from a tracker's result files.
 
     .venv/bin/python tools/result_diagnostics.py oracle    --gt data/jit_high/test \
-        --pred runs/eval/jittrack-v14ship --out runs/eval/jittrack-v14ship-oracle
+        --pred runs/eval/jittrack --out runs/eval/jittrack-oracle
     .venv/bin/python tools/result_diagnostics.py idchanges --gt data/jit_high/test \
-        --pred runs/eval/jittrack-v14ship
+        --pred runs/eval/jittrack
 
 ``oracle``: every reported box relabelled with the ground-truth id it matches in its frame (one
 to one, Hungarian, IoU ≥ 0.5; unmatched boxes get ids of their own), written as result files:

@@ -485,9 +485,9 @@ def run_ablation(
     ``runtime_from``: a checkpoint whose run-time thresholds (birth / death / output scores,
     e.g. those ``jitgym track tune`` chose for a shipped tracker) every row is scored with, so
     rows differ only in training; None: each row's own defaults. ``runtime_changes``:
-    RuntimeConfig fields changed on top of that (or of the defaults) for every row, e.g. the
-    parts of a shipped run time that were fitted to one network (its learned revival score,
-    its appearance matching, which the rows' networks have no head for).
+    fields of the run time's config changed on top of that (or of the defaults) for every
+    row, e.g. the parts of a shipped run time that were fitted to one network (its learned
+    revival score, its appearance matching, which the rows' networks have no head for).
 
     ``workers > 1`` runs rows in that many spawned processes (each with ``threads`` torch
     threads); ``workers == 1`` runs them here, showing each training's progress bar.
@@ -640,7 +640,7 @@ def add_ablation_command(subparsers: argparse._SubParsersAction) -> None:
         "--runtime",
         metavar="JSON",
         default=None,
-        help="JSON object of RuntimeConfig fields changed for every row (after --runtime-from), "
+        help="JSON object of run-time config fields changed for every row (after --runtime-from), "
         'e.g. \'{"revive_weights": [], "match_appearance": 0}\'',
     )
     p.add_argument(

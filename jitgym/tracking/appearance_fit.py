@@ -1,4 +1,4 @@
-"""Fit the appearance (re-ID) head of a trained tracker on the frozen network (run time v1.5).
+"""Fit the appearance (re-ID) head of a trained tracker on the frozen network.
 
 The head (:class:`~jitgym.tracking.model.appearance.AppearanceHead`) reads a detection query's
 last decoder state and its box's two mean colours. Fitting it leaves every other weight as
@@ -11,7 +11,8 @@ trained:
    drawn from one sequence (its people are the hard negatives: similar clothes, same light).
 3. :func:`verification` measures, on another split, how well the embedding's cosine similarity
    tells whether two detections up to 30 frames apart and within 3 box sizes are one person
-   (ROC AUC), against the colour distance the v1.4 run time reads.
+   (ROC AUC), against the mean-colour distance of two box parts
+   (:func:`~jitgym.tracking.model.runtime.colour_distance`).
 
 ``jitgym track fit-appearance --checkpoint A.pt --data data/jit/train --val data/jit_highv/val
 --out-dir runs/app`` writes ``<out-dir>/<stem>.app.pt`` (the checkpoint with the head) and
@@ -43,11 +44,11 @@ from jitgym.tracking.model.appearance import (
     supervised_contrastive_loss,
 )
 from jitgym.tracking.model.association import embedding_distance
-from jitgym.tracking.model.box_ops import numpy_center_distance
 from jitgym.tracking.model.frozen_network import FrozenNetwork
 from jitgym.tracking.model.model import JitTrackModel
 from jitgym.tracking.model.runtime import box_colours, colour_distance
 from jitgym.tracking.shipped import frames_from_sequence
+from jitgym.types import center_distance_cxcywh
 
 MIN_SCORE = 0.4
 """Detections kept for fitting: track-free decoder score ≥ this (between the run time's
@@ -139,10 +140,10 @@ def train_appearance_head(
     schedule: str = "constant",
 ) -> tuple[AppearanceHead, list[float]]:
     """A head trained on ``samples`` (supervised contrastive loss, Adam); returns it (eval
-    mode) and the loss every step. ``crop``: with the crop branch (run time v1.7), whose
-    crops are mirrored left–right at random in training. ``schedule``: the learning rate
-    stays ``lr`` (``"constant"``, v1.5–v1.7) or falls along a half cosine to 0 over the
-    steps (``"cosine"``)."""
+    mode) and the loss every step. ``crop``: with the crop branch
+    (``ModelConfig.appearance_crop``), whose crops are mirrored left–right at random in
+    training. ``schedule``: the learning rate stays ``lr`` (``"constant"``) or falls along a
+    half cosine to 0 over the steps (``"cosine"``)."""
     if len(samples) < 2:
         raise ValueError(f"training an appearance head needs >= 2 samples, got {len(samples)}")
     if schedule not in SCHEDULES:
@@ -240,7 +241,7 @@ def verification(
         for i in rng.choice(rows, size=min(anchors_per_sequence, rows.size), replace=False):
             gap = samples.frame[rows] - samples.frame[i]
             near = rows[(gap >= 1) & (gap <= max_gap)]
-            dist = numpy_center_distance(samples.boxes[[i]], samples.boxes[near], aspect)[0]
+            dist = center_distance_cxcywh(samples.boxes[[i]], samples.boxes[near], aspect)[0]
             near = near[dist < max_distance]
             same.append(samples.person[near] == samples.person[i])
             emb_dist.append(embedding_distance(emb[[i]], emb[near])[0])

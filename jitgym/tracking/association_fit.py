@@ -44,11 +44,10 @@ from jitgym.tracking.model.config import (
 )
 from jitgym.tracking.model.runtime import DetectionRuleTracker, FrameEvent
 from jitgym.tracking.shipped import frames_from_sequence
-from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
+from jitgym.types import iou_cxcywh
 
 MATCH_IOU = 0.5
 """IoU at which a box is a ground-truth person (the evaluation's threshold)."""
-
 
 
 @dataclass(frozen=True)
@@ -108,7 +107,7 @@ def match_people(boxes_xywh: np.ndarray, gt_xywh: np.ndarray, gt_ids: np.ndarray
         b = np.reshape(b, (-1, 4)).astype(np.float64)
         return np.c_[b[:, :2] + 0.5 * b[:, 2:], b[:, 2:]]
 
-    overlap = numpy_iou_cxcywh(cxcywh(boxes_xywh), cxcywh(gt_xywh))
+    overlap = iou_cxcywh(cxcywh(boxes_xywh), cxcywh(gt_xywh))
     rows, cols = linear_sum_assignment(-overlap)
     for r, c in zip(rows, cols, strict=True):
         if overlap[r, c] >= MATCH_IOU:
@@ -398,9 +397,7 @@ def fit_association(
     }
     for ckpt, item in zip(checkpoints, loaded, strict=True):
         model = item.model
-        model.config = model.config.replace(
-            runtime=replace_runtime(model.config.runtime, **change)
-        )
+        model.config = model.config.replace(runtime=replace_runtime(model.config.runtime, **change))
         target = out_dir / f"{Path(ckpt).stem}.assoc.pt"
         fit_meta = {
             "val": str(val_root),

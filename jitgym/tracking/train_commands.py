@@ -296,13 +296,13 @@ def add_fit_appearance_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--crop",
         action="store_true",
-        help="the head also reads each box's 32x16 RGB crop through a small CNN (run time v1.7)",
+        help="the head also reads each box's 32x16 RGB crop through a small CNN",
     )
     p.add_argument(
         "--schedule",
         choices=("constant", "cosine"),
         default="constant",
-        help="learning rate: constant (v1.7) or a half cosine to 0 over the steps",
+        help="learning rate: constant or a half cosine to 0 over the steps",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_fit_appearance)
@@ -365,7 +365,8 @@ def add_run_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--runtime",
         metavar="JSON",
-        help="JSON object of RuntimeConfig fields to change, e.g. '{\"camera_motion\": false}'",
+        help="JSON object of fields of the run time's config (DetectionRuleConfig or "
+        "MotrRuleConfig) to change, e.g. '{\"camera_motion\": false}'",
     )
     p.add_argument(
         "--threads", type=int, default=2, help="CPU threads (1 when other jobs share the CPU)"
@@ -479,7 +480,8 @@ def add_set_runtime_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--runtime",
         metavar="JSON",
-        help="JSON object of RuntimeConfig fields to change (after --runtime-from)",
+        help="JSON object of fields of the run time's config (DetectionRuleConfig or "
+        "MotrRuleConfig) to change (after --runtime-from)",
     )
     p.add_argument("--out", required=True, help="the checkpoint to write (not --checkpoint)")
     p.add_argument("--json", action="store_true")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from jitgym.tracking.model.box_ops import numpy_iou_cxcywh, pairwise_iou
+from jitgym.tracking.model.box_ops import pairwise_iou
 from jitgym.tracking.model.config import (
     DetectionRuleConfig,
     MotrRuleConfig,
@@ -20,7 +20,7 @@ from jitgym.tracking.model.runtime import (
     JitTrackTracker,
     MotrRuleTracker,
 )
-from jitgym.types import Track
+from jitgym.types import Track, iou_cxcywh
 
 from .synthetic import HEIGHT, WIDTH, gate_network, render, rgb_uint8, tiny_model_config
 
@@ -325,7 +325,6 @@ def test_box_colours_equal_the_slice_means_to_the_bit(dtype) -> None:
 
 
 def test_suppress_is_greedy_nms_in_score_order() -> None:
-    from jitgym.tracking.model.box_ops import numpy_iou_cxcywh
     from jitgym.tracking.model.runtime import _suppress
 
     rng = np.random.default_rng(1)
@@ -335,7 +334,7 @@ def test_suppress_is_greedy_nms_in_score_order() -> None:
         order = rng.permutation(n)
         kept: list[int] = []
         for q in order:  # keep a box unless an earlier kept one overlaps it by IoU > 0.5
-            if not kept or numpy_iou_cxcywh(boxes[q : q + 1], boxes[kept]).max() <= 0.5:
+            if not kept or iou_cxcywh(boxes[q : q + 1], boxes[kept]).max() <= 0.5:
                 kept.append(int(q))
         np.testing.assert_array_equal(_suppress(order, boxes, 0.5), kept)
 
@@ -377,7 +376,7 @@ def test_appearance_weight_and_gate_in_the_iou_matching() -> None:
     dets = np.array([[0.40, 0.5, 0.1, 0.2], [0.45, 0.5, 0.1, 0.2]])
     tracks = np.array([[0.425, 0.5, 0.1, 0.2], [0.425, 0.5, 0.1, 0.2]])
     iou = 0.075 / 0.125  # overlap 0.075 of union 0.125 (widths) → 0.6 with either detection
-    np.testing.assert_allclose(numpy_iou_cxcywh(tracks, dets), np.full((2, 2), iou))
+    np.testing.assert_allclose(iou_cxcywh(tracks, dets), np.full((2, 2), iou))
     # Track 0 looks like detection 1, track 1 like detection 0: appearance breaks the tie.
     distance = np.array([[0.9, 0.1], [0.1, 0.9]])
     assert sorted(_match_iou(tracks, dets, 0.3, distance=distance, appearance_weight=0.5)) == [

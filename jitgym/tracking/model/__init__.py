@@ -8,13 +8,16 @@ Entry points:
 - :class:`~.model.JitTrackModel`, the network.
 - :func:`~.clip_forward.forward_clip` (one training step's loss dict for a clip) and
   :class:`~.losses.ClipCriterion`.
-- :class:`~.runtime.JitTrackTracker` (``reset()``, ``update(rgb) -> list[Track]``) and
-  :class:`~.track.Track`.
+- The trackers (``reset()``, ``update(rgb) -> list[Track]``): :class:`~.runtime.MotrRuleTracker`
+  (:class:`~.config.MotrRuleConfig`, MOTR's track-query rule) and
+  :class:`~.runtime.DetectionRuleTracker` (:class:`~.config.DetectionRuleConfig`, the shipped
+  files' detection-reporting rule), both :class:`~.runtime.JitTrackTracker`, over one
+  :class:`~.frozen_network.FrozenNetwork`; :class:`~.runtime.FrameEvent` is what an observer
+  receives after every frame. :class:`~jitgym.types.Track` is in :mod:`jitgym.types`.
 - :func:`~.checkpoint.save_checkpoint`, :func:`~.checkpoint.load_checkpoint`.
 - :func:`~.bench.bench_tracker`.
 
-Names are imported lazily, so ``from jitgym.tracking.model.track import Track`` (what the env
-needs for the oracle backend) does not import torch.
+Names are imported lazily, so importing the package does not import torch.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ _EXPORTS = {
     "DenoisingConfig": "config",
     "LossConfig": "config",
     "ModelConfig": "config",
+    "DetectionRuleConfig": "config",
+    "MotrRuleConfig": "config",
     "QIMConfig": "config",
     "RuntimeConfig": "config",
     "TrackerConfig": "config",
@@ -42,8 +47,12 @@ _EXPORTS = {
     "ClipCriterion": "losses",
     "JitTrackModel": "model",
     "TrackQueries": "model",
+    "FrozenNetwork": "frozen_network",
+    "DetectionRuleTracker": "runtime",
+    "FrameEvent": "runtime",
     "JitTrackTracker": "runtime",
-    "Track": "track",
+    "MotrRuleTracker": "runtime",
+    "Tracklet": "runtime",
     "bench_tracker": "bench",
 }
 

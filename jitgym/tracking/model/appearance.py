@@ -1,21 +1,23 @@
 """Appearance embedding (re-ID) head: who a detection is, beside where it is.
 
-The association of run time v1.4 tells people apart by where they are and by the mean colour
-of two parts of their box. People in the synthetic scenes are dressed alike on purpose (the
-distractor wears the target's clothes, a third of the crowd its shirt), so those cues fail where
-people cross. This head maps a detection query's last decoder state (what the decoder gathered
-about the object) and the box's two mean colours to a unit vector; it is trained afterwards on
-the frozen tracker, with a supervised contrastive loss over the synthetic people's ids
-(:mod:`jitgym.tracking.appearance_fit`), so that detections of one person lie close. The run
-time keeps a running mean embedding per track; the learned association scores read the cosine
-distance (:data:`~.config.REVIVAL_FEATURE_CATALOGUE`, :data:`~.config.MATCH_FEATURE_CATALOGUE`).
-Not in the paper (MOTR's track queries carry identity implicitly; JitTrack adds nothing here).
+Where a box is and the mean colour of two parts of it do not tell people apart where they
+cross: people in the synthetic scenes are dressed alike on purpose (the distractor wears the
+target's clothes, a third of the crowd its shirt). This head maps a detection query's last
+decoder state (what the decoder gathered about the object) and the box's two mean colours to a
+unit vector; it is trained afterwards on the frozen tracker, with a supervised contrastive loss
+over the synthetic people's ids (:mod:`jitgym.tracking.appearance_fit`), so that detections of
+one person lie close. :class:`~.runtime.DetectionRuleTracker` keeps a running mean embedding
+per track (``embedding_momentum``); its matching reads the cosine distance
+(``match_appearance``, ``match_appearance_gate`` of :class:`~.config.DetectionRuleConfig`) and
+so does its revival network (the ``embedding_distance`` feature of
+:data:`~.config.REVIVAL_FEATURE_CATALOGUE`). Not in the paper (MOTR's track queries carry
+identity implicitly; JitTrack adds nothing here).
 
-Run time v1.7 adds an optional crop branch (``crop=True``; ``ModelConfig.appearance_crop``): a
-small CNN (:class:`CropEncoder`) reads each box's RGB crop (:func:`box_crops`, 32×16 with a
-margin) and its pooled features join the head's input. The decoder state was trained to find
-people, not to tell them apart; the crop keeps the pixels of the shirt, trousers, skin and
-height that do. Fitted jointly with the rest of the head, on the frozen tracker.
+An optional crop branch (``crop=True``; ``ModelConfig.appearance_crop``): a small CNN
+(:class:`CropEncoder`) reads each box's RGB crop (:func:`box_crops`, 32×16 with a margin) and
+its pooled features join the head's input. The decoder state was trained to find people, not
+to tell them apart; the crop keeps the pixels of the shirt, trousers, skin and height that do.
+Fitted jointly with the rest of the head, on the frozen tracker.
 """
 
 from __future__ import annotations

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jitgym.types import center_distance_cxcywh as numpy_center_distance
-from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
+from jitgym.types import center_distance_cxcywh, iou_cxcywh
 
 from .config import REVIVAL_FEATURE_CATALOGUE, score_weight_count
 
@@ -68,15 +67,15 @@ def revival_features(
             f"predicted must have shape {lost.shape} and speed ({m},); got {predicted.shape} "
             f"and {speed.shape}"
         )
-    dist = numpy_center_distance(born, lost, aspect)
-    overlap = numpy_iou_cxcywh(born, lost)
+    dist = center_distance_cxcywh(born, lost, aspect)
+    overlap = iou_cxcywh(born, lost)
     col = _known(colour, (n, m), UNKNOWN_COLOUR)
     heights = np.abs(
         np.log(np.maximum(born[:, None, 3], 1e-6) / np.maximum(lost[None, :, 3], 1e-6))
     )
     age = np.broadcast_to(np.asarray(ages, np.float64)[None, :], (n, m))
     log_dist = np.log1p(dist)
-    moved = numpy_center_distance(born, predicted, aspect)
+    moved = center_distance_cxcywh(born, predicted, aspect)
     log_moved = np.log1p(moved)
     feats = np.stack(
         (
@@ -90,7 +89,7 @@ def revival_features(
             np.ones((n, m)),
             moved,
             log_moved,
-            numpy_iou_cxcywh(born, predicted),
+            iou_cxcywh(born, predicted),
             age * log_moved,
             np.broadcast_to(np.log1p(speed)[None, :], (n, m)),
             _known(embedding, (n, m), UNKNOWN_EMBEDDING),
@@ -117,7 +116,7 @@ def select_features(
 
 
 def box_speed(velocity: np.ndarray, boxes: np.ndarray, aspect: float) -> np.ndarray:
-    """Speeds (M,) in box sizes (``sqrt(w h)``, as :func:`~.box_ops.numpy_center_distance`)
+    """Speeds (M,) in box sizes (``sqrt(w h)``, as :func:`jitgym.types.center_distance_cxcywh`)
     per frame of centre velocities ``velocity`` (M, 2) of normalised cxcywh ``boxes`` (M, 4)."""
     velocity = np.reshape(velocity, (-1, 2)).astype(np.float64)
     boxes = np.reshape(boxes, (-1, 4)).astype(np.float64)

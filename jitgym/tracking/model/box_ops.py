@@ -2,8 +2,7 @@
 tensors; "cxcywh" is centre x, centre y, width, height and "xyxy" is left, top, right, bottom, in
 whatever unit the caller uses (normalised image units inside the model).
 
-The numpy box operations (the run time's, the env's, the peers') are in :mod:`jitgym.types`;
-``numpy_iou_cxcywh`` and ``numpy_center_distance`` here are their old names.
+The numpy box operations (the run time's, the env's, the peers') are in :mod:`jitgym.types`.
 """
 
 from __future__ import annotations
@@ -11,16 +10,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from jitgym.types import center_distance_cxcywh as numpy_center_distance
-from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
-
 __all__ = [
     "cxcywh_to_xyxy",
     "elementwise_giou",
     "elementwise_iou",
     "inverse_sigmoid",
-    "numpy_center_distance",
-    "numpy_iou_cxcywh",
     "pairwise_giou",
     "pairwise_iou",
     "xyxy_to_cxcywh",

@@ -10,7 +10,7 @@ reference boxes with it before the frame is decoded.
 
 This is not in the JitTrack paper (its motion-aware query rectification learns a bias from the
 current frame instead); it is the camera-motion compensation of BoT-SORT (Aharon et al. 2022)
-applied to the query references, switchable with ``RuntimeConfig.camera_motion``.
+applied to the query references, switchable with ``DetectionRuleConfig.camera_motion``.
 """
 
 from __future__ import annotations

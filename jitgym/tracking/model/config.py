@@ -170,7 +170,7 @@ class ModelConfig:
     ``jitgym track train`` builds)."""
     appearance_crop: bool = False
     """The appearance head also reads a 32×16 RGB crop of each box through a small CNN
-    (:class:`~.appearance.CropEncoder`, run time v1.7; ``fit-appearance --crop``)."""
+    (:class:`~.appearance.CropEncoder`; ``fit-appearance --crop``)."""
 
     def __post_init__(self) -> None:
         for name in ("image_width", "image_height"):
@@ -293,11 +293,11 @@ class LossConfig:
     """Weight of the track-free detection loss (not in the paper or MOTR): every
     clip frame that has track queries is decoded a second time without them, and that pass's
     detection queries are matched (Hungarian) to *all* the frame's objects and trained with the
-    same focal / L1 / GIoU terms (drift-weighted with ``drift_loss``). The v1.2 run time
-    reports the track-free pass's detections in every frame, while MOTR's loss trains that
-    pass only on a clip's first frame (tracked objects are background for detection queries
-    when tracks are present). 0 turns it off (v1 checkpoints were trained without it:
-    :data:`LEGACY_DEFAULTS`)."""
+    same focal / L1 / GIoU terms (drift-weighted with ``drift_loss``).
+    :class:`~.runtime.DetectionRuleTracker` reports the track-free pass's detections in every
+    frame, while MOTR's loss trains that pass only on a clip's first frame (tracked objects are
+    background for detection queries when tracks are present). 0 turns it off (checkpoints
+    stored without this field were trained without it: :data:`LEGACY_DEFAULTS`)."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -32,8 +32,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from jitgym.types import Track
-from jitgym.types import iou_cxcywh as numpy_iou_cxcywh
+from jitgym.types import Track, iou_cxcywh
 
 from .association import (
     association_scores,
@@ -174,7 +173,7 @@ def _suppress(order: np.ndarray, boxes: np.ndarray, max_iou: float) -> np.ndarra
     order = np.asarray(order, dtype=np.int64)
     if order.size == 0:
         return order
-    over = numpy_iou_cxcywh(boxes[order], boxes[order]) > max_iou  # symmetric, to the bit
+    over = iou_cxcywh(boxes[order], boxes[order]) > max_iou  # symmetric, to the bit
     suppressed = np.zeros(len(order), dtype=bool)
     kept: list[int] = []
     for i in range(len(order)):
@@ -203,11 +202,9 @@ def _match_iou(
     ``min_iou`` and distance ≤ ``gate`` where known)."""
     if len(a) == 0 or len(b) == 0:
         return []
-    overlap = numpy_iou_cxcywh(a.reshape(-1, 4), b.reshape(-1, 4))
+    overlap = iou_cxcywh(a.reshape(-1, 4), b.reshape(-1, 4))
     if a_seen is not None and w > 0:
-        overlap = (1.0 - w) * overlap + w * numpy_iou_cxcywh(
-            a_seen.reshape(-1, 4), b.reshape(-1, 4)
-        )
+        overlap = (1.0 - w) * overlap + w * iou_cxcywh(a_seen.reshape(-1, 4), b.reshape(-1, 4))
     if distance is None:  # assign on IoU, then keep the pairs above min_iou
         rows, cols = linear_sum_assignment(-overlap)
         pairs = zip(rows, cols, strict=True)
@@ -221,12 +218,12 @@ def _match_iou(
 
 def _overlaps(box: np.ndarray, others: np.ndarray, max_iou: float) -> bool:
     """Whether ``box`` (4,) overlaps any of ``others`` (K, 4) by IoU > ``max_iou``."""
-    return len(others) > 0 and numpy_iou_cxcywh(box[None], others).max() > max_iou
+    return len(others) > 0 and iou_cxcywh(box[None], others).max() > max_iou
 
 
 def _pairwise_iou(boxes: np.ndarray) -> np.ndarray:
     """IoU (Q, Q) of normalised cxcywh boxes (Q, 4)."""
-    return numpy_iou_cxcywh(boxes, boxes)
+    return iou_cxcywh(boxes, boxes)
 
 
 def _rows(tracklets: list[Tracklet], name: str, width: int, dtype: type) -> np.ndarray:
@@ -454,10 +451,7 @@ class JitTrackTracker:
             if len(kept_boxes) + len(born) >= rc.max_tracks:
                 break
             occupied = np.concatenate(taken)
-            if (
-                len(occupied)
-                and numpy_iou_cxcywh(det_boxes[q : q + 1], occupied).max() > rc.birth_iou
-            ):
+            if len(occupied) and iou_cxcywh(det_boxes[q : q + 1], occupied).max() > rc.birth_iou:
                 continue  # an object already tracked (or born this frame)
             born.append(int(q))
             taken.append(det_boxes[q : q + 1])
@@ -661,8 +655,7 @@ class DetectionRuleTracker(JitTrackTracker):
         seen_boxes = np.concatenate((np.reshape(seen, (-1, 4)), det_boxes[born].reshape(-1, 4)))
         unseen = np.full((1, self._emb_dim), np.nan)
         observed = np.concatenate(
-            [det_embedding[[match[m]]] if m in match else unseen for m in kept]
-            + [born_embedding]
+            [det_embedding[[match[m]]] if m in match else unseen for m in kept] + [born_embedding]
         )
         queries = net.propagate(out, [n_det + m for m in kept], src, born)
         for k, m in enumerate(kept):
