@@ -18,13 +18,12 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from .config import TrackerConfig
 from .denoising import make_denoising_queries
 from .losses import ClipCriterion, FrameLoss, FrameTargets, drift_weights
-from .model import JitTrackModel, TrackQueries
+from .model import JitTrackModel, TrackQueries, resize_to_input
 from .qim import perturb_track_boxes, select_training_tracks
 
 Frame = Mapping[str, Any]
@@ -45,16 +44,7 @@ def clip_images(clip: Sequence[Frame], config: TrackerConfig, device: torch.devi
         if img.dim() != 3 or img.shape[0] != 3:
             raise ValueError(f"frame {t}: image must be (3, H, W), got {tuple(img.shape)}")
         images.append(img)
-    batch = torch.stack(images)
-    if batch.shape[-2:] != (m.image_height, m.image_width):
-        batch = F.interpolate(
-            batch,
-            size=(m.image_height, m.image_width),
-            mode="bilinear",
-            align_corners=False,
-            antialias=True,
-        )
-    return batch
+    return resize_to_input(torch.stack(images), m)
 
 
 def clip_targets(

@@ -13,12 +13,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from .appearance import box_crops
 from .camera_motion import CameraMotion
-from .model import EncodedFrames, FrameOutput, JitTrackModel, TrackQueries
+from .model import EncodedFrames, FrameOutput, JitTrackModel, TrackQueries, resize_to_input
 from .onnx_network import OnnxNetwork, resolve_backend
 
 
@@ -94,18 +93,9 @@ class FrozenNetwork:
         """uint8 (H, W, 3) RGB → (1, 3, h, w) float in [0, 1] at the model's input size
         (bilinear with antialiasing); ValueError on anything else."""
         check_rgb(rgb)
-        m = self.model.config.model
         img = torch.from_numpy(np.ascontiguousarray(rgb)).to(self.device)
         img = img.permute(2, 0, 1)[None].float().div_(255.0)
-        if img.shape[-2:] != (m.image_height, m.image_width):
-            img = F.interpolate(
-                img,
-                size=(m.image_height, m.image_width),
-                mode="bilinear",
-                align_corners=False,
-                antialias=True,
-            )
-        return img
+        return resize_to_input(img, self.model.config.model)
 
     def start_camera_motion(self, rgb: np.ndarray) -> Callable[[], np.ndarray]:
         """Start estimating the image motion (2, 3) from the previous frame to ``rgb``; the

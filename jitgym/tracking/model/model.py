@@ -23,11 +23,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .appearance import AppearanceHead
 from .backbone import Backbone, Encoder
-from .config import BACKBONE_PRECISIONS, TrackerConfig
+from .config import BACKBONE_PRECISIONS, ModelConfig, TrackerConfig
 from .decoder import Decoder
 from .denoising import DenoisingQueries, build_attention_mask
 from .heatmap import CenterHead, HeatmapOutput, topk_boxes
@@ -188,6 +189,21 @@ def checked_outputs(
     return (
         _rows_output(decoded, slice(0, split), heat, decoded.motion_bias, decoded.dilution),
         _rows_output(decoded, slice(split, None), heat, None, free_w),
+    )
+
+
+def resize_to_input(images: Tensor, m: ModelConfig) -> Tensor:
+    """Images (N, 3, h, w) at the model's input size (N, 3, image_height, image_width):
+    bilinear with antialiasing, as training and the run time both resize; unchanged where
+    they are that size already."""
+    if images.shape[-2:] == (m.image_height, m.image_width):
+        return images
+    return F.interpolate(
+        images,
+        size=(m.image_height, m.image_width),
+        mode="bilinear",
+        align_corners=False,
+        antialias=True,
     )
 
 
