@@ -24,6 +24,57 @@ def _text(rgb: np.ndarray, text: str, org: tuple[int, int], color, font_scale: f
         cv2.putText(rgb, text, org, cv2.FONT_HERSHEY_SIMPLEX, font_scale, c, thickness, cv2.LINE_AA)
 
 
+Rect = tuple[int, int, int, int]
+"""A text's pixel rectangle: left, top, right, bottom (exclusive)."""
+
+
+def _text_rect(text: str, org: tuple[int, int], font_scale: float) -> Rect:
+    """The pixels ``text`` covers with its baseline's left end at ``org`` (outline included)."""
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 2)
+    return (org[0], org[1] - th, org[0] + tw, org[1] + base)
+
+
+def rects_overlap(a: Rect, b: Rect) -> bool:
+    """Whether two rectangles share a pixel."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def box_label_layout(
+    box_xywh: np.ndarray,
+    frame_shape: tuple[int, ...],
+    label: str | None,
+    label_below: str | None,
+    scale: int = 1,
+) -> dict[str, tuple[tuple[int, int], Rect]]:
+    """Where :func:`draw_box` writes a box's labels: ``{"label" | "label_below": (origin,
+    rectangle)}`` for those given, on a frame of ``frame_shape`` (H·scale, W·scale, ...).
+
+    ``label`` goes above the box's top-left corner and ``label_below`` under its bottom-left
+    corner, each moved inside the frame where the box touches its edge; where the two would
+    still share a pixel (a short box at the top or bottom edge), ``label_below`` moves to the
+    right of ``label`` on its baseline."""
+    x, y, w, h = (float(v) * scale for v in box_xywh)
+    left, top = int(round(x)), int(round(y))
+    bottom = int(round(y + h)) - 1
+    font_scale = 0.3 * scale
+    height = frame_shape[0]
+    out: dict[str, tuple[tuple[int, int], Rect]] = {}
+    if label:
+        (_, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
+        org = (left, max(top - 3, th + 2))
+        out["label"] = (org, _text_rect(label, org, font_scale))
+    if label_below:
+        (_, th), base = cv2.getTextSize(label_below, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
+        org = (left, min(bottom + 3 + th, height - base - 1))
+        rect = _text_rect(label_below, org, font_scale)
+        if "label" in out and rects_overlap(rect, out["label"][1]):
+            above_org, above = out["label"]
+            org = (above[2] + 3 * scale, above_org[1])
+            rect = _text_rect(label_below, org, font_scale)
+        out["label_below"] = (org, rect)
+    return out
+
+
 def draw_box(
     rgb: np.ndarray,
     box_xywh: np.ndarray,
@@ -33,23 +84,17 @@ def draw_box(
     scale: int = 1,
     label_below: str | None = None,
 ) -> None:
-    """Draw ``box_xywh`` (pixels of the unscaled frame) on ``rgb`` (H·scale, W·scale, 3).
-
-    ``label`` is written above the box's top-left corner, ``label_below`` under its bottom-left
-    corner, so that two labels of one box never overprint each other (each moves inside the
-    frame where the box touches its edge)."""
+    """Draw ``box_xywh`` (pixels of the unscaled frame) on ``rgb`` (H·scale, W·scale, 3), with
+    ``label`` above it and ``label_below`` under it where :func:`box_label_layout` places them
+    (the two never overprint each other)."""
     x, y, w, h = (float(v) * scale for v in box_xywh)
     p0 = (int(round(x)), int(round(y)))
     p1 = (int(round(x + w)) - 1, int(round(y + h)) - 1)
     cv2.rectangle(rgb, p0, p1, tuple(int(c) for c in color), thickness)
-    font_scale = 0.3 * scale
-    height = rgb.shape[0]
-    if label:
-        (_, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
-        _text(rgb, label, (p0[0], max(p0[1] - 3, th + 2)), color, font_scale)
-    if label_below:
-        (_, th), base = cv2.getTextSize(label_below, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
-        _text(rgb, label_below, (p0[0], min(p1[1] + 3 + th, height - base - 1)), color, font_scale)
+    layout = box_label_layout(box_xywh, rgb.shape, label, label_below, scale)
+    for key, text in (("label", label), ("label_below", label_below)):
+        if key in layout:
+            _text(rgb, text, layout[key][0], color, 0.3 * scale)
 
 
 def upscale(rgb: np.ndarray, scale: int) -> np.ndarray:

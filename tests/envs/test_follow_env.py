@@ -221,3 +221,23 @@ def test_perception_kwargs_the_backend_does_not_take_raise_a_clear_error():
         gym.make("jitgym/Follow-v0", perception_kwargs={"miss_rate": 0.0})
     with pytest.raises(ValueError, match=r"'oracle' takes no perception_kwargs \['threads'\]"):
         gym.make("jitgym/Follow-v0", perception="oracle", perception_kwargs={"threads": 1})
+
+
+def test_render_rgb_array_lock_label_and_locked_id_do_not_overprint():
+    """The locked track's id and its LOCK label, as ``render`` draws them, cover disjoint
+    rectangles, and each is drawn where the layout puts it."""
+    from jitgym.viz import ROLE_COLORS, box_label_layout, rects_overlap
+
+    env = gym.make("jitgym/FollowStraight-v0", render_mode="rgb_array", perception="oracle")
+    env.reset(seed=0)
+    env.step(np.zeros(4, dtype=np.float32))
+    frame = env.render()
+    locked = env.unwrapped.sensor_data().locked
+    assert locked is not None
+    layout = box_label_layout(locked.box_xywh_px, frame.shape, str(locked.id), "LOCK", scale=2)
+    above, below = layout["label"][1], layout["label_below"][1]
+    assert not rects_overlap(above, below)
+    colour = np.all(frame == np.array(ROLE_COLORS["locked"], np.uint8), axis=2)
+    for x0, y0, x1, y1 in (above, below):
+        assert colour[max(y0, 0) : y1, max(x0, 0) : x1].any()  # text of the locked colour
+    env.close()
