@@ -57,7 +57,8 @@ def test_shipped_tracker_mot_rows(name: str, sequence_frames) -> None:
     rows = _mot_rows(name, sequence_frames)
     path = HERE / f"mot_rows_{name}.txt"
     if UPDATE:
-        np.savetxt(path, rows, fmt=["%d", "%d", "%.3f", "%.3f", "%.3f", "%.3f", "%.5f"], delimiter=",")
+        fmt = ["%d", "%d", "%.3f", "%.3f", "%.3f", "%.3f", "%.5f"]
+        np.savetxt(path, rows, fmt=fmt, delimiter=",")
     want = np.loadtxt(path, delimiter=",", ndmin=2)
     assert len(want) > 100, "the golden sequence should give the tracker work"
     assert rows.shape == want.shape, f"{name}: {len(rows)} rows, golden {len(want)}"
@@ -142,4 +143,6 @@ def test_env_observations_with_shipped_tracker(name: str) -> None:
     np.testing.assert_allclose(
         got["observations"], want["observations"], atol=1e-5, err_msg=f"{name}: observations"
     )
-    np.testing.assert_allclose(got["rewards"], want["rewards"], atol=1e-6, err_msg=f"{name}: rewards")
+    np.testing.assert_allclose(
+        got["rewards"], want["rewards"], atol=1e-6, err_msg=f"{name}: rewards"
+    )
