@@ -82,50 +82,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def runtime_version(rt, app_fit: dict | None) -> str:
-    """The run-time version a RuntimeConfig corresponds to (the names CHANGELOG.md uses)."""
-    if getattr(rt, "shared_detections", False):
-        return "v1.11"
-    if getattr(rt, "crop_batch_stats", False):
-        return "v1.10"
-    if getattr(rt, "revive_hidden", 0):
-        return "v1.9"
-    if (
-        getattr(rt, "report_size_momentum", 0) > 0
-        or getattr(rt, "report_track_blend", 0) > 0
-        or getattr(rt, "report_centre_blend", 0) > 0
-        or getattr(rt, "coast_score", 1) < 1
-        or getattr(rt, "revive_low_score", 1) < 1
-    ):
-        return "v1.8"
-    if app_fit and app_fit.get("crop"):
-        return "v1.7"
-    if rt.match_appearance > 0 or rt.match_appearance_gate < 2 or rt.report_score > 0:
-        return "v1.6"
-    reads = set(rt.revive_feature_names) | set(rt.match_feature_names)
-    if app_fit or rt.velocity_gain > 0 or "embedding_distance" in reads:
-        return "v1.5"
-    if rt.revive_weights:
-        return "v1.4"
-    if rt.seen_weight:
-        return "v1.3"
-    return "v1.2" if rt.report_detections else "v1.1"
-
-
 def runtime_lines(rt, fit: dict, app_fit: dict | None, tuning: dict | None) -> list[str]:
-    """One line per run-time fact of ``rt`` (a RuntimeConfig)."""
-    lines = [f"- Version: {runtime_version(rt, app_fit)}."]
-    if not rt.report_detections:
-        return lines + [
-            "- Rule: MOTR's (tracks reported with their own boxes and scores).",
+    """One line per run-time fact of ``rt`` (a MotrRuleConfig or a DetectionRuleConfig)."""
+    if rt.rule == "motr":
+        return [
+            "- Rule: `motr` (`MotrRuleTracker`): tracks reported with their own boxes and scores.",
             f"- Birth score: {rt.birth_score:g}.",
             f"- Death: after {rt.miss_tolerance} frame(s) below {rt.death_score:g}.",
             f"- Output score: {rt.output_score:g}.",
             f"- Duplicate IoU: {rt.duplicate_iou:g}; birth IoU: {rt.birth_iou:g}.",
-            f"- Camera-motion compensation: {'on' if rt.camera_motion else 'off'}.",
-            f"- Lost-track memory: {rt.revive_frames} frames (revive IoU {rt.revive_iou:g}).",
         ]
-    lines += [
+    lines = [
+        "- Rule: `detections` (`DetectionRuleTracker`).",
         "- Reported boxes: the track-free pass's detections with score ≥ "
         f"{rt.birth_score:g} (NMS IoU {rt.duplicate_iou:g}).",
         "- Ids: each reported box takes the id of the track it matches (Hungarian).",
@@ -152,39 +120,25 @@ def runtime_lines(rt, fit: dict, app_fit: dict | None, tuning: dict | None) -> l
         f"- Lost-track memory: {rt.revive_frames} frames.",
     ]
     if rt.revive_weights:
-        lines.append(f"- Revival: a learned score, revive above log-odds {rt.revive_threshold:g}.")
-        if getattr(rt, "revive_hidden", 0):
-            lines.append(
-                f"- Revival score: {rt.revive_hidden} tanh units, the mean of "
-                f"{fit.get('revive_members', '?')} networks of {fit.get('revive_hidden', '?')}."
-            )
-        lines.append(
+        lines += [
+            f"- Revival: a network of {rt.revive_hidden} tanh units (the mean of "
+            f"{fit.get('revive_members', '?')} networks of {fit.get('revive_hidden', '?')}), "
+            f"revive above log-odds {rt.revive_threshold:g}.",
             f"- Revival fit: `jitgym track fit-association` on {fit.get('sequences', '?')} "
-            f"sequences of `{fit.get('val', '?')}`."
-        )
-        lines.append(
-            f"- Revival features: {', '.join(n for n in rt.revive_feature_names if n != 'bias')}."
-        )
+            f"sequences of `{fit.get('val', '?')}`.",
+            f"- Revival features: {', '.join(n for n in rt.revive_feature_names if n != 'bias')}.",
+        ]
     else:
-        lines.append(
-            f"- Revival: IoU ≥ {rt.revive_iou:g}"
-            + (
-                f", or a centre within {rt.revive_distance:g} box sizes"
-                if rt.revive_distance
-                else ""
-            )
-            + (f", colour distance < {rt.revive_colour:g}" if rt.revive_colour else "")
-            + "."
-        )
+        lines.append("- Revival: none (no revival network).")
     if rt.velocity_gain:
         lines.append(f"- Track image velocity gain: {rt.velocity_gain:g}.")
     if app_fit:
         lines.append(f"- Embedding momentum per track: {rt.embedding_momentum:g}.")
-    if getattr(rt, "crop_batch_stats", False):
+    if rt.crop_batch_stats:
         lines.append("- Crop CNN batch norms: each frame's candidate crops' statistics.")
-    if getattr(rt, "shared_detections", False):
+    if rt.shared_detections:
         lines.append("- Detection set: one per frame (track queries decoded beside it).")
-    if getattr(rt, "report_size_momentum", 0):
+    if rt.report_size_momentum:
         lines.append(
             f"- Reported box size: each id's running mean in log space (momentum "
             f"{rt.report_size_momentum:g}); centres the frame's own."
