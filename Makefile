@@ -29,7 +29,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check jitgym policies tests train_rl.py
+	$(VENV)/bin/ruff check jitgym tests tools train_rl.py
 
 bench: $(STAMP)
 	$(VENV)/bin/jitgym bench sim --json

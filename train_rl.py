@@ -3,12 +3,14 @@
     python train_rl.py --algo ppo --scenario straight,turning,occlusion,cluttered \
         --total-timesteps 300000 --out runs/rl/ppo-oracle
 
-Writes to ``--out``: ``final/`` (model.zip, obs_norm.npz, policy.json: load it with
-``policies.load_policy("<folder>", env)``), ``checkpoints/`` (model + VecNormalize every
-``checkpoint_freq`` steps, for ``--resume``), ``best_sb3/`` (SB3's best-evaluation model.zip;
-pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs), ``tb/`` (TensorBoard) and
-``eval/evaluations.npz`` (the evaluation curve) and ``training_curves.png`` (evaluation and
-training returns and the training success rate against env steps).
+Writes to ``--out``: ``final/`` (the safe policy format: policy.json, policy.pt, spaces.npz,
+obs_norm.npz, nothing unpickled when loaded; load it, or the run folder, with
+``jitgym.policies.load_policy("<folder>", env)``), ``checkpoints/`` (model + VecNormalize every
+``checkpoint_freq`` steps, for ``--resume``: SB3 files that unpickle, so ``--resume`` and
+``--init-from`` load them only with ``--trust-files``), ``best_sb3/`` (SB3's best-evaluation
+model.zip; pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs), ``tb/``
+(TensorBoard) and ``eval/evaluations.npz`` (the evaluation curve) and ``training_curves.png``
+(evaluation and training returns and the training success rate against env steps).
 
 Perception during training is a choice: ``oracle`` (no rendering, ≈ 150–200 env steps/s here)
 or a frozen tracker (``jittrack``: renders and runs the network every step, far slower but what
@@ -68,6 +70,9 @@ class Args:
     """start from another run's checkpoint (rl_model_<N>_steps.zip, its VecNormalize .pkl
     beside it) and continue its step count: the next stage of a curriculum (ignored when
     --resume finds a checkpoint in OUT)"""
+    trust_files: bool = False
+    """let --resume / --init-from load SB3 checkpoints (.zip and VecNormalize .pkl unpickle,
+    which runs any code a crafted file holds): for files you trust only"""
     progress_bar: bool = True
     """show SB3's progress bar"""
     threads: int = 1
@@ -91,6 +96,19 @@ def main(args: Args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "args.json").write_text(json.dumps(asdict(args), indent=2))
+
+    # ---- the checkpoint to continue from: SB3 files that unpickle, refused unless trusted ----
+    ckpt_dir = out / "checkpoints"
+    source = _newest_checkpoint(ckpt_dir) if args.resume else None
+    resumed = source is not None
+    if source is None and args.init_from:
+        source = _checkpoint_pair(Path(args.init_from))
+    if source is not None:
+        from jitgym.policies.trust import require_trust
+
+        flag = "--trust-files (train_rl.py " + ("--resume" if resumed else "--init-from") + ")"
+        for path in source:
+            require_trust(path, args.trust_files, flag)
 
     # ---- seeding: one labelled block --------------------------------------------------------
     set_random_seed(args.seed)
@@ -130,12 +148,7 @@ def main(args: Args):
         venv = vec_cls(fns)
     eval_env = DummyVecEnv([make_env_fn(args.env_id, env_kwargs, 10_000 + args.seed, 0)])
 
-    ckpt_dir = out / "checkpoints"
     model = None
-    source = _newest_checkpoint(ckpt_dir) if args.resume else None
-    resumed = source is not None
-    if source is None and args.init_from:
-        source = _checkpoint_pair(Path(args.init_from))
     if source is not None:
         venv = VecNormalize.load(str(source[1]), venv)
         model = (PPO if args.algo == "ppo" else SAC).load(source[0], env=venv, device="cpu")
@@ -256,5 +269,11 @@ if __name__ == "__main__":
     from jitgym.rl import dataclass_parser
 
     ns = dataclass_parser(Args, __doc__).parse_args()
-    folder, _ = main(Args(**vars(ns)))
+    try:
+        folder, _ = main(Args(**vars(ns)))
+    except ValueError as exc:  # a user error (JitGymUserError is one): one line, status 2
+        import sys
+
+        print(f"train_rl.py: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     print(json.dumps({"final": str(folder)}))

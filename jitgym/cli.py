@@ -406,6 +406,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
             vec_env=args.vec_env,
             ray_caster="analytic" if args.vec_env == "batched" else "bullet",
             num_envs=args.num_envs,
+            trust_files=args.trust_files,
         )
         if args.overwrite:
             output.clear()
@@ -418,6 +419,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
                 progress=not args.no_progress,
                 tracker_rule=args.tracker_rule,
                 ray_caster="analytic" if args.vec_env == "batched" else "bullet",
+                trust_files=args.trust_files,
             )
             paths.update({f"video_{name}": path for name, path in videos.items()})
     return _report_follow(result, paths, args)
@@ -449,7 +451,18 @@ def _add_follow_commands(sub, bsub) -> None:
         help="named settings (paper: occlusion, planner, jittrack vs motr-baseline, 50 "
         "episodes); flags given explicitly win",
     )
-    bf.add_argument("--policies", help="comma-separated names (default pursuit,planner)")
+    bf.add_argument(
+        "--policies",
+        help="comma-separated (default pursuit,planner): shipped names (planner, pursuit, "
+        "ppo-follow, ...), paths to policy folders, train_rl.py run folders or SB3 / "
+        "sb3-contrib .zip files (with --trust-files), or module:callable",
+    )
+    bf.add_argument(
+        "--trust-files",
+        action="store_true",
+        help="allow policy files that unpickle (a raw SB3 .zip, a VecNormalize .pkl: they can "
+        "run code): for files you trust only; each is named in a warning",
+    )
     bf.add_argument("--scenarios", help="comma-separated (default straight,turning,cluttered)")
     bf.add_argument("--perception", help="comma-separated backend names (default oracle)")
     bf.add_argument("--episodes", type=int, help="episodes (seeds) per combination (default 50)")

@@ -15,7 +15,7 @@ from jitgym.bench.follow import run_benchmark, write_outputs, write_videos
 def default_demo_policies() -> list[str]:
     """The planner baseline and every learned policy shipped under ``policies/`` (the scripted
     pursuit instead when none is shipped)."""
-    from policies import policy_names
+    from jitgym.policies import policy_names
 
     learned = [n for n in policy_names() if n not in ("planner", "pursuit")]
     return ["planner", *(learned or ["pursuit"])]

@@ -1,7 +1,7 @@
-"""Helpers for SB3 follow policies: the env stack, dataclass → argparse, and the policy wrapper.
+"""Helpers for training SB3 follow policies: the env stack, dataclass → argparse, saving.
 
-``train_rl.py`` (the entry point) reads top to bottom; what it shares with the policy loader and
-the benchmark lives here so it is written once.
+``train_rl.py`` (the entry point) reads top to bottom; what it shares with the benchmark and the
+tests lives here so it is written once.
 """
 
 from __future__ import annotations
@@ -9,7 +9,6 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
-import json
 from pathlib import Path
 from typing import Any
 
@@ -76,53 +75,13 @@ def make_env_fn(
     return _init
 
 
-class SB3FollowPolicy:
-    """A saved SB3 model (``model.zip``) plus its observation normaliser, behind the shared
-    ``reset()`` / ``predict(obs) -> action`` interface."""
-
-    def __init__(self, folder: str | Path, name: str | None = None) -> None:
-        from stable_baselines3 import PPO, SAC
-
-        folder = Path(folder)
-        meta_path = folder / "policy.json"
-        if not meta_path.exists():
-            raise FileNotFoundError(f"{folder} has no policy.json (not a saved JitGym SB3 policy)")
-        self.meta = json.loads(meta_path.read_text())
-        algo = {"ppo": PPO, "sac": SAC}[self.meta["algo"]]
-        self.model = algo.load(folder / "model.zip", device="cpu")
-        self.name = name or folder.name
-        stats = np.load(folder / "obs_norm.npz")
-        self._mean, self._var = stats["mean"], stats["var"]
-        self._clip, self._eps = float(stats["clip"]), float(stats["epsilon"])
-
-    def reset(self) -> None:
-        pass
-
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
-        # VecNormalize: clip((obs − μ) / sqrt(σ² + ε), ±clip)
-        z = (np.asarray(obs, dtype=np.float64) - self._mean) / np.sqrt(self._var + self._eps)
-        return np.clip(z, -self._clip, self._clip).astype(np.float32)
-
-    def predict(self, obs: np.ndarray) -> np.ndarray:
-        action, _ = self.model.predict(self.normalize(obs), deterministic=True)
-        return np.asarray(action, dtype=np.float32)
-
-
 def save_policy(folder: str | Path, model, vec_normalize, algo: str, extra: dict) -> Path:
-    """Write ``model.zip``, ``obs_norm.npz`` (the VecNormalize statistics) and ``policy.json``."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    model.save(folder / "model.zip")
-    rms = vec_normalize.obs_rms
-    np.savez(
-        folder / "obs_norm.npz",
-        mean=rms.mean,
-        var=rms.var,
-        clip=vec_normalize.clip_obs,
-        epsilon=vec_normalize.epsilon,
-    )
-    (folder / "policy.json").write_text(json.dumps({"algo": algo, **extra}, indent=2))
-    return folder
+    """Write ``model`` and its ``VecNormalize`` observation statistics to ``folder`` in the safe
+    policy format (:func:`jitgym.policies.export_policy`: ``policy.json``, ``policy.pt``,
+    ``spaces.npz``, ``obs_norm.npz``; nothing unpickled when it is loaded)."""
+    from jitgym.policies import export_policy
+
+    return export_policy(model, folder, vec_normalize, {"algo": algo, **extra})
 
 
 def read_monitor(monitor_dir: str | Path) -> dict[str, np.ndarray]:
@@ -220,18 +179,21 @@ def export_checkpoint(
     folder: str | Path,
     algo: str = "ppo",
     extra: dict | None = None,
+    trust: bool = False,
 ) -> Path:
     """A policy folder (what :func:`save_policy` writes) from a ``CheckpointCallback`` pair:
-    ``rl_model_<N>_steps.zip`` and ``rl_model_vecnormalize_<N>_steps.pkl`` of an ``algo`` run."""
-    import pickle
+    ``rl_model_<N>_steps.zip`` and ``rl_model_vecnormalize_<N>_steps.pkl`` of an ``algo`` run.
+    Both files unpickle: ``trust=True`` is required (a warning names each file)."""
+    from jitgym.policies.sb3 import _algorithms, _load_normalizer
+    from jitgym.policies.trust import require_trust
 
-    from stable_baselines3 import PPO, SAC
-
-    classes = {"ppo": PPO, "sac": SAC}
+    classes = _algorithms()
     if algo not in classes:
         raise ValueError(f"algo must be one of {sorted(classes)}, got {algo!r}")
+    require_trust(model_zip, trust)
     model = classes[algo].load(Path(model_zip), device="cpu")
-    with open(vecnormalize_pkl, "rb") as handle:
-        vec_normalize = pickle.load(handle)
-    meta = {"timesteps": int(model.num_timesteps), **(extra or {})}
-    return save_policy(folder, model, vec_normalize, algo, meta)
+    normalizer = _load_normalizer(Path(vecnormalize_pkl), trust)
+    from jitgym.policies import export_policy
+
+    meta = {"algo": algo, "timesteps": int(model.num_timesteps), **(extra or {})}
+    return export_policy(model, folder, normalizer, meta)

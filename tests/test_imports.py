@@ -23,7 +23,9 @@ Layers, lowest first; a module may import from its own unit and from units in lo
 7. ``perception``: env-side backends (the oracle, the trackers), target lock, fusion;
 8. ``planning``: the local planner (LiDAR association from ``perception``);
 9. ``envs``: the Gymnasium env;
-10. ``rl``, ``bench``; 11. ``demo`` (on ``bench``); 12. ``cli``.
+10. ``policies``: the follow policies (the planner's, scripted, trained SB3 ones) and their
+    loader, on ``envs`` and ``planning``;
+11. ``rl``, ``bench``; 12. ``demo`` (on ``bench``); 13. ``cli``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("perception",),
     ("planning",),
     ("envs",),
+    ("policies",),
     ("rl", "bench"),
     ("demo",),
     ("cli",),

@@ -52,6 +52,8 @@ class EpisodeSpec:
     """The trained trackers' run time (:data:`~jitgym.tracking.shipped.TRACKER_RULES`)."""
     ray_caster: str = "bullet"
     """The env's ``ray_caster`` (the batched env casts analytically)."""
+    trust_files: bool = False
+    """Let :func:`~jitgym.policies.load_policy` load policy files that unpickle."""
 
 
 @dataclass(frozen=True)
@@ -209,14 +211,14 @@ def _episode_result(
 
 def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     """Fly one episode of ``spec.policy`` in a fresh env (runs in a worker process)."""
-    from policies import load_policy
+    from jitgym.policies import load_policy
 
     t_begin = time.perf_counter()
     env = make_env(
         spec.scenario, spec.perception, spec.max_episode_steps, spec.tracker_rule, spec.ray_caster
     )
     try:
-        policy = load_policy(spec.policy, env)
+        policy = load_policy(spec.policy, env, trust=spec.trust_files)
         obs, info = env.reset(seed=int(spec.seed))
         policy.reset()
         d_star = env.unwrapped.config.follow_distance_m
@@ -324,11 +326,13 @@ def run_benchmark(
     vec_env: str = "single",
     ray_caster: str = "bullet",
     num_envs: int = 16,
+    trust_files: bool = False,
 ) -> BenchmarkResult:
     """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
 
     Args:
-        policies: policy names for :func:`policies.load_policy`.
+        policies: policy specs for :func:`jitgym.policies.load_policy` (shipped names,
+            paths, ``module:callable``).
         scenarios: scenario names.
         perceptions: perception backend names.
         episodes: episodes per combination (>= 1).
@@ -343,11 +347,13 @@ def run_benchmark(
             slots in this process (:mod:`jitgym.bench.follow_batched`; its episodes are the
             single env's with ``ray_caster="analytic"``), the others in single envs.
         ray_caster: the single envs' ``ray_caster`` (``bullet`` or ``analytic``).
+        trust_files: let the policies load files that unpickle (a raw SB3 ``.zip``, a
+            ``VecNormalize`` ``.pkl``); without it such a policy is refused up front.
     """
     from jitgym.perception.backends import backend_names
+    from jitgym.policies import check_policy
     from jitgym.sim.scenarios import scenario_names
     from jitgym.tracking.shipped import TRACKER_RULES
-    from policies import policy_names
 
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
@@ -369,22 +375,32 @@ def run_benchmark(
         raise ValueError(
             f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps!r}"
         )
+    if not policies:
+        raise ValueError("give at least one policy (a shipped name, a path or module:callable)")
+    for name in policies:
+        check_policy(name, trust_files)  # one line naming what is accepted, before any episode
     for kind, names, valid in (
-        ("policy", policies, policy_names()),
         ("scenario", scenarios, scenario_names()),
         ("perception", perceptions, backend_names()),
     ):
         if not names:
             raise ValueError(f"give at least one {kind}; valid: {valid}")
         for name in names:
-            if kind == "policy" and Path(name, "policy.json").exists():
-                continue  # a trained policy folder given by path
             if name not in valid:
                 raise ValueError(f"unknown {kind} {name!r}; valid: {valid}")
     from tqdm import tqdm
 
     specs = [
-        EpisodeSpec(policy, scenario, perception, seed, max_episode_steps, tracker_rule, ray_caster)
+        EpisodeSpec(
+            policy,
+            scenario,
+            perception,
+            seed,
+            max_episode_steps,
+            tracker_rule,
+            ray_caster,
+            trust_files,
+        )
         for policy in policies
         for scenario in scenarios
         for perception in perceptions
@@ -552,6 +568,7 @@ def run_episode_with_video(
     out_dir: Path,
     env_kwargs: dict | None = None,
     progress: bool = True,
+    trust_files: bool = False,
 ) -> dict:
     """Fly one episode with the env's ``rgb_array`` render and write
     ``<policy>_<scenario>_seed<k>.mp4`` (all tracks in white, the locked one in blue, distance /
@@ -561,12 +578,12 @@ def run_episode_with_video(
     import gymnasium as gym
     from tqdm import tqdm
 
+    from jitgym.policies import load_policy
     from jitgym.viz import VideoWriter, plot_flight
-    from policies import load_policy
 
     env = gym.make(env_id, render_mode="rgb_array", **(env_kwargs or {}))
     u = env.unwrapped
-    policy = load_policy(policy_name, env)
+    policy = load_policy(policy_name, env, trust=trust_files)
     obs, info = env.reset(seed=seed)
     policy.reset()
     label = Path(policy_name).name  # a trained policy may be given as a folder path
@@ -635,6 +652,7 @@ def write_videos(
     progress: bool = True,
     tracker_rule: str = "shipped",
     ray_caster: str = "bullet",
+    trust_files: bool = False,
 ) -> dict[str, str]:
     """Re-fly each policy's :func:`representative_episodes` episode with the onboard render and
     write ``<policy>_<scenario>_seed<k>.mp4`` (and its flight plot) to ``out_dir``; returns
@@ -645,7 +663,9 @@ def write_videos(
     videos: dict[str, str] = {}
     for ep in representative_episodes(result.episodes):
         kwargs = env_kwargs(ep.scenario, ep.perception, max_episode_steps, tracker_rule, ray_caster)
-        info = run_episode_with_video(ENV_ID, ep.policy, ep.seed, out, kwargs, progress)
+        info = run_episode_with_video(
+            ENV_ID, ep.policy, ep.seed, out, kwargs, progress, trust_files
+        )
         videos[ep.policy] = info["video"]
     return videos
 
@@ -719,7 +739,7 @@ def bench_planner(
     from tqdm import tqdm
 
     from jitgym.planning.bench import bench_replanning
-    from policies.planner import PlannerPolicy
+    from jitgym.policies.planner import PlannerPolicy
 
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
@@ -805,8 +825,8 @@ def plot_episode(
     bearing, whether the target is in view and the lock is on it, the drone's height and, for
     the planner, its mode (0 follow, 1 search, 2 hold) with replans marked.
     """
+    from jitgym.policies import load_policy
     from jitgym.viz import plot_flight
-    from policies import load_policy
 
     env = make_env(scenario, perception, max_episode_steps)
     u = env.unwrapped

@@ -68,7 +68,7 @@ def _fly_group(
     import gymnasium as gym
 
     import jitgym  # noqa: F401  (registers the ids)
-    from policies import load_policy
+    from jitgym.policies import load_policy
 
     n = max(1, min(num_envs, len(group)))
     venv = gym.make_vec(
@@ -77,7 +77,8 @@ def _fly_group(
     u = venv.unwrapped
     try:
         d_star = u.config.follow_distance_m
-        policies = [load_policy(group[0].policy, u.envs[i]) for i in range(n)]
+        trust = bool(getattr(group[0], "trust_files", False))
+        policies = [load_policy(group[0].policy, u.envs[i], trust=trust) for i in range(n)]
         queue = list(group)
         slot_spec: list[Any] = [None] * n
         acc: list[dict[str, Any]] = [{} for _ in range(n)]

@@ -86,7 +86,7 @@ def record_episode(spec: RecordSpec, k: int, backend) -> dict:
     import gymnasium as gym
 
     import jitgym  # noqa: F401  (registers the ids)
-    from policies import load_policy
+    from jitgym.policies import load_policy
 
     scenario, seed, policy_name, noise = spec.episode(k)
     # Made with the oracle (nothing to load) and given the tracker backend: the network is

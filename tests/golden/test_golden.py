@@ -71,7 +71,7 @@ def _pursuit_actions() -> np.ndarray:
     import gymnasium as gym
 
     import jitgym  # noqa: F401
-    from policies import load_policy
+    from jitgym.policies import load_policy
 
     env = gym.make("jitgym/Follow-v0", scenario=EPISODE_SCENARIO, perception="oracle")
     policy = load_policy("pursuit", env)

@@ -8,9 +8,9 @@ import jitgym  # noqa: F401
 from jitgym.perception.fusion import FusionConfig, Measurement, TargetFusion, range_clusters
 from jitgym.perception.oracle import OracleBackend, OracleConfig
 from jitgym.perception.target_lock import TargetLock
+from jitgym.policies import load_policy
 from jitgym.sensors.camera import Camera
 from jitgym.types import box_iou
-from policies import load_policy
 
 CLEAN = {"miss_rate": 0.0, "id_swap_prob": 0.0, "box_noise_frac": 0.03}
 

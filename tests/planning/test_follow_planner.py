@@ -22,6 +22,8 @@ from jitgym.planning.follow_planner import (
     occupied_within,
     quintic_connection,
 )
+from jitgym.policies import load_policy
+from jitgym.policies.planner import PlannerPolicy
 from jitgym.sensors.camera import CameraPose
 from jitgym.sensors.lidar import Lidar, LidarConfig, LidarScan
 from jitgym.sensors.odometry import Odometry, OdometryReading
@@ -29,8 +31,6 @@ from jitgym.sim.frames import quat_from_euler
 from jitgym.sim.scenarios import make_scenario
 from jitgym.sim.simulator import Simulator
 from jitgym.sim.world import obstacle_clearance
-from policies import load_policy
-from policies.planner import PlannerPolicy
 
 
 def inputs_at(position, velocity=(0, 0, 0), yaw=0.0, target=None, points=None, time_s=0.0):

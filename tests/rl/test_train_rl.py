@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from jitgym.policies import UnsafeFileWarning
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -38,13 +40,21 @@ def _args(mod, out, **kw):
     return mod.Args(**base)
 
 
+def _names_both_files(caught, steps: str) -> None:
+    """The trust warnings name the checkpoint's .zip and its VecNormalize .pkl."""
+    text = " ".join(str(w.message) for w in caught)
+    assert f"rl_model_{steps}_steps.zip" in text, text
+    assert f"rl_model_vecnormalize_{steps}_steps.pkl" in text, text
+
+
 def test_smoke_train_save_load_evaluate(tmp_path):
     mod = _train_rl()
     folder, model = mod.main(_args(mod, tmp_path / "run", total_timesteps=128))
     assert model.num_timesteps >= 128
-    assert (folder / "model.zip").exists() and (folder / "obs_norm.npz").exists()
+    assert (folder / "policy.pt").exists() and (folder / "obs_norm.npz").exists()
+    assert not (folder / "model.zip").exists()  # the safe format: nothing unpickled to load
     import jitgym  # noqa: F401
-    from policies import load_policy
+    from jitgym.policies import load_policy
 
     env = gym.make("jitgym/FollowStraight-v0", max_episode_steps=30, perception="oracle")
     policy = load_policy(str(folder), env)
@@ -97,7 +107,11 @@ def test_resume_continues_counts_monitor_and_evaluations(tmp_path):
     kw = dict(checkpoint_freq=64, eval_freq=64, eval_episodes=1)
     mod.main(_args(mod, run, total_timesteps=64, **kw))
     rows_before = len((run / "monitor" / "0.monitor.csv").read_text().splitlines())
-    _, model = mod.main(_args(mod, run, total_timesteps=128, resume=True, **kw))
+    with pytest.warns(UnsafeFileWarning) as caught:
+        _, model = mod.main(
+            _args(mod, run, total_timesteps=128, resume=True, trust_files=True, **kw)
+        )
+    _names_both_files(caught, "64")
     # The step counter continues from the 64-step checkpoint instead of restarting at 0.
     assert 128 <= model.num_timesteps < 256
     evaluations = np.load(run / "eval" / "evaluations.npz")
@@ -131,19 +145,22 @@ def test_exported_checkpoint_acts_like_the_checkpoint(tmp_path):
 
     from stable_baselines3 import PPO
 
-    from jitgym.rl import SB3FollowPolicy, export_checkpoint
+    from jitgym.policies import SB3FollowPolicy
+    from jitgym.rl import export_checkpoint
 
     mod = _train_rl()
     run = tmp_path / "run"
     mod.main(_args(mod, run, total_timesteps=64, checkpoint_freq=64))
     ckpt = run / "checkpoints"
-    folder = export_checkpoint(
-        ckpt / "rl_model_64_steps.zip",
-        ckpt / "rl_model_vecnormalize_64_steps.pkl",
-        tmp_path / "exported",
-        extra={"source": "test"},
-    )
-    policy = SB3FollowPolicy(folder)
+    pair = (ckpt / "rl_model_64_steps.zip", ckpt / "rl_model_vecnormalize_64_steps.pkl")
+    with pytest.raises(ValueError, match="trust"):
+        export_checkpoint(*pair, tmp_path / "refused")
+    with pytest.warns(UnsafeFileWarning) as caught:
+        folder = export_checkpoint(
+            *pair, tmp_path / "exported", extra={"source": "test"}, trust=True
+        )
+    _names_both_files(caught, "64")
+    policy = SB3FollowPolicy.from_folder(folder)
     assert policy.meta["timesteps"] == 64 and policy.meta["source"] == "test"
     # The same action as the checkpoint's model on the checkpoint's normalised observation.
     model = PPO.load(ckpt / "rl_model_64_steps.zip", device="cpu")
@@ -162,10 +179,12 @@ def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(tmp_pa
     first = tmp_path / "clean"
     mod.main(_args(mod, first, total_timesteps=64, checkpoint_freq=64))
     ckpt = first / "checkpoints" / "rl_model_64_steps.zip"
-    _, model = mod.main(
-        _args(mod, tmp_path / "noisy", total_timesteps=128, init_from=str(ckpt),
-              perception_kwargs='{"miss_rate": 0.3}')
-    )  # fmt: skip
+    with pytest.warns(UnsafeFileWarning) as caught:
+        _, model = mod.main(
+            _args(mod, tmp_path / "noisy", total_timesteps=128, init_from=str(ckpt),
+                  perception_kwargs='{"miss_rate": 0.3}', trust_files=True)
+        )  # fmt: skip
+    _names_both_files(caught, "64")
     assert 128 <= model.num_timesteps < 192  # continued from 64, not restarted at 0
     with pytest.raises(ValueError, match="--init-from must be"):
         mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "model.zip")))
