@@ -183,4 +183,4 @@ def test_train_rl_batched_tiny_budget(tmp_path):
     )  # fmt: skip
     folder, model = mod.main(args)
     assert model.num_timesteps >= 64
-    assert (folder / "model.zip").exists()
+    assert (folder / "policy.pt").exists() and (folder / "policy.json").exists()
