@@ -205,7 +205,12 @@ def test_a_killed_dataset_make_resumes_to_identical_bytes(tmp_path):
     expected = tree(reference / "test")
     files = len(expected)
     interrupted = 0
-    for seed, workers in ((0, 1), (1, 1), (2, 1), (3, 2)):
+    # A run can finish before the kill lands (the target count is near the end and the machine
+    # is fast): such seeds still check the resume, and more seeds run until three were killed.
+    for seed in range(12):
+        if interrupted >= 3 and seed >= 4:
+            break
+        workers = 2 if seed % 4 == 3 else 1
         out = tmp_path / f"killed-{seed}"
         split = out / "test"
         target = random.Random(seed).randint(1, files - 1)
