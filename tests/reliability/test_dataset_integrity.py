@@ -179,9 +179,12 @@ def _ended(pid: int) -> bool:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_stopped_dataset_make_ends_its_pool_workers(tmp_path, sig):
+    # A test run started in the background of a shell without job control inherits SIGINT
+    # ignored, and so would the CLI: give it the default disposition, as a terminal does.
     run = start_cli(
         ["dataset", "make", "--out", str(tmp_path), "--split", "test", "--sequences", "4",
-         "--frames", "400", "--workers", "2"]
+         "--frames", "400", "--workers", "2"],
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     try:
         _wait_for(lambda: len(_children(run.pid)) >= 2, what="two pool workers")
