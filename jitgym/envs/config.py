@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, fields
 
 from jitgym.perception.fusion import FusionConfig
 from jitgym.perception.target_lock import LockConfig
+from jitgym.sensors.camera import CameraConfig
 from jitgym.sensors.lidar import LidarConfig
 from jitgym.sensors.odometry import OdometryConfig
 from jitgym.sim.scenarios import scenario_names
@@ -157,6 +158,15 @@ class FollowConfig:
     @property
     def lidar(self) -> LidarConfig:
         return LidarConfig(rays_per_scan=self.lidar_rays, pattern_size=max(20_000, self.lidar_rays))
+
+    def camera_config(self) -> CameraConfig:
+        """The onboard camera these settings describe (size, field of view, mount pitch)."""
+        return CameraConfig(
+            width=self.camera_width,
+            height=self.camera_height,
+            hfov_deg=self.camera_hfov_deg,
+            pitch_down_deg=self.camera_pitch_down_deg,
+        )
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> FollowConfig:

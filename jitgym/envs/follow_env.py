@@ -15,7 +15,7 @@ from jitgym.envs.task import FollowTask, TruthStep, truth_step
 from jitgym.perception.backends import make_backend
 from jitgym.perception.fusion import TargetEstimate, TargetFusion
 from jitgym.perception.target_lock import TargetLock
-from jitgym.sensors.camera import Camera, CameraConfig
+from jitgym.sensors.camera import Camera
 from jitgym.sensors.lidar import Lidar, LidarScan
 from jitgym.sensors.odometry import Odometry, OdometryReading
 from jitgym.sim.frames import euler_from_quat, yaw_frame_matrix
@@ -115,14 +115,7 @@ class FollowEnv(gym.Env):
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._action_scale = np.array(cfg.action_limits.scale)
-        self.camera = Camera(
-            CameraConfig(
-                width=cfg.camera_width,
-                height=cfg.camera_height,
-                hfov_deg=cfg.camera_hfov_deg,
-                pitch_down_deg=cfg.camera_pitch_down_deg,
-            )
-        )
+        self.camera = Camera(cfg.camera_config())
         self.lidar = Lidar(cfg.lidar)
         self.odometry = Odometry(cfg.odometry)
         self.backend = make_backend(cfg.perception, **dict(cfg.perception_kwargs))
@@ -212,15 +205,21 @@ class FollowEnv(gym.Env):
         self.sim.step()
         self.timing["physics"] += time.perf_counter() - t0
         obs = self._sense_and_observe(first=False, action=a)
+        reward, terminated, info = self._finish_step(a)
+        return obs, reward, terminated, False, info
+
+    def _finish_step(self, action: np.ndarray) -> tuple[float, bool, dict]:
+        """Reward, termination and ``info`` of the step just sensed (the single and the batched
+        env share it)."""
         t0 = time.perf_counter()
         collided = self.sim.collision is not None
-        reward, terms = self.task.reward(self._truth, a, self._prev_action, collided)
+        reward, terms = self.task.reward(self._truth, action, self._prev_action, collided)
         terminated, reason = self.task.step(self._truth, collided, self.sim.control_dt)
-        self._prev_action = a
+        self._prev_action = action
         info = self._info(terms)
         info["termination_reason"] = reason
         self.timing["task"] += time.perf_counter() - t0
-        return obs, reward, terminated, False, info
+        return reward, terminated, info
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -312,14 +312,7 @@ class FollowVectorEnv(VectorEnv):
                 continue
             ai = a[i]
             o = self._observe_one(i, ai, sensed)
-            t1 = time.perf_counter()
-            collided = env.sim.collision is not None
-            r, rterms = env.task.reward(env._truth, ai, env._prev_action, collided)
-            term, reason = env.task.step(env._truth, collided, env.sim.control_dt)
-            env._prev_action = ai
-            info = env._info(rterms)
-            info["termination_reason"] = reason
-            env.timing["task"] += time.perf_counter() - t1
+            r, term, info = env._finish_step(ai)
             self._elapsed[i] += 1
             trunc = (
                 self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps

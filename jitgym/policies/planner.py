@@ -37,7 +37,7 @@ from jitgym.planning.follow_planner import (
     people_from_tracks,
 )
 from jitgym.planning.limits import DynamicLimits
-from jitgym.sensors.camera import Camera, CameraConfig
+from jitgym.sensors.camera import Camera
 from jitgym.sim.frames import euler_from_quat
 
 
@@ -81,14 +81,7 @@ class PlannerPolicy:
         cfg = u.config
         self.action_scale = tuple(float(v) for v in cfg.action_limits.scale)
         # The camera model, from the configuration (its calibration), to read the track boxes.
-        self.camera = Camera(
-            CameraConfig(
-                width=cfg.camera_width,
-                height=cfg.camera_height,
-                hfov_deg=cfg.camera_hfov_deg,
-                pitch_down_deg=cfg.camera_pitch_down_deg,
-            )
-        )
+        self.camera = Camera(cfg.camera_config())
         self.box_shrink = cfg.fusion.box_shrink
         self.ground_z_m = cfg.fusion.ground_z_m
         self.planner = FollowPlanner(config if config is not None else self.config_for(cfg))
