@@ -165,20 +165,12 @@ def env_kwargs(
     return kwargs
 
 
-def make_env(
-    scenario: str,
-    perception: str,
-    max_episode_steps: int | None = None,
-    tracker_rule: str = "shipped",
-    ray_caster: str = "bullet",
-):
-    """The follow env as the benchmark's workers make it (the ``jitgym:`` prefix imports the
-    package in a fresh process)."""
+def make_env(*args: Any, **kwargs: Any):
+    """The follow env as the benchmark's workers make it, from :func:`env_kwargs`'s arguments
+    (the ``jitgym:`` prefix imports the package in a fresh process)."""
     import gymnasium as gym
 
-    return gym.make(
-        ENV_ID, **env_kwargs(scenario, perception, max_episode_steps, tracker_rule, ray_caster)
-    )
+    return gym.make(ENV_ID, **env_kwargs(*args, **kwargs))
 
 
 def _episode_result(
