@@ -17,7 +17,6 @@ chosen the same way.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import product
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -440,11 +439,9 @@ def fit_pem(
     sub = {k: v[d] for k, v in columns.items()}
     box_mean, box_scale, family, quality["box"] = _fit_box(err, sub, fold_of[d], bins)
     both = d & p.seen & np.all(np.isfinite(p.prev_error), axis=1)
-    loc_now = (
-        box_mean.lookup({k: _col_index(bins, k, columns, both) for k in box_mean.factors})
-        if box_mean.factors
-        else box_mean.values
-    )
+    pairs = {k: v[both] for k, v in columns.items()}
+    cells = _indices(bins, box_mean.factors, pairs)
+    loc_now = box_mean.values[cells] if box_mean.factors else box_mean.values
     a = np.clip(p.error[both], -3, 3) - loc_now
     b = np.clip(p.prev_error[both], -3, 3) - loc_now
     ar = np.clip(np.sum(a * b, axis=0) / np.maximum(np.sum(b * b, axis=0), 1e-12), 0.0, 0.95)
@@ -548,14 +545,3 @@ def fit_pem(
     )
     model.check()
     return model
-
-
-def _col_index(bins: Bins, factor: str, columns: dict, mask: np.ndarray) -> np.ndarray:
-    if factor in BINARY_FACTORS:
-        return columns[factor][mask].astype(int)
-    return bins.index(factor, columns[factor][mask])
-
-
-def all_cells(bins: Bins, factors: tuple[str, ...]):
-    """Every cell index of a table over ``factors`` (for reports)."""
-    return product(*(range(bins.size(f)) for f in factors))
