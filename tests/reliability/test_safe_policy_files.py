@@ -11,7 +11,6 @@ made; the safe format's files are read without unpickling.
 from __future__ import annotations
 
 import base64
-import importlib.util
 import json
 import os
 import pickle
@@ -120,16 +119,8 @@ def test_benchmark_follow_refuses_a_crafted_zip_in_one_line(tmp_path, marker, cl
     assert not marker.exists()
 
 
-def _train_rl():
-    spec = importlib.util.spec_from_file_location("train_rl", ROOT / "train_rl.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["train_rl"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_train_rl_resume_and_init_from_refuse_crafted_checkpoints(tmp_path, marker):
-    mod = _train_rl()
+def test_train_rl_resume_and_init_from_refuse_crafted_checkpoints(train_rl, tmp_path, marker):
+    mod = train_rl
     run = tmp_path / "run"
     crafted_zip(run / "checkpoints" / "rl_model_64_steps.zip", marker)
     crafted_pkl(run / "checkpoints" / "rl_model_vecnormalize_64_steps.pkl", marker)

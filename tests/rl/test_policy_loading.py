@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 import warnings
@@ -202,16 +201,8 @@ def test_plain_sb3_zip_with_vecnormalize_flies_a_benchmark_episode(tmp_path, spa
     assert result.episodes[0].policy == spec and result.episodes[0].length == 5
 
 
-def _train_rl():
-    spec = importlib.util.spec_from_file_location("train_rl", ROOT / "train_rl.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["train_rl"] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_train_rl_run_folder_and_its_final_fly_a_benchmark_episode(tmp_path, capsys):
-    mod = _train_rl()
+def test_train_rl_run_folder_and_its_final_fly_a_benchmark_episode(train_rl, tmp_path, capsys):
+    mod = train_rl
     run = tmp_path / "run"
     args = mod.Args(
         scenario="straight", total_timesteps=32, n_envs=1, vec_env="dummy", n_steps=32,

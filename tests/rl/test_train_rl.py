@@ -1,25 +1,11 @@
 """Smoke and determinism tests of train_rl.py with tiny budgets."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from jitgym.policies import UnsafeFileWarning
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _train_rl():
-    spec = importlib.util.spec_from_file_location("train_rl", ROOT / "train_rl.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["train_rl"] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _args(mod, out, **kw):
@@ -47,8 +33,8 @@ def _names_both_files(caught, steps: str) -> None:
     assert f"rl_model_vecnormalize_{steps}_steps.pkl" in text, text
 
 
-def test_smoke_train_save_load_evaluate(tmp_path):
-    mod = _train_rl()
+def test_smoke_train_save_load_evaluate(train_rl, tmp_path):
+    mod = train_rl
     folder, model = mod.main(_args(mod, tmp_path / "run", total_timesteps=128))
     assert model.num_timesteps >= 128
     assert (folder / "policy.pt").exists() and (folder / "obs_norm.npz").exists()
@@ -74,8 +60,8 @@ def test_smoke_train_save_load_evaluate(tmp_path):
     env.close()
 
 
-def test_same_seed_same_first_rollout(tmp_path):
-    mod = _train_rl()
+def test_same_seed_same_first_rollout(train_rl, tmp_path):
+    mod = train_rl
     torch.set_num_threads(1)
     _, a = mod.main(_args(mod, tmp_path / "a", seed=5))
     _, b = mod.main(_args(mod, tmp_path / "b", seed=5))
@@ -86,22 +72,22 @@ def test_same_seed_same_first_rollout(tmp_path):
     assert not np.array_equal(ra.actions, rc.actions)
 
 
-def test_bad_algo_raises(tmp_path):
-    mod = _train_rl()
+def test_bad_algo_raises(train_rl, tmp_path):
+    mod = train_rl
     with pytest.raises(ValueError, match="--algo"):
         mod.main(_args(mod, tmp_path, algo="dqn"))
 
 
-def test_help_text_comes_from_field_docstrings():
-    mod = _train_rl()
+def test_help_text_comes_from_field_docstrings(train_rl):
+    mod = train_rl
     from jitgym.rl import dataclass_parser
 
     text = dataclass_parser(mod.Args).format_help()
     assert "comma-separated mix drawn per episode" in text and "--total-timesteps" in text
 
 
-def test_resume_continues_counts_monitor_and_evaluations(tmp_path):
-    mod = _train_rl()
+def test_resume_continues_counts_monitor_and_evaluations(train_rl, tmp_path):
+    mod = train_rl
     torch.set_num_threads(1)
     run = tmp_path / "run"
     kw = dict(checkpoint_freq=64, eval_freq=64, eval_episodes=1)
@@ -128,8 +114,8 @@ def test_resume_continues_counts_monitor_and_evaluations(tmp_path):
     assert (run / "training_curves.png").stat().st_size > 1000
 
 
-def test_perception_kwargs_reach_the_env_and_bad_json_is_rejected(tmp_path):
-    mod = _train_rl()
+def test_perception_kwargs_reach_the_env_and_bad_json_is_rejected(train_rl, tmp_path):
+    mod = train_rl
     _, model = mod.main(
         _args(mod, tmp_path / "noisy", perception_kwargs='{"miss_rate": 0.5, "id_swap_prob": 0.2}')
     )
@@ -140,7 +126,7 @@ def test_perception_kwargs_reach_the_env_and_bad_json_is_rejected(tmp_path):
             mod.main(_args(mod, tmp_path / "bad", perception_kwargs=bad))
 
 
-def test_exported_checkpoint_acts_like_the_checkpoint(tmp_path):
+def test_exported_checkpoint_acts_like_the_checkpoint(train_rl, tmp_path):
     import pickle
 
     from stable_baselines3 import PPO
@@ -148,7 +134,7 @@ def test_exported_checkpoint_acts_like_the_checkpoint(tmp_path):
     from jitgym.policies import SB3FollowPolicy
     from jitgym.rl import export_checkpoint
 
-    mod = _train_rl()
+    mod = train_rl
     run = tmp_path / "run"
     mod.main(_args(mod, run, total_timesteps=64, checkpoint_freq=64))
     ckpt = run / "checkpoints"
@@ -174,8 +160,8 @@ def test_exported_checkpoint_acts_like_the_checkpoint(tmp_path):
         export_checkpoint(ckpt / "rl_model_64_steps.zip", ckpt / "x.pkl", tmp_path / "x", "dqn")
 
 
-def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(tmp_path):
-    mod = _train_rl()
+def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(train_rl, tmp_path):
+    mod = train_rl
     first = tmp_path / "clean"
     mod.main(_args(mod, first, total_timesteps=64, checkpoint_freq=64))
     ckpt = first / "checkpoints" / "rl_model_64_steps.zip"
@@ -192,7 +178,7 @@ def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(tmp_pa
         mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "rl_model_5_steps.zip")))
 
 
-def test_tracker_envs_get_one_torch_thread_unless_told(tmp_path):
-    mod = _train_rl()
+def test_tracker_envs_get_one_torch_thread_unless_told(train_rl, tmp_path):
+    mod = train_rl
     _, model = mod.main(_args(mod, tmp_path / "jt", perception="jittrack"))
     assert dict(model.get_env().get_attr("config")[0].perception_kwargs) == {"threads": 1}
