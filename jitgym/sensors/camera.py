@@ -522,9 +522,9 @@ class _ShadingProbe:
     a :class:`Camera` (so it is rendered by the env camera's own call)."""
 
     def __init__(self) -> None:
-        from pybullet_utils.bullet_client import BulletClient
+        from jitgym.sim.bullet import direct_client
 
-        self.client = c = BulletClient(connection_mode=pb.DIRECT)
+        self.client = c = direct_client()
         steps = np.arange(256, dtype=np.uint8).reshape(16, 16)
         ramp = np.kron(steps, np.ones((_RAMP_BLOCK, _RAMP_BLOCK), dtype=np.uint8))
         with tempfile.TemporaryDirectory() as tmp:

@@ -13,8 +13,8 @@ from importlib import resources
 
 import numpy as np
 import pybullet as pb
-from pybullet_utils.bullet_client import BulletClient
 
+from jitgym.sim.bullet import direct_client
 from jitgym.sim.ground import AnalyticGround, check_ground_mode
 from jitgym.sim.people import Person
 from jitgym.sim.quadrotor import QuadrotorParams
@@ -63,7 +63,7 @@ class World:
     """Builds and poses the scene in one PyBullet client (DIRECT, no GUI)."""
 
     def __init__(self, params: QuadrotorParams) -> None:
-        self.client = BulletClient(connection_mode=pb.DIRECT)
+        self.client = direct_client()
         self.params = params
         self._textures: dict[str, int] = {}
         self.ground_id = -1

@@ -45,3 +45,22 @@ def test_drone_contacts_ignore_the_ground_but_see_people():
         assert world.body_name(person.body_id) == "bystander"
     finally:
         world.close()
+
+
+def test_pybullet_connect_writes_nothing_to_stdout():
+    """PyBullet's C code writes ``argv[0]=`` to descriptor 1 at every connect; the project's
+    clients are made with it pointed elsewhere, so stdout carries only what the project prints
+    (a ``--json`` line parses, progress bars stay clean)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym, jitgym\n"
+        "env = gym.make('jitgym/Follow-v0', perception='oracle')\n"
+        "env.reset(seed=0)\n"
+        "print('done')\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout == "done\n", out.stdout
