@@ -429,6 +429,7 @@ class FollowEnv(gym.Env):
             "collision": None if self.sim.collision is None else self.sim.collision.kind,
             "reward_terms": dict(terms),
             "success": self.task.success,
+            "is_success": self.task.success,  # the name SB3's Monitor / EvalCallback read
             "time_s": self.sim.time,
         }
 

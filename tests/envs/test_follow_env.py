@@ -241,3 +241,27 @@ def test_render_rgb_array_lock_label_and_locked_id_do_not_overprint():
     for x0, y0, x1, y1 in (above, below):
         assert colour[max(y0, 0) : y1, max(x0, 0) : x1].any()  # text of the locked colour
     env.close()
+
+
+def test_eval_callback_records_success(tmp_path):
+    """``info["is_success"]`` is what SB3's EvalCallback reads: its evaluations.npz gets the
+    episodes' successes, equal to the env's ``info["success"]``."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.monitor import Monitor
+
+    def make():
+        return Monitor(
+            gym.make(
+                "jitgym/Follow-v0", scenario="straight", perception="oracle", max_episode_steps=8
+            )
+        )
+
+    model = PPO("MlpPolicy", make(), n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    callback = EvalCallback(
+        make(), n_eval_episodes=2, eval_freq=16, log_path=str(tmp_path), verbose=0
+    )
+    model.learn(total_timesteps=16, callback=callback)
+    data = np.load(tmp_path / "evaluations.npz")
+    assert "successes" in data.files and data["successes"].shape == (1, 2)
+    assert data["successes"].dtype == bool or set(np.unique(data["successes"])) <= {0, 1}
