@@ -31,9 +31,10 @@ corrupt or foreign file by name.
 from __future__ import annotations
 
 import bisect
+import functools
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -73,9 +74,17 @@ class Bins:
     centre: tuple[float, ...]
     """Distance of a box's centre from the image centre, in image widths / heights."""
 
+    @functools.cached_property
+    def _edges(self) -> dict[str, np.ndarray]:
+        return {f.name: np.asarray(getattr(self, f.name), np.float64) for f in fields(self)}
+
     def index(self, name: str, values: np.ndarray) -> np.ndarray:
-        edges = np.asarray(getattr(self, name), dtype=np.float64)
-        return np.clip(np.searchsorted(edges, values, side="right") - 1, 0, len(edges) - 1)
+        """Bin (same shape as ``values``) of each value; below the first edge is bin 0."""
+        return np.maximum(np.searchsorted(self._edges[name], values, side="right") - 1, 0)
+
+    def index1(self, name: str, value: float) -> int:
+        """:meth:`index` of one value (without numpy's per-call cost)."""
+        return max(bisect.bisect_right(getattr(self, name), value) - 1, 0)
 
     def size(self, name: str) -> int:
         return 2 if name in BINARY_FACTORS else len(getattr(self, name))
@@ -315,10 +324,6 @@ class PemSampler:
 
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
-        bins = self.model.bins
-        names = ("visibility", "height", "shake", "overlap", "unseen", "people", "age", "centre")
-        self._edges = {k: np.asarray(getattr(bins, k), dtype=np.float64) for k in names}
-        self._edge_lists = {k: list(getattr(bins, k)) for k in names}
         m = self.model
         self._needs_overlap = "overlap" in (*m.p_detect.factors, *m.p_switch.factors)
         self.people: dict[int, _Person] = {}
@@ -354,14 +359,14 @@ class PemSampler:
             seen = np.fromiter((s.last_seen == t - 1 for s in states), dtype=np.int64, count=n)
             overlap, partner = max_overlap(full) if self._needs_overlap else (None, None)
             idx = {
-                "visibility": self._bin("visibility", vis),
-                "height": self._bin("height", full[:, 3]),
-                "shake": np.full(n, self._bin1("shake", shake_deg)),
-                "overlap": None if overlap is None else self._bin("overlap", overlap),
-                "centre": self._bin("centre", self._centre_distance(full)),
+                "visibility": self.model.bins.index("visibility", vis),
+                "height": self.model.bins.index("height", full[:, 3]),
+                "shake": np.full(n, self.model.bins.index1("shake", shake_deg)),
+                "overlap": None if overlap is None else self.model.bins.index("overlap", overlap),
+                "centre": self.model.bins.index("centre", centre_distance(full, m.image_size)),
                 "seen": seen,
                 "target": np.zeros(n, np.int64) if targets is None else np.asarray(targets, int),
-                "age": self._bin(
+                "age": self.model.bins.index(
                     "age",
                     np.fromiter(
                         (0 if s.first_seen is None else t - s.first_seen for s in states), float, n
@@ -404,16 +409,6 @@ class PemSampler:
         out.extend(self._false_positives(shake_deg, crowd))
         return out
 
-    def _centre_distance(self, full: np.ndarray) -> np.ndarray:
-        return centre_distance(full, self.model.image_size)
-
-    def _bin(self, name: str, values: np.ndarray) -> np.ndarray:
-        edges = self._edges[name]
-        return np.maximum(np.searchsorted(edges, values, side="right") - 1, 0)
-
-    def _bin1(self, name: str, value: float) -> int:
-        return max(bisect.bisect_right(self._edge_lists[name], value) - 1, 0)
-
     def _assign_id(
         self,
         states: list[_Person],
@@ -439,7 +434,7 @@ class PemSampler:
                     s.track_id, other.track_id = other.track_id, s.track_id
                 else:
                     s.track_id = self._fresh_id()
-        elif draw[1] >= m.p_keep[self._bin1("unseen", t - s.last_seen)]:
+        elif draw[1] >= m.p_keep[self.model.bins.index1("unseen", t - s.last_seen)]:
             s.track_id = self._fresh_id()
         if s.first_seen is None:
             s.first_seen = t
@@ -488,8 +483,8 @@ class PemSampler:
     def _false_positives(self, shake_deg: float, crowd: int) -> list[tuple[int, np.ndarray, float]]:
         m, rng = self.model, self.rng
         idx = {
-            "shake": np.array([self._bin1("shake", shake_deg)]),
-            "people": np.array([self._bin1("people", crowd)]),
+            "shake": np.array([self.model.bins.index1("shake", shake_deg)]),
+            "people": np.array([self.model.bins.index1("people", crowd)]),
         }
         if self.fps:
             survival = float(m.fp_survival.lookup(idx)[0])
