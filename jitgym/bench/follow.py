@@ -33,7 +33,10 @@ from typing import Any
 
 import numpy as np
 
-ENV_ID = "jitgym:jitgym/Follow-v0"
+from jitgym.envs.registration import LATEST_ID
+
+ENV_ID = f"jitgym:{LATEST_ID}"
+"""The id the benchmark flies: the latest version (success includes the distance band)."""
 WILSON_Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
@@ -335,7 +338,8 @@ def run_benchmark(
         tracker_rule: the trained trackers' run time, ``shipped`` (the file's) or ``motr``
             (MOTR's track-query rule over the same weights).
         vec_env: ``single`` (one env per episode, in the workers) or ``batched``: the
-            combinations with oracle perception fly in the batched vector env, ``num_envs``
+            combinations with image-free perception (the oracle and the perception-error
+            models) fly in the batched vector env, ``num_envs``
             slots in this process (:mod:`jitgym.bench.follow_batched`; its episodes are the
             single env's with ``ray_caster="analytic"``), the others in single envs.
         ray_caster: the single envs' ``ray_caster`` (``bullet`` or ``analytic``).

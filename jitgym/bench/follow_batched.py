@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
-BATCHED_PERCEPTIONS = frozenset({"oracle"})
+from jitgym.envs.vector import IMAGE_FREE_PERCEPTION
+
+BATCHED_PERCEPTIONS = frozenset(IMAGE_FREE_PERCEPTION)
 """Perception backends the batched env runs (the others fly single envs)."""
 
 
@@ -68,11 +70,12 @@ def _fly_group(
     import gymnasium as gym
 
     import jitgym  # noqa: F401  (registers the ids)
+    from jitgym.envs.registration import LATEST_ID
     from jitgym.policies import load_policy
 
     n = max(1, min(num_envs, len(group)))
     venv = gym.make_vec(
-        "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+        LATEST_ID, num_envs=n, vectorization_mode="vector_entry_point", **kwargs
     )
     u = venv.unwrapped
     try:

@@ -77,6 +77,11 @@ class FollowConfig:
     control_hz: float = 10.0
     follow_distance_m: float = 4.0
     follow_height_m: float = 3.0
+    # Success also asks the horizontal distance to stay within follow_distance_m ± this band
+    # (m) for at least follow_band_fraction of the episode's steps; None: no distance condition
+    # (Follow-v0). The v1 ids set 2.0.
+    follow_band_m: float | None = None
+    follow_band_fraction: float = 0.8
     lost_timeout_s: float = 5.0
     mislead_timeout_s: float = 2.0
     in_view_visibility: float = 0.2
@@ -140,6 +145,19 @@ class FollowConfig:
             )
         if not 1.0 <= self.follow_height_m <= 15.0:
             raise ValueError(f"follow_height_m must be in [1, 15], got {self.follow_height_m!r}")
+        if self.follow_band_m is not None and not (
+            isinstance(self.follow_band_m, (int, float)) and 0.0 < self.follow_band_m <= 20.0
+        ):
+            raise ValueError(
+                f"follow_band_m must be None or a number in (0, 20] m, got {self.follow_band_m!r}"
+            )
+        if not (
+            isinstance(self.follow_band_fraction, (int, float))
+            and 0.0 <= self.follow_band_fraction <= 1.0
+        ):
+            raise ValueError(
+                f"follow_band_fraction must be in [0, 1], got {self.follow_band_fraction!r}"
+            )
         for name in ("lost_timeout_s", "mislead_timeout_s", "lidar_sector_range_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")

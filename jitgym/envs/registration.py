@@ -9,16 +9,24 @@ ENTRY_POINT = "jitgym.envs.follow_env:FollowEnv"
 VECTOR_ENTRY_POINT = "jitgym.envs.vector:make_vector_env"
 MAX_EPISODE_STEPS = 500  # 50 s at the default 10 Hz control rate
 
-# id → fixed kwargs. Follow-v0 takes the scenario as an argument (default: occlusion).
-ENV_IDS: dict[str, dict] = {
-    "jitgym/Follow-v0": {},
-    "jitgym/FollowStraight-v0": {"scenario": "straight"},
-    "jitgym/FollowTurning-v0": {"scenario": "turning"},
-    "jitgym/FollowAggressive-v0": {"scenario": "aggressive"},
-    "jitgym/FollowOcclusion-v0": {"scenario": "occlusion"},
-    "jitgym/FollowCluttered-v0": {"scenario": "cluttered"},
-    "jitgym/FollowCrowd-v0": {"scenario": "crowd"},
+SCENARIO_IDS = {
+    "Straight": "straight",
+    "Turning": "turning",
+    "Aggressive": "aggressive",
+    "Occlusion": "occlusion",
+    "Cluttered": "cluttered",
+    "Crowd": "crowd",
 }
+# What each version fixes: v1 adds the distance band to success (follow_band_m = 2 m).
+VERSION_KWARGS = {0: {}, 1: {"follow_band_m": 2.0}}
+LATEST_ID = "jitgym/Follow-v1"
+
+# id → fixed kwargs. Follow-vN takes the scenario as an argument (default: occlusion).
+ENV_IDS: dict[str, dict] = {}
+for _version, _fixed in VERSION_KWARGS.items():
+    ENV_IDS[f"jitgym/Follow-v{_version}"] = dict(_fixed)
+    for _name, _scenario in SCENARIO_IDS.items():
+        ENV_IDS[f"jitgym/Follow{_name}-v{_version}"] = {"scenario": _scenario, **_fixed}
 
 
 def register_envs() -> None:

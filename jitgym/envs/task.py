@@ -90,6 +90,7 @@ class FollowTask:
         self.steps_in_view = 0
         self.steps_locked_correct = 0
         self.sum_distance_error = 0.0
+        self.steps_in_band = 0
         self.ever_mislead = False
         self.ever_lost = False
 
@@ -132,7 +133,10 @@ class FollowTask:
         self.max_mislead_time = max(self.max_mislead_time, self.mislead_time)
         self.steps_in_view += int(truth.target_in_view)
         self.steps_locked_correct += int(truth.locked_is_target)
-        self.sum_distance_error += abs(truth.distance_m - cfg.follow_distance_m)
+        error = abs(truth.distance_m - cfg.follow_distance_m)
+        self.sum_distance_error += error
+        if cfg.follow_band_m is not None:
+            self.steps_in_band += int(error <= cfg.follow_band_m)
         if truth.target_track_id is not None:
             if self._last_target_id is not None and truth.target_track_id != self._last_target_id:
                 self.id_switches += 1
@@ -150,8 +154,13 @@ class FollowTask:
 
     @property
     def success(self) -> bool:
-        """Success so far: no collision, never lost > 5 s, never locked on another > 2 s."""
-        return not (self.collided or self.ever_lost or self.ever_mislead)
+        """Success so far: no collision, never lost > 5 s, never locked on another > 2 s and,
+        with ``follow_band_m`` set (the v1 ids), the distance within the band for at least
+        ``follow_band_fraction`` of the steps so far."""
+        if self.collided or self.ever_lost or self.ever_mislead:
+            return False
+        band = self.config.follow_band_m
+        return band is None or self.steps_in_band >= self.config.follow_band_fraction * self.steps
 
     def summary(self) -> dict[str, float]:
         n = max(self.steps, 1)
@@ -160,6 +169,9 @@ class FollowTask:
             "fraction_in_view": self.steps_in_view / n,
             "fraction_locked_on_target": self.steps_locked_correct / n,
             "mean_distance_error_m": self.sum_distance_error / n,
+            "fraction_in_band": (
+                self.steps_in_band / n if self.config.follow_band_m is not None else float("nan")
+            ),
             "target_id_switches": self.id_switches,
             "max_lost_time_s": self.max_lost_time,
             "max_mislead_time_s": self.max_mislead_time,

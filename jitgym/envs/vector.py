@@ -40,6 +40,9 @@ from jitgym.sim import batched as B
 from jitgym.sim.frames import yaw_frame_matrix
 from jitgym.types import Frame, PersonGroundTruth
 
+IMAGE_FREE_PERCEPTION = ("oracle", "jittrack-pem", "motr-baseline-pem", "pem")
+"""Perception backends the batched env runs (they read the image-free ground truth)."""
+
 _SOURCES = {K.SRC_LIDAR: "lidar", K.SRC_BOX: "box", K.SRC_NONE: "none"}
 
 CONTACT_MARGIN_M = 0.25
@@ -60,10 +63,11 @@ class FollowVectorEnv(VectorEnv):
         if kwargs.get("render_mode") is not None:
             raise ValueError("the batched vector env does not render; use render_mode=None")
         kwargs.setdefault("perception", "jittrack")
-        if kwargs["perception"] != "oracle":
+        if kwargs["perception"] not in IMAGE_FREE_PERCEPTION:
             raise ValueError(
-                "the batched vector env runs perception='oracle' (image-free); got "
-                f"{kwargs['perception']!r} (use vectorization_mode='sync' for the others)"
+                f"the batched vector env runs the image-free perception backends "
+                f"{list(IMAGE_FREE_PERCEPTION)}; got {kwargs['perception']!r} (use "
+                "vectorization_mode='sync' for the trackers)"
             )
         ray_caster = kwargs.pop("ray_caster", "analytic")
         if ray_caster != "analytic":
@@ -536,7 +540,9 @@ class FollowVectorEnv(VectorEnv):
             t = rows[j]
             p = self._person_objs[j]
             if not t[K.T_HAS_VIS] and p.role != "target":
-                continue  # nothing reads a person without a visible box but the target's row
+                # Image-free backends read only people with a box (visibility > 0; the full
+                # box exists only then); the task reads the target's row.
+                continue
             b = boxes[j]  # float32 views of this step's truth (a fresh array every step)
             gts.append(
                 PersonGroundTruth(

@@ -174,6 +174,31 @@ def test_termination_rules():
     assert results[19] == (False, "") and results[20] == (True, "mislead")
 
 
+def test_v1_success_asks_the_distance_band():
+    """v1: a follow that hangs back (8 m for a 4 m follow distance) on more than 20 % of the
+    steps fails; v0 keeps the old rule."""
+    in_band = TruthStep(5.5, 0.0, 3.0, True, None, True, "target", 1)
+    far = TruthStep(8.0, 0.0, 3.0, True, None, True, "target", 1)
+    v1 = FollowConfig(**{k: v for k, v in ENV_IDS["jitgym/Follow-v1"].items()})
+    assert v1.follow_band_m == 2.0 and v1.follow_band_fraction == 0.8
+    for cfg, want in ((v1, [True, False]), (FollowConfig(), [True, True])):
+        task = FollowTask(cfg)
+        for _ in range(8):
+            task.step(in_band, False, 0.1)
+        task.step(far, False, 0.1)
+        task.step(far, False, 0.1)  # 8 of 10 in the band: still a success
+        got = [task.success]
+        task.step(far, False, 0.1)  # 8 of 11
+        got.append(task.success)
+        assert got == want
+        if cfg is v1:
+            assert task.summary()["fraction_in_band"] == pytest.approx(8 / 11)
+    env = gym.make("jitgym/FollowOcclusion-v1", perception="oracle")
+    assert env.unwrapped.config.follow_band_m == 2.0
+    assert env.unwrapped.config.scenario == "occlusion"
+    env.close()
+
+
 def test_lidar_sectors_geometry():
     pts = np.array([[3.0, 0.0, 3.0], [0.0, 2.0, 3.2], [-5.0, 0.0, 1.0]])  # ahead, left, below band
     s = lidar_sectors(pts, np.array([0.0, 0.0, 3.0]), 0.0, 4, 10.0)

@@ -53,6 +53,31 @@ def test_batched_matches_single_env_episodes(scenario):
     np.testing.assert_allclose(got["rew"], want["rew"], rtol=0, atol=1e-5)
 
 
+@pytest.mark.parametrize("perception", ["jittrack-pem", "motr-baseline-pem"])
+def test_batched_matches_single_env_with_perception_error_model(perception):
+    """The perception-error backends in the batched env: the same tracks (drawn from each env's
+    own generator), hence the same episodes, as in single envs."""
+    n, horizon, limit = 2, 40, 25
+    kwargs = {"scenario": "occlusion", "perception": perception, "max_episode_steps": limit}
+    actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
+    batched = gym.make_vec(
+        "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+    )
+    single = gym.make_vec(
+        "jitgym/Follow-v0", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
+    )
+    got, want = _run(batched, actions, 11), _run(single, actions, 11)
+    batched.close()
+    single.close()
+    for key in ("term", "trunc", "success", "obs", "rew"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+
+
+def test_batched_env_refuses_image_perception():
+    with pytest.raises(ValueError, match="image-free perception backends.*'jittrack'"):
+        FollowVectorEnv(2, scenario="straight", perception="jittrack")
+
+
 def test_vector_env_contract():
     """Spaces, dtypes, the info masks, seeding determinism and the next-step autoreset."""
     n = 3
