@@ -62,7 +62,10 @@ def _report_follow(result, paths: dict[str, str], args: argparse.Namespace) -> i
     print(format_table(result.summary))
     print(f"wrote {', '.join(paths.values())} ({result.wall_s:.0f} s)")
     if args.json:
-        print(json.dumps(summary_json(result, outputs=paths, seed_start=args.seed_start)))
+        extra = {"outputs": paths, "seed_start": args.seed_start}
+        if hasattr(args, "env_version"):
+            extra["env_id"] = f"jitgym/Follow-v{args.env_version}"
+        print(json.dumps(summary_json(result, **extra)))
     return 0
 
 
@@ -407,6 +410,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
             ray_caster="analytic" if args.vec_env == "batched" else "bullet",
             num_envs=args.num_envs,
             trust_files=args.trust_files,
+            env_version=args.env_version,
         )
         if args.overwrite:
             output.clear()
@@ -420,6 +424,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
                 tracker_rule=args.tracker_rule,
                 ray_caster="analytic" if args.vec_env == "batched" else "bullet",
                 trust_files=args.trust_files,
+                env_version=args.env_version,
             )
             paths.update({f"video_{name}": path for name, path in videos.items()})
     return _report_follow(result, paths, args)
@@ -477,10 +482,19 @@ def _add_follow_commands(sub, bsub) -> None:
         "--vec-env",
         choices=("single", "batched"),
         default="single",
-        help="batched: the oracle combinations fly in the batched vector env (--num-envs slots, "
-        "this process) and every episode casts rays analytically, as the batched env does",
+        help="batched: the image-free perception combinations (oracle, *-pem) fly in the "
+        "batched vector env (--num-envs slots, this process) and every episode casts rays "
+        "analytically, as the batched env does",
     )
     bf.add_argument("--num-envs", type=int, default=16, help="slots of the batched env")
+    bf.add_argument(
+        "--env-version",
+        type=int,
+        choices=(0, 1),
+        default=1,
+        help="the env's version: 1 (jitgym/Follow-v1: success also within follow distance ± 2 m "
+        "on 80 %% of the steps) or 0 (without the distance band)",
+    )
     _add_episode_options(bf, "episode k uses reset(seed=k)")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument(

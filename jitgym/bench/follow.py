@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from jitgym.envs.registration import LATEST_ID
+from jitgym.envs.registration import LATEST_ID, LATEST_VERSION
 
 ENV_ID = f"jitgym:{LATEST_ID}"
 """The id the benchmark flies: the latest version (success includes the distance band)."""
@@ -57,6 +57,8 @@ class EpisodeSpec:
     """The env's ``ray_caster`` (the batched env casts analytically)."""
     trust_files: bool = False
     """Let :func:`~jitgym.policies.load_policy` load policy files that unpickle."""
+    env_version: int = LATEST_VERSION
+    """The env's version (its success rule, :func:`~jitgym.envs.registration.version_kwargs`)."""
 
 
 @dataclass(frozen=True)
@@ -155,10 +157,16 @@ def env_kwargs(
     max_episode_steps: int | None = None,
     tracker_rule: str = "shipped",
     ray_caster: str = "bullet",
+    env_version: int = LATEST_VERSION,
 ) -> dict[str, Any]:
-    """``gymnasium.make`` keywords of one benchmark env; a trained tracker's run time other
-    than its file's (``tracker_rule``) goes through ``perception_kwargs``."""
+    """``gymnasium.make`` keywords of one benchmark env (of :data:`ENV_ID`, made to behave as
+    version ``env_version``); a trained tracker's run time other than its file's
+    (``tracker_rule``) goes through ``perception_kwargs``."""
+    from jitgym.envs.registration import version_kwargs
+
     kwargs: dict[str, Any] = {"scenario": scenario, "perception": perception}
+    if env_version != LATEST_VERSION:
+        kwargs.update(version_kwargs(env_version))
     if ray_caster != "bullet":
         kwargs["ray_caster"] = ray_caster
     if tracker_rule != "shipped" and perception != "oracle":
@@ -210,7 +218,12 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
 
     t_begin = time.perf_counter()
     env = make_env(
-        spec.scenario, spec.perception, spec.max_episode_steps, spec.tracker_rule, spec.ray_caster
+        spec.scenario,
+        spec.perception,
+        spec.max_episode_steps,
+        spec.tracker_rule,
+        spec.ray_caster,
+        spec.env_version,
     )
     try:
         policy = load_policy(spec.policy, env, trust=spec.trust_files)
@@ -322,6 +335,7 @@ def run_benchmark(
     ray_caster: str = "bullet",
     num_envs: int = 16,
     trust_files: bool = False,
+    env_version: int = LATEST_VERSION,
 ) -> BenchmarkResult:
     """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
 
@@ -345,6 +359,7 @@ def run_benchmark(
         ray_caster: the single envs' ``ray_caster`` (``bullet`` or ``analytic``).
         trust_files: let the policies load files that unpickle (a raw SB3 ``.zip``, a
             ``VecNormalize`` ``.pkl``); without it such a policy is refused up front.
+        env_version: the env's version (1: success within the distance band; 0: without).
     """
     from jitgym.perception.backends import backend_names
     from jitgym.policies import check_policy
@@ -363,6 +378,9 @@ def run_benchmark(
         raise ValueError(f"ray_caster must be 'bullet' or 'analytic', got {ray_caster!r}")
     if not (isinstance(num_envs, int) and num_envs >= 1):
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    from jitgym.envs.registration import version_kwargs
+
+    version_kwargs(env_version)  # raises on a version that does not exist
     if tracker_rule not in TRACKER_RULES:
         raise ValueError(f"tracker_rule must be one of {list(TRACKER_RULES)}, got {tracker_rule!r}")
     if max_episode_steps is not None and not (
@@ -396,6 +414,7 @@ def run_benchmark(
             tracker_rule,
             ray_caster,
             trust_files,
+            env_version,
         )
         for policy in policies
         for scenario in scenarios
@@ -413,7 +432,9 @@ def run_benchmark(
             specs_single = [s for s in specs if s.perception not in BATCHED_PERCEPTIONS]
             for spec, info, reason, measured in run_batched_episodes(
                 batched,
-                lambda s: env_kwargs(s.scenario, s.perception, s.max_episode_steps),
+                lambda s: env_kwargs(
+                    s.scenario, s.perception, s.max_episode_steps, env_version=s.env_version
+                ),
                 num_envs,
                 on_done=lambda: bar.update(1),
             ):
@@ -649,6 +670,7 @@ def write_videos(
     tracker_rule: str = "shipped",
     ray_caster: str = "bullet",
     trust_files: bool = False,
+    env_version: int = LATEST_VERSION,
 ) -> dict[str, str]:
     """Re-fly each policy's :func:`representative_episodes` episode with the onboard render and
     write ``<policy>_<scenario>_seed<k>.mp4`` (and its flight plot) to ``out_dir``; returns
@@ -658,7 +680,9 @@ def write_videos(
     out.mkdir(parents=True, exist_ok=True)
     videos: dict[str, str] = {}
     for ep in representative_episodes(result.episodes):
-        kwargs = env_kwargs(ep.scenario, ep.perception, max_episode_steps, tracker_rule, ray_caster)
+        kwargs = env_kwargs(
+            ep.scenario, ep.perception, max_episode_steps, tracker_rule, ray_caster, env_version
+        )
         info = run_episode_with_video(
             ENV_ID, ep.policy, ep.seed, out, kwargs, progress, trust_files
         )

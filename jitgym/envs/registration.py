@@ -19,7 +19,20 @@ SCENARIO_IDS = {
 }
 # What each version fixes: v1 adds the distance band to success (follow_band_m = 2 m).
 VERSION_KWARGS = {0: {}, 1: {"follow_band_m": 2.0}}
-LATEST_ID = "jitgym/Follow-v1"
+LATEST_VERSION = 1
+LATEST_ID = f"jitgym/Follow-v{LATEST_VERSION}"
+
+
+def version_kwargs(version: int) -> dict:
+    """The ``gymnasium.make`` keywords that turn any id into version ``version``'s behaviour
+    (every field some version fixes, at that version's value or the ``FollowConfig`` default)."""
+    if version not in VERSION_KWARGS:
+        raise ValueError(f"env version must be one of {sorted(VERSION_KWARGS)}, got {version!r}")
+    from jitgym.envs.config import FollowConfig
+
+    names = sorted({k for fixed in VERSION_KWARGS.values() for k in fixed})
+    default = FollowConfig.__dataclass_fields__
+    return {k: VERSION_KWARGS[version].get(k, default[k].default) for k in names}
 
 # id → fixed kwargs. Follow-vN takes the scenario as an argument (default: occlusion).
 ENV_IDS: dict[str, dict] = {}

@@ -185,3 +185,37 @@ def test_default_demo_policies_are_the_planner_and_the_shipped_learned_ones():
     # stand-in for when no learned policy is shipped.
     names = default_demo_policies()
     assert names[0] == "planner" and "ppo-follow" in names and "pursuit" not in names
+
+
+HOVER_MODULE = '''
+import numpy as np
+
+
+def hover(obs):
+    return np.zeros(4, np.float32)
+'''
+
+
+def test_env_version_1_fails_a_drone_that_stays_behind(tmp_path, monkeypatch):
+    """A drone that hovers while the target walks away (past 6 m within 2 s) is still a v0
+    success over 40 steps, and fails v1's distance band."""
+    import sys
+
+    (tmp_path / "hover_policies.py").write_text(HOVER_MODULE)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delitem(sys.modules, "hover_policies", raising=False)
+    kwargs = dict(
+        policies=["hover_policies:hover"],
+        scenarios=["straight"],
+        episodes=1,
+        max_episode_steps=40,
+        workers=1,
+        progress=False,
+    )
+    v0 = run_benchmark(env_version=0, **kwargs).episodes[0]
+    v1 = run_benchmark(**kwargs).episodes[0]
+    assert v0.termination_reason == v1.termination_reason == "time_limit"
+    assert v0.mean_distance_error_m == v1.mean_distance_error_m > 2.0
+    assert v0.success and not v1.success
+    with pytest.raises(ValueError, match="env version must be one of"):
+        run_benchmark(env_version=3, **kwargs)
