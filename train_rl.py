@@ -1,4 +1,4 @@
-"""Train a follow policy on jitgym/Follow-v0 with stable-baselines3.
+"""Train a follow policy on jitgym/Follow-v1 (by default) with stable-baselines3.
 
     python train_rl.py --algo ppo --scenario straight,turning,occlusion,cluttered \
         --total-timesteps 300000 --out runs/rl/ppo-oracle
@@ -12,6 +12,15 @@ model.zip; pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs
 (TensorBoard) and ``eval/evaluations.npz`` (the evaluation curve) and ``training_curves.png``
 (evaluation and training returns and the training success rate against env steps).
 
+``args.json`` holds the flags, ``settings.json`` what the run trains with once they are merged
+with ``--hyperparams`` and the defaults, ``summary.json`` the steps trained, the wall time and
+the env steps/s (also in ``final/policy.json`` and, while training, in the progress bar).
+
+Algorithms: ``ppo``, ``a2c``, ``sac``, ``td3`` (stable-baselines3), ``recurrentppo`` (its
+``MlpLstmPolicy``) and ``tqc`` (sb3-contrib). Hyperparameters come, highest first, from the
+flags given (``--n-steps``, ``--algo-kwargs '{"ent_coef": 0.01}'``, ...), the
+``--hyperparams`` YAML file (rl-baselines3-zoo's keys) and the defaults (docs/rl.md).
+
 Perception during training is a choice: ``oracle`` (no rendering, ≈ 150–200 env steps/s here)
 or a frozen tracker (``jittrack``: renders and runs the network every step, far slower but what
 the policy will meet). A policy trained with the oracle should be evaluated with the tracker in
@@ -21,31 +30,78 @@ the loop too (``jitgym benchmark follow --perception jittrack``).
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
+
+from jitgym.envs.registration import LATEST_ID
+
+ALGOS = ("ppo", "a2c", "sac", "td3", "recurrentppo", "tqc")
+"""The algorithms ``--algo`` accepts (every SB3 / sb3-contrib one that fits a Box action)."""
+ON_POLICY = ("ppo", "a2c", "recurrentppo")
+TRACKERS = ("jittrack", "motr-baseline")
+"""Perception backends that run a network in each env process (one torch thread each)."""
+
+DEFAULTS: dict[str, Any] = {
+    "total_timesteps": 300_000,
+    "n_envs": 2,
+    "frame_stack": 1,
+    "learning_rate": 3e-4,
+    "gamma": 0.98,
+    "batch_size": 256,
+    "policy_kwargs": {"net_arch": [128, 128]},
+}
+"""What applies when neither a flag nor ``--hyperparams`` sets a value, for the algorithms
+that take it (and :data:`ON_POLICY_N_STEPS`; everything else is SB3's default)."""
+ON_POLICY_N_STEPS = 1024
+"""``n_steps`` of ``ppo``, ``a2c`` and ``recurrentppo`` (for sac / td3 / tqc it is the n-step
+return, left at SB3's 1)."""
+NORMALIZE = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0}
+"""``VecNormalize``'s arguments unless the YAML's ``normalize`` says otherwise."""
+RUN_KEYS = ("n_timesteps", "n_envs", "policy", "normalize", "frame_stack", "env_kwargs",
+            "noise_type", "noise_std")  # fmt: skip
+"""Keys of a ``--hyperparams`` file that are not the algorithm's constructor arguments."""
+NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
+FLAG_OWNED_ENV_KWARGS = ("scenario", "perception", "perception_kwargs")
 
 
 @dataclass(frozen=True)
 class Args:
     algo: str = "ppo"
-    """ppo or sac"""
-    env_id: str = "jitgym/Follow-v0"
-    """Gymnasium id of the env (the jitgym: prefix is added for subprocess workers)"""
+    """ppo, a2c, sac, td3 (stable-baselines3), recurrentppo or tqc (sb3-contrib)"""
+    env_id: str = LATEST_ID
+    """Gymnasium id of the env (the jitgym: prefix is added for subprocess workers; the
+    batched env takes the id's registered arguments)"""
     scenario: str = "straight,turning,occlusion,cluttered"
     """scenario, or a comma-separated mix drawn per episode (the curriculum's mix)"""
     perception: str = "oracle"
-    """perception backend during training: oracle (fast) or jittrack / motr-baseline (slow)"""
+    """perception backend during training: oracle (fast), an image-free perception-error model
+    (jittrack-pem, motr-baseline-pem, pem) or jittrack / motr-baseline (slow)"""
     perception_kwargs: str = ""
     """JSON object of perception options, e.g. '{"miss_rate": 0.3, "id_swap_prob": 0.2}' (a
     noisier oracle, closer to a trained tracker's failures); empty: the backend's defaults"""
-    total_timesteps: int = 300_000
-    """environment steps to train for (summed over all envs)"""
-    n_envs: int = 2
-    """parallel envs (SubprocVecEnv when > 1)"""
+    env_kwargs: str = ""
+    """JSON object of more env arguments (FollowConfig's fields, e.g. '{"follow_distance_m":
+    6.0}'), over the YAML's env_kwargs; scenario and perception have their own flags"""
+    algo_kwargs: str = ""
+    """JSON object of the algorithm's constructor arguments, e.g. '{"ent_coef": 0.01,
+    "policy_kwargs": {"net_arch": [256, 256]}}', over the YAML's"""
+    hyperparams: str = ""
+    """rl-baselines3-zoo style YAML file: n_timesteps, n_envs, policy, normalize, frame_stack,
+    env_kwargs, noise_type, noise_std and the algorithm's arguments (learning_rate, n_steps,
+    batch_size, gamma, ent_coef, policy_kwargs, ...); flags given override it"""
+    total_timesteps: int | None = None
+    """environment steps to train for, summed over all envs (default 300000)"""
+    n_envs: int | None = None
+    """parallel envs, SubprocVecEnv when > 1 (default 2)"""
+    frame_stack: int | None = None
+    """observations stacked by SB3's VecFrameStack; the saved policy stacks them itself
+    (default 1: none)"""
     vec_env: str = "subproc"
     """subproc, dummy (one process; what the tests use) or batched (the native batched env,
-    N envs stepped as one batch in this process; perception oracle)"""
+    N envs stepped as one batch in this process; image-free perception only)"""
     seed: int = 0
     """seed of the envs, the networks and SB3"""
     eval_freq: int = 20_000
@@ -54,14 +110,15 @@ class Args:
     """episodes per evaluation, on held-out seeds (10,000 and up)"""
     checkpoint_freq: int = 50_000
     """save model + VecNormalize every this many steps"""
-    n_steps: int = 1024
-    """PPO: steps per env per rollout"""
-    batch_size: int = 256
-    """minibatch size"""
-    learning_rate: float = 3e-4
-    """optimiser learning rate"""
-    gamma: float = 0.98
-    """discount factor"""
+    n_steps: int | None = None
+    """ppo, a2c, recurrentppo: steps per env per rollout (default 1024); sac, td3, tqc: n-step
+    returns (SB3's default 1)"""
+    batch_size: int | None = None
+    """minibatch size (default 256; a2c has none)"""
+    learning_rate: float | None = None
+    """optimiser learning rate (default 3e-4)"""
+    gamma: float | None = None
+    """discount factor (default 0.98)"""
     out: str = "runs/rl/ppo-oracle"
     """output folder"""
     resume: bool = False
@@ -74,109 +131,138 @@ class Args:
     """let --resume / --init-from load SB3 checkpoints (.zip and VecNormalize .pkl unpickle,
     which runs any code a crafted file holds): for files you trust only"""
     progress_bar: bool = True
-    """show SB3's progress bar"""
+    """show SB3's progress bar (with env steps/s)"""
     threads: int = 1
     """torch threads in the learner process"""
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What a run trains with: the flags, ``--hyperparams`` and the defaults merged. JSON
+    data throughout (schedules as the zoo's ``"lin_<x>"``, torch classes by name)."""
+
+    total_timesteps: int
+    n_envs: int
+    frame_stack: int
+    policy: str
+    normalize: dict | None
+    """``VecNormalize``'s arguments; None: no ``VecNormalize``"""
+    env_kwargs: dict
+    algo_kwargs: dict
+    noise: dict | None
+    """``{"noise_type": ..., "noise_std": ...}`` (the zoo's action noise) or None"""
 
 
 def main(args: Args):
     """Train; returns (folder of the saved final policy, the SB3 model)."""
     import torch
-    from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import (
+        DummyVecEnv,
+        SubprocVecEnv,
+        VecFrameStack,
+        VecMonitor,
+        VecNormalize,
+    )
 
-    from jitgym.rl import make_env_fn, plot_training_curves, save_policy
+    from jitgym.policies.sb3 import algorithm_classes
+    from jitgym.rl import ThroughputProgressBar, make_env_fn, plot_training_curves, save_policy
 
-    if args.algo not in ("ppo", "sac"):
-        raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
+    settings = resolve_settings(args)  # every check before anything is written
     if args.vec_env not in ("subproc", "dummy", "batched"):
         raise ValueError(f"--vec-env must be subproc, dummy or batched, got {args.vec_env!r}")
+    for flag in ("eval_freq", "eval_episodes", "checkpoint_freq", "threads"):
+        _positive_int("--" + flag.replace("_", "-"), getattr(args, flag))
+    algo_cls = algorithm_classes()[args.algo]
+    n_envs = settings.n_envs
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "args.json").write_text(json.dumps(asdict(args), indent=2))
+    (out / "settings.json").write_text(json.dumps(asdict(settings), indent=2))
 
     # ---- the checkpoint to continue from: SB3 files that unpickle, refused unless trusted ----
+    normalized = settings.normalize is not None
     ckpt_dir = out / "checkpoints"
-    source = _newest_checkpoint(ckpt_dir) if args.resume else None
+    source = _newest_checkpoint(ckpt_dir, normalized) if args.resume else None
     resumed = source is not None
     if source is None and args.init_from:
-        source = _checkpoint_pair(Path(args.init_from))
+        source = _checkpoint_pair(Path(args.init_from), normalized)
     if source is not None:
         from jitgym.policies.trust import require_trust
 
         flag = "--trust-files (train_rl.py " + ("--resume" if resumed else "--init-from") + ")"
-        for path in source:
+        for path in (p for p in source if p is not None):
             require_trust(path, args.trust_files, flag)
 
     # ---- seeding: one labelled block --------------------------------------------------------
     set_random_seed(args.seed)
     torch.set_num_threads(args.threads)
 
-    # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecNormalize ---------------------------
-    env_kwargs: dict = {"scenario": args.scenario, "perception": args.perception}
-    perception_kwargs = (
-        _json_object("--perception-kwargs", args.perception_kwargs)
-        if args.perception_kwargs
-        else {}
-    )
-    if args.perception != "oracle":
-        # One torch thread per env process running a tracker: 2 envs × 2 threads on 2 cores
-        # ran at 2.5 env steps/s in all (measured), far below one env's 22.
-        perception_kwargs.setdefault("threads", 1)
-    if perception_kwargs:
-        env_kwargs["perception_kwargs"] = perception_kwargs
-    fns = [
-        make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
-        for i in range(args.n_envs)
-    ]
+    # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecFrameStack → VecNormalize ----------
+    env_kwargs = settings.env_kwargs
     if args.vec_env == "batched":
-        from stable_baselines3.common.vec_env import VecMonitor
+        import gymnasium as gym
 
         from jitgym.envs.sb3_vec import FollowSB3VecEnv
 
+        # The id's registered arguments (its version's rules), under the run's, as gym.make
+        # would give them (importing jitgym registered the ids).
+        spec = gym.spec(args.env_id.rpartition(":")[2])
+        env_kwargs = {**spec.kwargs, **env_kwargs}
+
         (out / "monitor").mkdir(parents=True, exist_ok=True)
         venv = VecMonitor(
-            FollowSB3VecEnv(args.n_envs, **env_kwargs),
+            FollowSB3VecEnv(n_envs, **env_kwargs),
             str(out / "monitor" / "batched"),
             info_keywords=("success",),
         )
         venv.seed(args.seed)
+        # The evaluation env is wrapped as the training env is (SB3 syncs the statistics
+        # wrapper by wrapper).
+        eval_env = VecMonitor(FollowSB3VecEnv(1, **env_kwargs))
+        eval_env.seed(10_000 + args.seed)
     else:
-        vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and args.n_envs > 1) else DummyVecEnv
+        fns = [
+            make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
+            for i in range(n_envs)
+        ]
+        vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and n_envs > 1) else DummyVecEnv
         venv = vec_cls(fns)
-    eval_env = DummyVecEnv([make_env_fn(args.env_id, env_kwargs, 10_000 + args.seed, 0)])
+        eval_env = DummyVecEnv([make_env_fn(args.env_id, env_kwargs, 10_000 + args.seed, 0)])
 
-    model = None
+    # VecNormalize over VecFrameStack: SB3's off-policy algorithms store the normaliser's
+    # original observations in their replay buffer, which must be the stacked ones.
+    if settings.frame_stack > 1:
+        venv = VecFrameStack(venv, settings.frame_stack)
+        eval_env = VecFrameStack(eval_env, settings.frame_stack)
+    norm = None
+    if source is not None and source[1] is not None:
+        norm = VecNormalize.load(str(source[1]), venv)
+    elif source is None and normalized:
+        norm = VecNormalize(venv, **settings.normalize)
+    if norm is not None:
+        venv = norm
+        # Evaluation shares the training normaliser's statistics (not updated while evaluating).
+        eval_env = VecNormalize(
+            eval_env, training=False, norm_obs=norm.norm_obs, norm_reward=False,
+            clip_obs=norm.clip_obs, epsilon=norm.epsilon,
+        )  # fmt: skip
+        eval_env.obs_rms = norm.obs_rms
+
     if source is not None:
-        venv = VecNormalize.load(str(source[1]), venv)
-        model = (PPO if args.algo == "ppo" else SAC).load(source[0], env=venv, device="cpu")
-    continued = model is not None
-    if model is None:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
-        common = {
-            "batch_size": args.batch_size,
-            "learning_rate": args.learning_rate,
-            "gamma": args.gamma,
-            "seed": args.seed,
-            "policy_kwargs": {"net_arch": [128, 128]},
-            "tensorboard_log": str(out / "tb"),
-            "device": "cpu",
-            "verbose": 0,
-        }
-        if args.algo == "ppo":
-            model = PPO("MlpPolicy", venv, n_steps=args.n_steps, **common)
-        else:
-            model = SAC("MlpPolicy", venv, **common)
-    # Evaluation shares the training normaliser's statistics (not updated while evaluating).
-    eval_env = VecNormalize(eval_env, training=False, norm_reward=False, clip_obs=10.0)
-    eval_env.obs_rms = venv.obs_rms
+        model = algo_cls.load(source[0], env=venv, device="cpu")
+    else:
+        model = algo_cls(
+            settings.policy, venv, seed=args.seed, tensorboard_log=str(out / "tb"),
+            device="cpu", verbose=0, **_algo_objects(settings, venv.action_space),
+        )  # fmt: skip
+    continued = source is not None
 
     evaluation = EvalCallback(
         eval_env,
         n_eval_episodes=args.eval_episodes,
-        eval_freq=max(1, args.eval_freq // args.n_envs),
+        eval_freq=max(1, args.eval_freq // n_envs),
         best_model_save_path=str(out / "best_sb3"),
         log_path=str(out / "eval"),
         deterministic=True,
@@ -186,22 +272,31 @@ def main(args: Args):
     callbacks = [
         evaluation,
         CheckpointCallback(
-            save_freq=max(1, args.checkpoint_freq // args.n_envs),
+            save_freq=max(1, args.checkpoint_freq // n_envs),
             save_path=str(ckpt_dir),
             save_vecnormalize=True,
         ),
     ]
+    if args.progress_bar:  # SB3's bar, with the env steps/s
+        callbacks.append(ThroughputProgressBar())
     # SB3 counts a continued learn() on top of the loaded step counter; --total-timesteps is
     # the total, so only the remainder is trained.
-    remaining = max(0, args.total_timesteps - model.num_timesteps) if continued else None
+    start_steps = int(model.num_timesteps) if continued else 0
+    remaining = max(0, settings.total_timesteps - start_steps)
     t0 = time.perf_counter()
     model.learn(
-        total_timesteps=args.total_timesteps if remaining is None else remaining,
+        total_timesteps=remaining if continued else settings.total_timesteps,
         callback=callbacks,
-        progress_bar=args.progress_bar,
         reset_num_timesteps=not continued,
     )
     wall = time.perf_counter() - t0
+    summary = {
+        "algo": args.algo,
+        "timesteps": int(model.num_timesteps),
+        "trained_timesteps": int(model.num_timesteps) - start_steps,
+        "wall_time_s": round(wall, 2),
+        "steps_per_s": round((int(model.num_timesteps) - start_steps) / wall, 1),
+    }
     final = save_policy(
         out / "final",
         model,
@@ -209,33 +304,264 @@ def main(args: Args):
         args.algo,
         {
             "args": asdict(args),
-            "wall_time_s": round(wall, 1),
-            "timesteps": int(model.num_timesteps),
+            "settings": asdict(settings),
+            **{k: v for k, v in summary.items() if k != "algo"},
         },
     )
+    from jitgym.outputs import write_text_atomic
+
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     venv.close()
     eval_env.close()
     plot_training_curves(out, out / "training_curves.png")
     return final, model
 
 
-def _checkpoint_pair(model_zip: Path) -> tuple[Path, Path]:
-    """``rl_model_<N>_steps.zip`` and the ``rl_model_vecnormalize_<N>_steps.pkl`` beside it."""
+# ---- hyperparameters: flags > --hyperparams > defaults ---------------------------------------
+
+
+def resolve_settings(args: Args) -> Settings:
+    """The run's settings from ``args``: a flag that is given wins over the ``--hyperparams``
+    file, which wins over :data:`DEFAULTS`. ``--algo-kwargs`` and the named flags
+    (``--n-steps``, ``--batch-size``, ``--learning-rate``, ``--gamma``) are both flags: one
+    argument given by both is refused.
+
+    Raises:
+        ValueError: an unknown algorithm, an unknown or ill-typed key, a JSON flag that is not
+            an object, or a number out of range (each message names the value and what is
+            accepted).
+    """
+    from jitgym.policies.sb3 import algorithm_classes
+    from jitgym.rl import algorithm_arguments, parse_python_literal, read_hyperparams, torch_class
+
+    if args.algo not in ALGOS:
+        raise ValueError(f"--algo must be one of {', '.join(ALGOS)}, got {args.algo!r}")
+    algo_cls = algorithm_classes()[args.algo]
+    accepted = algorithm_arguments(algo_cls)
+    source = f"--hyperparams {args.hyperparams}"
+    yml = read_hyperparams(args.hyperparams, args.env_id) if args.hyperparams else {}
+    unknown = sorted(str(k) for k in set(yml) - set(RUN_KEYS) - accepted)
+    if unknown:
+        raise ValueError(
+            f"{source}: unknown keys {unknown} for {args.algo}; accepted: "
+            f"{', '.join(RUN_KEYS)} and {algo_cls.__name__}'s arguments "
+            f"({', '.join(sorted(accepted))})"
+        )
+    cli = _json_object("--algo-kwargs", args.algo_kwargs) if args.algo_kwargs else {}
+    unknown = sorted(set(cli) - accepted)
+    if unknown:
+        raise ValueError(
+            f"--algo-kwargs: {unknown} are not arguments of {algo_cls.__name__}; accepted: "
+            f"{', '.join(sorted(accepted))}"
+        )
+
+    # ---- the algorithm's arguments: defaults, then the file, then the flags -----------------
+    algo_kwargs: dict[str, Any] = {k: v for k, v in DEFAULTS.items() if k in accepted}
+    if args.algo in ON_POLICY:
+        algo_kwargs["n_steps"] = ON_POLICY_N_STEPS
+    algo_kwargs.update({k: v for k, v in yml.items() if k in accepted})
+    for name in ("n_steps", "batch_size", "learning_rate", "gamma"):
+        value = getattr(args, name)
+        flag = "--" + name.replace("_", "-")
+        if value is None:
+            continue
+        if name not in accepted:
+            raise ValueError(f"{flag} {value}: {args.algo} has no {name} argument")
+        if name in cli:
+            raise ValueError(f"{name} is given twice, by {flag} and by --algo-kwargs")
+        algo_kwargs[name] = value
+    algo_kwargs.update(cli)
+    if isinstance(algo_kwargs.get("policy_kwargs"), str):
+        algo_kwargs["policy_kwargs"] = parse_python_literal(
+            algo_kwargs["policy_kwargs"], "policy_kwargs"
+        )
+    if not isinstance(algo_kwargs.get("policy_kwargs", {}), dict):
+        raise ValueError(f"policy_kwargs must be a mapping, got {algo_kwargs['policy_kwargs']!r}")
+    for name in ("activation_fn", "optimizer_class"):
+        value = algo_kwargs.get("policy_kwargs", {}).get(name)
+        if isinstance(value, str):
+            torch_class(value, f"policy_kwargs {name}")  # checks it
+    for name in ("n_steps", "batch_size"):
+        if name in algo_kwargs:
+            _positive_int(name, algo_kwargs[name])
+    for name in ("learning_rate", "clip_range"):
+        if name in algo_kwargs:
+            _schedule(name, algo_kwargs[name])  # checks it
+    if "gamma" in algo_kwargs:
+        gamma = algo_kwargs["gamma"]
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 <= gamma <= 1:
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+
+    # ---- the run's own keys --------------------------------------------------------------------
+    def pick(name: str, yaml_key: str) -> int:
+        flag = "--" + name.replace("_", "-")
+        if getattr(args, name) is not None:
+            return _positive_int(flag, getattr(args, name))
+        if yaml_key in yml:
+            return _positive_int(f"{source}: {yaml_key}", yml[yaml_key])
+        return DEFAULTS[name]
+
+    total = pick("total_timesteps", "n_timesteps")
+    n_envs = pick("n_envs", "n_envs")
+    frame_stack = pick("frame_stack", "frame_stack")
+    policy = yml.get("policy", "MlpLstmPolicy" if args.algo == "recurrentppo" else "MlpPolicy")
+    if not isinstance(policy, str) or policy not in algo_cls.policy_aliases:
+        raise ValueError(
+            f"{source}: policy must be one of {sorted(algo_cls.policy_aliases)} for "
+            f"{args.algo}, got {policy!r}"
+        )
+    gamma = algo_kwargs.get("gamma", DEFAULTS["gamma"])
+    normalize = _normalize(yml.get("normalize", True), source, gamma, parse_python_literal)
+    noise = None
+    if "noise_type" in yml or "noise_std" in yml:
+        noise = _noise(yml, source, "action_noise" in _all_arguments(algo_cls), args.algo)
+    env_kwargs = _env_kwargs(args, yml.get("env_kwargs", {}), source)
+    return Settings(total, n_envs, frame_stack, policy, normalize, env_kwargs, algo_kwargs, noise)
+
+
+def _env_kwargs(args: Args, from_yaml, source: str) -> dict:
+    """The env's kwargs: scenario and perception from their flags, then the YAML's
+    ``env_kwargs``, then ``--env-kwargs``. The perception options go to the backend as given;
+    a tracker backend gets one torch thread per env process unless told."""
+    if not isinstance(from_yaml, dict):
+        raise ValueError(f"{source}: env_kwargs must be a mapping, got {from_yaml!r}")
+    given = _json_object("--env-kwargs", args.env_kwargs) if args.env_kwargs else {}
+    for where, kwargs in ((f"{source}: env_kwargs", from_yaml), ("--env-kwargs", given)):
+        owned = sorted(set(kwargs) & set(FLAG_OWNED_ENV_KWARGS))
+        if owned:
+            raise ValueError(
+                f"{where}: {owned} have their own flags (--scenario, --perception, "
+                "--perception-kwargs); give them there"
+            )
+    env_kwargs: dict = {"scenario": args.scenario, "perception": args.perception}
+    env_kwargs.update(from_yaml)
+    env_kwargs.update(given)
+    perception_kwargs = (
+        _json_object("--perception-kwargs", args.perception_kwargs)
+        if args.perception_kwargs
+        else {}
+    )
+    if args.perception in TRACKERS:
+        # One torch thread per env process running a tracker: 2 envs × 2 threads on 2 cores
+        # ran at 2.5 env steps/s in all (measured), far below one env's 22.
+        perception_kwargs.setdefault("threads", 1)
+    if perception_kwargs:
+        env_kwargs["perception_kwargs"] = perception_kwargs
+    return env_kwargs
+
+
+def _normalize(value, source: str, gamma: float, parse) -> dict | None:
+    """The YAML's ``normalize`` (true, false, or VecNormalize's arguments as a mapping or the
+    zoo's string of one) as ``VecNormalize``'s arguments, or None for false."""
+    if isinstance(value, str):
+        value = parse(value, f"{source}: normalize")
+    if value is False:
+        return None
+    if value is True:
+        value = {}
+    if not isinstance(value, dict):
+        raise ValueError(f"{source}: normalize must be true, false or a mapping, got {value!r}")
+    unknown = sorted(set(value) - set(NORMALIZE_KEYS))
+    if unknown:
+        raise ValueError(
+            f"{source}: normalize has unknown keys {unknown}; accepted: {', '.join(NORMALIZE_KEYS)}"
+        )
+    return {**NORMALIZE, "gamma": gamma, **value}
+
+
+def _noise(yml: dict, source: str, takes_noise: bool, algo: str) -> dict:
+    """The zoo's ``noise_type`` (normal, ornstein-uhlenbeck) and ``noise_std`` (> 0)."""
+    kinds = ("normal", "ornstein-uhlenbeck")
+    if not takes_noise:
+        raise ValueError(f"{source}: noise_type / noise_std: {algo} takes no action noise")
+    kind, std = yml.get("noise_type"), yml.get("noise_std")
+    if kind not in kinds:
+        raise ValueError(f"{source}: noise_type must be one of {', '.join(kinds)}, got {kind!r}")
+    if isinstance(std, bool) or not isinstance(std, (int, float)) or not std > 0:
+        raise ValueError(f"{source}: noise_std must be a number > 0, got {std!r}")
+    return {"noise_type": kind, "noise_std": float(std)}
+
+
+def _all_arguments(cls: type) -> set[str]:
+    import inspect
+
+    return set(inspect.signature(cls.__init__).parameters)
+
+
+def _algo_objects(settings: Settings, action_space) -> dict:
+    """The algorithm's constructor arguments from the settings' JSON: schedules, torch classes
+    in ``policy_kwargs``, the action noise."""
+    import numpy as np
+
+    from jitgym.rl import torch_class
+
+    kwargs = dict(settings.algo_kwargs)
+    for name in ("learning_rate", "clip_range"):
+        if name in kwargs:
+            kwargs[name] = _schedule(name, kwargs[name])
+    policy_kwargs = dict(kwargs.get("policy_kwargs", {}))
+    for name in ("activation_fn", "optimizer_class"):
+        if isinstance(policy_kwargs.get(name), str):
+            policy_kwargs[name] = torch_class(policy_kwargs[name], f"policy_kwargs {name}")
+    if "policy_kwargs" in kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs
+    if settings.noise is not None:
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        n = action_space.shape[0]
+        cls = (
+            NormalActionNoise
+            if settings.noise["noise_type"] == "normal"
+            else OrnsteinUhlenbeckActionNoise
+        )
+        kwargs["action_noise"] = cls(np.zeros(n), settings.noise["noise_std"] * np.ones(n))
+    return kwargs
+
+
+def _schedule(name: str, value):
+    """A number > 0, or the zoo's ``"lin_<x>"``: falling linearly from x to 0 over training."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    if isinstance(value, str) and value.startswith("lin_"):
+        try:
+            start = float(value[4:])
+        except ValueError:
+            start = math.nan
+        if start > 0:
+            return LinearSchedule(start, 0.0, 1.0)
+    elif not isinstance(value, bool) and isinstance(value, (int, float)) and value > 0:
+        return value
+    raise ValueError(f"{name} must be a number > 0 or 'lin_<number>', got {value!r}")
+
+
+def _positive_int(name: str, value) -> int:
+    """``value`` as an int ≥ 1 (an integral float such as YAML's 1e6 included)."""
+    ok = not isinstance(value, bool) and (
+        isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+    )
+    if not ok or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _checkpoint_pair(model_zip: Path, normalized: bool = True) -> tuple[Path, Path | None]:
+    """``rl_model_<N>_steps.zip`` and the ``rl_model_vecnormalize_<N>_steps.pkl`` beside it
+    (None for a run without ``VecNormalize``)."""
     parts = model_zip.stem.split("_")
     if not (model_zip.suffix == ".zip" and len(parts) == 4 and parts[2].isdigit()):
         raise ValueError(
             f"--init-from must be an rl_model_<N>_steps.zip checkpoint, got {model_zip}"
         )
     pkl = model_zip.with_name(f"rl_model_vecnormalize_{parts[2]}_steps.pkl")
-    for path in (model_zip, pkl):
+    for path in (model_zip, pkl) if normalized else (model_zip,):
         if not path.exists():
             raise FileNotFoundError(f"checkpoint file {path} does not exist")
-    return model_zip, pkl
+    return model_zip, pkl if normalized else None
 
 
-def _newest_checkpoint(ckpt_dir: Path) -> tuple[Path, Path] | None:
+def _newest_checkpoint(ckpt_dir: Path, normalized: bool = True) -> tuple[Path, Path | None] | None:
     zips = sorted(ckpt_dir.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2]))
-    return _checkpoint_pair(zips[-1]) if zips else None
+    return _checkpoint_pair(zips[-1], normalized) if zips else None
 
 
 def _json_object(flag: str, text: str) -> dict:
@@ -276,4 +602,5 @@ if __name__ == "__main__":
 
         print(f"train_rl.py: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    print(json.dumps({"final": str(folder)}))
+    summary = json.loads((folder.parent / "summary.json").read_text())
+    print(json.dumps({"final": str(folder), "steps_per_s": summary["steps_per_s"]}))

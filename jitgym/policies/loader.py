@@ -9,7 +9,8 @@ A ``spec`` is one of (checked in this order):
    - a policy folder in the safe format (``policy.json``, what :func:`export_policy` and
      ``train_rl.py`` write);
    - a ``train_rl.py`` run folder (its ``final/`` is loaded; a run without ``final/`` loads
-     its newest checkpoint, a raw SB3 ``.zip``: trusted only);
+     its newest checkpoint, a raw SB3 ``.zip``: trusted only, with the frame stacking of the
+     run's ``settings.json``);
    - an SB3 / sb3-contrib ``.zip`` (``model.save(...)``), with its ``VecNormalize`` statistics
      from ``vecnormalize=`` or found beside it
      (:func:`~jitgym.policies.sb3.vecnormalize_beside`). It unpickles, so it loads only with
@@ -166,6 +167,7 @@ def load_policy(
     trust: bool = False,
     vecnormalize: str | Path | None = None,
     algo: str | None = None,
+    frame_stack: int | None = None,
     **kwargs: Any,
 ):
     """The policy ``spec`` names (module docstring), configured for ``env``: an object with
@@ -181,6 +183,9 @@ def load_policy(
             when they are not beside it under a usual name.
         algo: a raw ``.zip``'s algorithm (``ppo``, ``sac``, ``recurrentppo``, ...) when the
             file does not tell.
+        frame_stack: a raw ``.zip``'s number of observations ``VecFrameStack`` stacked in
+            training (default: the ``settings.json`` of the ``train_rl.py`` run whose
+            ``checkpoints/`` holds it, else 1). Policy folders record their own.
         kwargs: the scripted policies' options (``PursuitPolicy`` / ``PlannerPolicy``).
 
     Raises:
@@ -196,9 +201,11 @@ def load_policy(
     if resolved.kind == "folder":
         return SB3FollowPolicy.from_folder(resolved.target, name=label, trust=trust)
     if resolved.kind == "zip":
+        target = Path(resolved.target)
         return SB3FollowPolicy.from_zip(
-            resolved.target, trust=trust, vecnormalize=vecnormalize, algo=algo, name=label
-        )
+            target, trust=trust, vecnormalize=vecnormalize, algo=algo, name=label,
+            frame_stack=_run_frame_stack(target) if frame_stack is None else frame_stack,
+        )  # fmt: skip
     return _from_callable(resolved.target, env)
 
 
@@ -215,6 +222,20 @@ def _scripted(name: str, env, **kwargs: Any):
     from jitgym.policies.planner import PlannerPolicy
 
     return PlannerPolicy.for_env(env, **kwargs)
+
+
+def _run_frame_stack(model_zip: Path) -> int:
+    """The ``frame_stack`` of the ``train_rl.py`` run whose ``checkpoints/`` holds
+    ``model_zip`` (its ``settings.json``), else 1."""
+    import json
+
+    settings = model_zip.parent.parent / "settings.json"
+    if model_zip.parent.name != "checkpoints" or not settings.is_file():
+        return 1
+    try:
+        return json.loads(settings.read_text(encoding="utf-8")).get("frame_stack", 1)
+    except (OSError, ValueError, AttributeError) as exc:
+        raise JitGymUserError(f"{settings} is not a train_rl.py settings file ({exc})") from None
 
 
 def _newest_checkpoint(ckpt_dir: Path) -> Path | None:

@@ -7,7 +7,9 @@ it) is a folder of four files, none of which unpickles:
 - ``policy.json``: ``"format": "jitgym.policy/1"``, the algorithm, the policy class (one of
   SB3's or sb3-contrib's policy classes, by name) and its constructor arguments as JSON
   (classes such as ``activation_fn`` by name, from ``torch.nn`` / ``torch.optim`` / SB3 only),
-  plus what the writer adds (training arguments, steps, wall time);
+  ``frame_stack`` (how many observations SB3's ``VecFrameStack`` stacked in training; 1 when
+  none, and when the key is absent), plus what the writer adds (training arguments, steps,
+  wall time, steps/s);
 - ``policy.pt``: the policy's ``state_dict``, read with ``torch.load(weights_only=True)``;
 - ``spaces.npz``: the observation and action spaces' bounds;
 - ``obs_norm.npz`` (optional): the ``VecNormalize`` observation statistics (``mean``, ``var``,
@@ -19,7 +21,8 @@ acts exactly as the SB3 model did (the same ``policy.predict``). A raw SB3 ``.zi
 (:func:`~jitgym.policies.trust.require_trust`).
 
 Recurrent policies (sb3-contrib ``RecurrentPPO``) keep their LSTM state between ``predict``
-calls and start from a zero state after ``reset()``.
+calls and start from a zero state after ``reset()``. A policy trained on ``K`` stacked
+observations stacks them itself as ``VecFrameStack`` did (:meth:`SB3FollowPolicy.stacked`).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ __all__ = [
     "FORMAT",
     "ObsNormalizer",
     "SB3FollowPolicy",
+    "algorithm_classes",
     "export_policy",
     "is_safe_folder",
     "vecnormalize_beside",
@@ -103,7 +107,12 @@ class ObsNormalizer:
 
 class SB3FollowPolicy:
     """An SB3 policy network (``BasePolicy``) and its observation normaliser behind the shared
-    ``reset()`` / ``predict(obs) -> action`` interface (deterministic actions)."""
+    ``reset()`` / ``predict(obs) -> action`` interface (deterministic actions).
+
+    ``frame_stack`` (K): the network reads the last K observations side by side, as SB3's
+    ``VecFrameStack`` stacked them in training (under ``VecNormalize``, whose statistics are
+    then of the stacked vector); ``predict`` takes one observation and keeps the stack.
+    """
 
     def __init__(
         self,
@@ -111,14 +120,17 @@ class SB3FollowPolicy:
         normalizer: ObsNormalizer | None = None,
         name: str = "sb3",
         meta: dict | None = None,
+        frame_stack: int = 1,
     ) -> None:
         self.policy = policy
         self.normalizer = normalizer
         self.name = name
         self.meta = dict(meta or {})
         self.recurrent = hasattr(policy, "lstm_actor")
+        self.frame_stack = _check_frame_stack(policy, frame_stack, name)
         self._state: tuple[np.ndarray, ...] | None = None
         self._episode_start = True
+        self._stack: np.ndarray | None = None
 
     # ---- loading ------------------------------------------------------------------------------
 
@@ -134,11 +146,12 @@ class SB3FollowPolicy:
             raise FileNotFoundError(f"{folder} has no policy.json (not a saved JitGym policy)")
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
         name = name or folder.name
+        stack = meta.get("frame_stack", 1)
         if meta.get("format") == FORMAT:
-            return cls(_build_policy(folder, meta), _normalizer_in(folder), name, meta)
+            return cls(_build_policy(folder, meta), _normalizer_in(folder), name, meta, stack)
         if (folder / "model.zip").exists():
             policy = _load_zip(folder / "model.zip", trust, meta.get("algo"))
-            return cls(policy, _normalizer_in(folder), name, meta)
+            return cls(policy, _normalizer_in(folder), name, meta, stack)
         raise JitGymUserError(
             f"{meta_path} is neither the safe policy format (format {FORMAT!r}) "
             "nor a policy.json beside a model.zip"
@@ -152,12 +165,14 @@ class SB3FollowPolicy:
         vecnormalize: str | Path | None = None,
         algo: str | None = None,
         name: str | None = None,
+        frame_stack: int = 1,
     ) -> SB3FollowPolicy:
         """A raw SB3 / sb3-contrib ``.zip`` (``model.save(...)``; needs ``trust``) and its
         ``VecNormalize`` statistics: ``vecnormalize`` (a ``.pkl``, which needs ``trust``
         too, or an ``obs_norm.npz``), else :func:`vecnormalize_beside` (none: the model
         sees raw observations). ``algo`` (``ppo``, ``recurrentppo``, ...) overrides the
-        algorithm read from the file."""
+        algorithm read from the file. ``frame_stack``: the observations ``VecFrameStack``
+        stacked in training (the file does not record it)."""
         model_zip = Path(model_zip)
         if not model_zip.is_file():
             raise JitGymUserError(f"policy file {model_zip} does not exist")
@@ -167,21 +182,43 @@ class SB3FollowPolicy:
         meta = {"algo": algo or _algo_of_zip(model_zip), "source": str(model_zip)}
         if stats is not None:
             meta["vecnormalize"] = str(stats)
-        return cls(policy, normalizer, name or model_zip.stem, meta)
+        return cls(policy, normalizer, name or model_zip.stem, meta, frame_stack)
 
     # ---- the policy interface -----------------------------------------------------------------
 
     def reset(self) -> None:
-        """Start a new episode: a recurrent policy's state goes back to zero."""
+        """Start a new episode: a recurrent policy's state goes back to zero, the stack of
+        observations is emptied."""
         self._state = None
         self._episode_start = True
+        self._stack = None
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """``VecNormalize``'s observation normalisation (of the stacked vector, with frame
+        stacking)."""
         if self.normalizer is None:
             return np.asarray(obs, dtype=np.float32)
         return self.normalizer(obs)
 
+    def stacked(self, obs: np.ndarray) -> np.ndarray:
+        """The stack after observation ``obs`` (shape (D,)), as ``VecFrameStack`` builds it
+        along the last axis: the last K observations oldest first, (K·D,); after ``reset()``
+        the stack is zeros, and each observation shifts the others one place towards the front
+        and takes the last D values."""
+        d = obs.shape[-1]
+        if self._stack is None:
+            dtype = self.policy.observation_space.dtype
+            self._stack = np.zeros((*obs.shape[:-1], self.frame_stack * d), dtype=dtype)
+        self._stack = np.roll(self._stack, -d, axis=-1)
+        self._stack[..., -d:] = obs
+        return self._stack.copy()
+
     def predict(self, obs: np.ndarray) -> np.ndarray:
+        """The deterministic action for one raw observation of the env (shape (D,)): with
+        ``frame_stack`` K > 1 it is stacked with the K − 1 before it in this episode, then
+        normalised."""
+        if self.frame_stack > 1:
+            obs = self.stacked(np.asarray(obs, dtype=self.policy.observation_space.dtype))
         z = self.normalize(obs)
         if self.recurrent:
             action, self._state = self.policy.predict(
@@ -213,17 +250,29 @@ def export_policy(
     folder: str | Path,
     normalization=None,
     meta: dict | None = None,
+    frame_stack: int | None = None,
 ) -> Path:
     """Write ``model`` (an SB3 / sb3-contrib algorithm, or its ``.policy``) to ``folder`` in the
-    safe format (module docstring). ``normalization``: a ``VecNormalize`` (its observation
-    statistics are kept), an :class:`ObsNormalizer`, or None. ``meta``: more JSON for
-    ``policy.json`` (its keys beside ``format``, ``algo`` and ``architecture``). The files are
-    each written whole (renamed into place), ``policy.json`` last."""
+    safe format (module docstring). ``normalization``: the training ``VecEnv`` (the
+    observation statistics of a ``VecNormalize`` in it and the ``n_stack`` of a
+    ``VecFrameStack`` in it are kept), a ``VecNormalize``, an :class:`ObsNormalizer`, or
+    None. ``frame_stack``: the number of stacked observations (default: the ``VecFrameStack``'s
+    in ``normalization``, else 1). ``meta``: more JSON for ``policy.json`` (its keys beside
+    ``format``, ``algo``, ``architecture`` and ``frame_stack``). The files are each written
+    whole (renamed into place), ``policy.json`` last.
+
+    Raises:
+        JitGymUserError: an argument that cannot be written as JSON, or a ``frame_stack``
+            that does not fit the policy's observation size.
+    """
     import torch
 
     from jitgym.outputs import write_text_atomic
 
     policy = getattr(model, "policy", model)
+    normalizer, wrapped_stack = _observation_pipeline(normalization)
+    frame_stack = wrapped_stack if frame_stack is None else frame_stack
+    frame_stack = _check_frame_stack(policy, frame_stack, str(folder))
     algo = type(model).__name__.lower() if policy is not model else None
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -240,11 +289,6 @@ def export_policy(
     kwargs = {
         key: _encode(key, value, arrays) for key, value in params.items() if key != "lr_schedule"
     }
-    normalizer = (
-        normalization
-        if normalization is None or isinstance(normalization, ObsNormalizer)
-        else ObsNormalizer.from_vecnormalize(normalization)
-    )
     from jitgym.outputs import atomic_file
 
     with atomic_file(folder / "policy.pt") as tmp:
@@ -261,10 +305,53 @@ def export_policy(
         "algo": algo or (meta or {}).get("algo", ""),
         "architecture": {"policy_class": f"{cls.__module__}.{cls.__qualname__}", "kwargs": kwargs},
         "normalization": "obs_norm.npz" if normalizer is not None else None,
-        **{k: v for k, v in (meta or {}).items() if k not in ("format", "architecture")},
+        "frame_stack": frame_stack,
+        **{
+            k: v
+            for k, v in (meta or {}).items()
+            if k not in ("format", "architecture", "frame_stack")
+        },
     }
     write_text_atomic(folder / "policy.json", json.dumps(doc, indent=2) + "\n")
     return folder
+
+
+def _observation_pipeline(normalization) -> tuple[ObsNormalizer | None, int]:
+    """The observation statistics and the number of stacked observations of
+    ``export_policy``'s ``normalization``: a ``VecEnv`` chain, a ``VecNormalize``, an
+    :class:`ObsNormalizer`, something with ``VecNormalize``'s attributes, or None."""
+    if normalization is None or isinstance(normalization, ObsNormalizer):
+        return normalization, 1
+    from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize
+
+    if not isinstance(normalization, VecEnv):  # VecNormalize's attributes, duck-typed
+        return ObsNormalizer.from_vecnormalize(normalization), 1
+    normalizer, stack = None, 1
+    venv = normalization
+    while isinstance(venv, VecEnvWrapper):
+        if isinstance(venv, VecNormalize) and normalizer is None:
+            normalizer = ObsNormalizer.from_vecnormalize(venv)
+        if isinstance(venv, VecFrameStack):
+            stack = int(venv.stacked_obs.n_stack)
+        venv = vars(venv).get("venv")  # an unpickled VecNormalize has none
+    return normalizer, stack
+
+
+def _check_frame_stack(policy, frame_stack, where: str) -> int:
+    """``frame_stack`` as an int ≥ 1 that divides the policy's observation size."""
+    if (
+        isinstance(frame_stack, bool)
+        or not isinstance(frame_stack, (int, np.integer))
+        or frame_stack < 1
+    ):
+        raise JitGymUserError(f"{where}: frame_stack must be an int >= 1, got {frame_stack!r}")
+    shape = getattr(policy.observation_space, "shape", None)
+    if frame_stack > 1 and shape and shape[-1] % frame_stack:
+        raise JitGymUserError(
+            f"{where}: frame_stack {frame_stack} does not divide the policy's observation "
+            f"size {shape[-1]}"
+        )
+    return int(frame_stack)
 
 
 def _encode(key: str, value: Any, arrays: dict[str, np.ndarray]) -> Any:
@@ -377,7 +464,9 @@ def _normalizer_in(folder: Path) -> ObsNormalizer | None:
 # ---- raw SB3 files (trusted only) --------------------------------------------------------------
 
 
-def _algorithms() -> dict[str, type]:
+def algorithm_classes() -> dict[str, type]:
+    """SB3's and sb3-contrib's algorithm classes by lower-case name (``ppo``, ``a2c``, ``sac``,
+    ``td3``, ``ddpg``, ``recurrentppo``, ``tqc``, ``trpo``, ``ars``, ``crossq``)."""
     from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
 
     algos: dict[str, type] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3, "ddpg": DDPG}
@@ -416,14 +505,14 @@ def _algo_of_zip(model_zip: Path) -> str:
         return "ppo" if "clip_range" in data else "a2c"
     raise JitGymUserError(
         f"{model_zip}: cannot tell its algorithm from policy class module {module!r}; "
-        f"pass algo= (one of {sorted(_algorithms())})"
+        f"pass algo= (one of {sorted(algorithm_classes())})"
     )
 
 
 def _load_zip(model_zip: Path, trust: bool, algo: str | None = None):
     """The ``BasePolicy`` of a raw SB3 ``.zip`` (unpickles: ``trust`` required)."""
     require_trust(model_zip, trust)
-    algos = _algorithms()
+    algos = algorithm_classes()
     name = (algo or _algo_of_zip(model_zip)).lower()
     if name not in algos:
         raise JitGymUserError(f"unknown algo {name!r} for {model_zip}; one of {sorted(algos)}")

@@ -108,12 +108,12 @@ def test_shipped_policy_is_the_safe_format_and_acts_as_the_sb3_model_did():
     np.testing.assert_array_equal(actions, reference["actions"])
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "tqc"])
+@pytest.mark.parametrize("algo", ["ppo", "a2c", "sac", "td3", "tqc"])
 def test_exported_policy_gives_the_sb3_models_actions(tmp_path, spaces_env, algo):
     from sb3_contrib import TQC
-    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3 import A2C, PPO, SAC, TD3
 
-    cls = {"ppo": PPO, "sac": SAC, "td3": TD3, "tqc": TQC}[algo]
+    cls = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3, "tqc": TQC}[algo]
     model = _perturbed(cls("MlpPolicy", spaces_env, policy_kwargs={"net_arch": [32, 32]}))
     vn = _vecnormalize(spaces_env, tmp_path / "vn.pkl")
     folder = export_policy(model, tmp_path / "safe", vn, {"source": "test"})
