@@ -1,18 +1,24 @@
-"""Scenario registry: frozen configs, each instance fully determined by its seed.
+"""Scenario registry: name → factory, each scenario fully determined by its seed.
 
 A :class:`ScenarioConfig` says what kind of scene to make (target path, crossing distractors,
-bystanders, obstacles, jitter); :func:`make_scenario` turns a name and a seed into a
+bystanders, obstacles, jitter); :func:`build_scenario` turns a config and a seed into a
 :class:`Scenario` (obstacle layout, people with paths and appearance, ground texture, lighting and
-the drone's start pose). Same name + seed + overrides → the same scenario, always.
+the drone's start pose). Same name + seed + parameters → the same scenario, always.
 
-Registered names: ``straight``, ``turning``, ``aggressive``, ``occlusion``, ``cluttered``,
-``crowd``.
+The registry maps a name to a factory ``factory(seed, **params) -> Scenario``. The built-in
+names (``straight``, ``turning``, ``aggressive``, ``occlusion``, ``cluttered``, ``crowd``) are
+:class:`ConfigScenario` factories, whose parameters are :class:`ScenarioConfig` fields;
+:func:`register_scenario` adds more (a factory, or a ``ScenarioConfig``). The env calls the
+factory with ``follow_distance_m`` and ``follow_height_m`` (its own settings) and its
+``scenario_kwargs``, so a factory must take those two keywords.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,28 +147,147 @@ SCENARIOS: dict[str, ScenarioConfig] = {
 }
 
 
+BUILTIN_SCENARIOS = tuple(sorted(SCENARIOS))
+
+ScenarioFactory = Callable[..., Scenario]
+"""``factory(seed, **params) -> Scenario``: ``seed`` a non-negative int."""
+
+ENV_PARAMS = ("follow_distance_m", "follow_height_m")
+"""The keywords the env passes to every factory (its own follow distance and height)."""
+
+
+@dataclass(frozen=True)
+class ConfigScenario:
+    """The factory of a :class:`ScenarioConfig` family (the built-ins are these):
+    ``factory(seed, **overrides)`` is :func:`build_scenario` of the config with ``overrides``
+    (its field names but ``name``) applied."""
+
+    config: ScenarioConfig
+
+    def __call__(self, seed: int, **overrides) -> Scenario:
+        return build_scenario(self.configured(**overrides), seed)
+
+    def parameter_names(self) -> set[str]:
+        return {f.name for f in dataclasses.fields(ScenarioConfig)} - {"name"}
+
+    def configured(self, **overrides) -> ScenarioConfig:
+        """The config with ``overrides`` applied (unknown names raise, listing the fields)."""
+        if not overrides:
+            return self.config
+        bad = set(overrides) - self.parameter_names()
+        if bad:
+            raise ValueError(
+                f"unknown ScenarioConfig fields {sorted(bad)} for scenario "
+                f"{self.config.name!r}; accepted: {sorted(self.parameter_names())}"
+            )
+        return dataclasses.replace(self.config, **overrides)
+
+
+_FACTORIES: dict[str, ScenarioFactory] = {
+    name: ConfigScenario(cfg) for name, cfg in sorted(SCENARIOS.items())
+}
+
+
+def register_scenario(
+    name: str, factory: ScenarioFactory | ScenarioConfig, *, overwrite: bool = False
+) -> None:
+    """Make scenario ``name`` available to :func:`make_scenario` and the env
+    (``gymnasium.make(..., scenario=name, scenario_kwargs={...})``).
+
+    ``factory(seed, **params) -> Scenario`` (e.g. a function calling :func:`build_scenario` on
+    a config of its own), or a :class:`ScenarioConfig` (registered as a
+    :class:`ConfigScenario` under ``name``). The env calls it with ``follow_distance_m``,
+    ``follow_height_m`` and its ``scenario_kwargs``. The built-in names cannot be replaced; a
+    name registered before needs ``overwrite=True``. The registry is per process: register in
+    a module that env workers import too (``gymnasium.make("mymodule:jitgym/Follow-v1")``).
+    """
+    if not (isinstance(name, str) and name and name == name.strip() and "," not in name):
+        raise ValueError(
+            f"scenario name must be a non-empty string without commas or surrounding spaces, "
+            f"got {name!r}"
+        )
+    if name in BUILTIN_SCENARIOS:
+        raise ValueError(
+            f"{name!r} is a built-in scenario and cannot be replaced; built-ins: "
+            f"{list(BUILTIN_SCENARIOS)}"
+        )
+    if name in _FACTORIES and not overwrite:
+        raise ValueError(f"scenario {name!r} is already registered; pass overwrite=True")
+    if isinstance(factory, ScenarioConfig):
+        factory = ConfigScenario(dataclasses.replace(factory, name=name))
+    elif not callable(factory):
+        raise TypeError(
+            f"factory must be a callable factory(seed, **params) -> Scenario or a "
+            f"ScenarioConfig, got {factory!r}"
+        )
+    _FACTORIES[name] = factory
+
+
 def scenario_names() -> list[str]:
-    return sorted(SCENARIOS)
+    """Every registered name, sorted."""
+    return sorted(_FACTORIES)
+
+
+def scenario_factory(name: str) -> ScenarioFactory:
+    if not isinstance(name, str) or name not in _FACTORIES:
+        raise ValueError(f"unknown scenario {name!r}; valid names: {scenario_names()}")
+    return _FACTORIES[name]
+
+
+def scenario_parameters(name: str) -> set[str] | None:
+    """The keyword parameters scenario ``name``'s factory takes (None: any, ``**kwargs``)."""
+    factory = scenario_factory(name)
+    if isinstance(factory, ConfigScenario):
+        return factory.parameter_names()
+    params = list(inspect.signature(factory).parameters.values())[1:]  # after the seed
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return None
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return {p.name for p in params if p.kind in kinds}
+
+
+def check_scenario_params(name: str, params: dict) -> None:
+    """Raise ValueError for parameters scenario ``name`` does not take (naming them and what it
+    takes) or, for a :class:`ConfigScenario`, values its :class:`ScenarioConfig` refuses."""
+    accepted = scenario_parameters(name)
+    if accepted is not None:
+        bad = sorted(set(params) - accepted)
+        if bad:
+            raise ValueError(
+                f"scenario {name!r} takes no parameters {bad}; it accepts {sorted(accepted)}"
+            )
+    factory = scenario_factory(name)
+    if isinstance(factory, ConfigScenario):
+        factory.configured(**params)
 
 
 def scenario_config(name: str, **overrides) -> ScenarioConfig:
-    """The registered config ``name`` with dataclass field ``overrides`` applied."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; valid names: {scenario_names()}")
-    cfg = SCENARIOS[name]
-    if overrides:
-        bad = set(overrides) - {f.name for f in dataclasses.fields(ScenarioConfig)}
-        if bad:
-            raise ValueError(f"unknown ScenarioConfig fields {sorted(bad)}")
-        cfg = dataclasses.replace(cfg, **overrides)
-    return cfg
+    """The config of scenario ``name`` (a :class:`ConfigScenario`) with dataclass field
+    ``overrides`` applied."""
+    factory = scenario_factory(name)
+    if not isinstance(factory, ConfigScenario):
+        raise ValueError(f"scenario {name!r} is made by {factory!r}, not from a ScenarioConfig")
+    return factory.configured(**overrides)
 
 
-def make_scenario(name: str | ScenarioConfig, seed: int, **overrides) -> Scenario:
-    """Build scenario ``name`` (or a config) for ``seed`` (non-negative int)."""
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
+def make_scenario(name: str | ScenarioConfig, seed: int, **params) -> Scenario:
+    """Build scenario ``name`` (a registered name, or a config) for ``seed`` (non-negative
+    int) with the factory's ``params`` (for a config: field overrides)."""
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, (bool, np.bool_)) or seed < 0:
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-    cfg = name if isinstance(name, ScenarioConfig) else scenario_config(name, **overrides)
+    if isinstance(name, ScenarioConfig):
+        return ConfigScenario(name)(int(seed), **params)
+    factory = scenario_factory(name)
+    scenario = factory(int(seed), **params)
+    if not isinstance(scenario, Scenario):
+        raise TypeError(
+            f"the factory of scenario {name!r} returned {type(scenario).__name__}, not a Scenario"
+        )
+    return scenario
+
+
+def build_scenario(cfg: ScenarioConfig, seed: int) -> Scenario:
+    """The scene of family ``cfg`` for ``seed`` (a pure function of the two)."""
     rng = np.random.default_rng([int(seed), _name_key(cfg.name)])
     speed = float(rng.uniform(*cfg.target_speed_mps))
     waypoints = _target_waypoints(cfg, rng)
