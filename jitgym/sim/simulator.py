@@ -12,7 +12,7 @@ dynamics. People move once per control period.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -99,6 +99,20 @@ class Simulator:
     @property
     def target(self):
         return next(p for p in self.world.people if p.role == "target")
+
+    def set_airframe(self, params: QuadrotorParams) -> None:
+        """Fly the airframe ``params`` from now on (domain randomisation between episodes): the
+        drone and the cascade are built from it anew; call :meth:`reset` next. Its collision
+        shape must be the world's (the drone's collision body is built once)."""
+        old = self.config.quadrotor
+        if params == old:
+            return
+        shape = ("collision_radius_m", "collision_half_height_m", "bottom_offset_m")
+        if any(getattr(params, k) != getattr(old, k) for k in shape):
+            raise ValueError(f"set_airframe keeps the collision shape {shape}; got {params!r}")
+        self.config = replace(self.config, quadrotor=params)
+        self.drone = Quadrotor(params)
+        self.controller = PX4Cascade(params, self.config.cascade, self.config.physics_hz)
 
     def reset(
         self, scenario: Scenario, rng: np.random.Generator, jitter: JitterConfig | None = None
