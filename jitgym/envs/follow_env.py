@@ -1,15 +1,17 @@
-"""The follow environment: ``gymnasium.make("jitgym/Follow-v0")``."""
+"""The follow environment: ``gymnasium.make("jitgym/Follow-v1")``."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
 import gymnasium as gym
 import numpy as np
 
-from jitgym.envs.config import FollowConfig
+from jitgym.envs.config import ConfigTypeError, DomainRandomization, FollowConfig
 from jitgym.envs.observation import ObservationLayout, default_fields
 from jitgym.envs.task import FollowTask, TruthStep, truth_step
 from jitgym.perception.backends import make_backend
@@ -23,6 +25,10 @@ from jitgym.sim.scenarios import make_scenario
 from jitgym.sim.simulator import SimConfig, Simulator
 from jitgym.types import Frame, Track
 from jitgym.viz import ROLE_COLORS, draw_box, put_text, upscale
+
+RESET_OPTIONS = ("scenario_seed",)
+"""The keys ``reset(options=...)`` accepts: ``scenario_seed``, an int in [0, 2³¹): the scene's
+seed instead of one drawn from the env's generator."""
 
 STAGES = ("physics", "lidar", "render", "truth", "perception", "fusion", "task")
 """Keys of :attr:`FollowEnv.timing`: seconds spent in each part of the steps since the last
@@ -66,7 +72,9 @@ class FollowEnv(gym.Env):
 
     ## Observation Space
     One float32 vector; ``env.unwrapped.observation_layout[name]`` gives the slice of a field.
-    Values are clipped to the bounds below and are always finite (zeros when nothing is tracked).
+    With ``observation_mode="dict"`` a ``Dict`` of the same fields instead, one float32 ``Box``
+    of the field's size each, in this order. Values are clipped to the bounds below and are
+    always finite (zeros when nothing is tracked).
 
     {observation_table}
 
@@ -81,24 +89,33 @@ class FollowEnv(gym.Env):
     The scenario (a fresh seed drawn from the env's generator, or ``options["scenario_seed"]``)
     places the target; the drone hovers ``follow_distance_m`` behind it at ``follow_height_m``,
     facing it, with ±0.3 m position and ±10° yaw noise. The target is designated (locked) from its
-    true box in the first frames, as an operator would click it.
+    true box in the first frames, as an operator would click it. With ``domain_randomization``
+    ranges set, the airframe, jitter and perception-error strength of the episode are drawn
+    here (``info["domain_randomization"]``).
 
     ## Episode End
     Terminated: collision or crash; target out of view (visibility < 0.2) for more than
     ``lost_timeout_s`` (5 s); the locked track on another person for more than
-    ``mislead_timeout_s`` (2 s). Truncated: the time limit of the registration (500 steps =
-    50 s). ``info["success"]``: no failure so far; at the last step it is the episode's success
-    (followed for the full length, never lost > 5 s, never mislead > 2 s, no collision).
+    ``mislead_timeout_s`` (2 s). Truncated: after ``episode_s`` (50 s: 500 steps at 10 Hz,
+    1,000 at 20 Hz); ``gymnasium.make(..., max_episode_steps=k)`` ends it after k steps if that
+    is sooner. ``info["success"]``: no failure so far; at the last step it is the episode's
+    success (followed for the full length, never lost > 5 s, never mislead > 2 s, no collision,
+    and for v1 the distance band). ``info["follow_summary"]``: the episode's statistics so far
+    (:meth:`~jitgym.envs.task.FollowTask.summary`). A step after the episode ended (terminated,
+    or truncated at ``episode_s``) raises ``RuntimeError`` until ``reset()``.
 
     ## Arguments
-    ``gymnasium.make("jitgym/Follow-v0", scenario="occlusion", perception="oracle", ...)``
+    ``gymnasium.make("jitgym/Follow-v1", scenario="occlusion", perception="oracle", ...)``
     (``scenario`` may be a comma-separated mix, one drawn per episode): the
-    fields of :class:`~jitgym.envs.config.FollowConfig` (scenario, perception and its kwargs,
-    camera size / FOV / pitch, control_hz, follow distance and height, timeouts, LiDAR rays,
-    reward_weights, action_limits, render_mode ``None`` | ``"rgb_array"``). Bad values raise
-    ``ValueError`` naming the value and what is accepted.
+    fields of :class:`~jitgym.envs.config.FollowConfig` (scenario and its ``scenario_kwargs``,
+    perception and its kwargs, camera size / FOV / pitch, control_hz, episode_s, follow
+    distance and height, timeouts, LiDAR rays, reward_weights, action_limits,
+    domain_randomization, render_mode ``None`` | ``"rgb_array"``, observation_mode ``"flat"``
+    | ``"dict"``). Bad values raise ``ValueError`` (a wrong type ``ConfigTypeError``, also a
+    ``TypeError``) naming the value and what is accepted.
 
     ## Version History
+    * v1: success also asks the distance band (``follow_band_m=2``).
     * v0: first release.
     """
 
@@ -109,9 +126,11 @@ class FollowEnv(gym.Env):
         self.config = cfg = FollowConfig.from_kwargs(**kwargs)
         self.render_mode = cfg.render_mode
         self.metadata = {**self.metadata, "render_fps": cfg.control_hz}
-        self.observation_layout = ObservationLayout(default_fields(cfg.lidar_sectors))
-        self.observation_space = gym.spaces.Box(
-            self.observation_layout.low, self.observation_layout.high, dtype=np.float32
+        self.observation_layout = layout = ObservationLayout(default_fields(cfg.lidar_sectors))
+        self.observation_space = (
+            layout.dict_space()
+            if cfg.observation_mode == "dict"
+            else gym.spaces.Box(layout.low, layout.high, dtype=np.float32)
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._action_scale = np.array(cfg.action_limits.scale)
@@ -127,6 +146,22 @@ class FollowEnv(gym.Env):
         self._sensor_data: SensorData | None = None
         self._last_rgb: np.ndarray | None = None
         self._truth: TruthStep | None = None
+        self._ended = ""  # why the episode ended ("" while it runs)
+        self.domain: dict[str, float] = {}  # this episode's domain-randomisation draws
+        self._spec: gym.envs.registration.EnvSpec | None = None
+
+    @property
+    def spec(self) -> gym.envs.registration.EnvSpec | None:
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: gym.envs.registration.EnvSpec | None) -> None:
+        # The registration has no step limit (the env ends episodes at episode_s, whose step
+        # count depends on control_hz); gymnasium.make's spec then reports this env's count, so
+        # env.spec.max_episode_steps is the episode's length in steps.
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.config.max_episode_steps)
+        self._spec = value
 
     # ---- pickling (SubprocVecEnv ships factories; a pickled env restarts fresh) ---------------
     def __getstate__(self) -> dict:
@@ -139,11 +174,12 @@ class FollowEnv(gym.Env):
 
     # ---- gym API ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = check_reset_options(options)
         super().reset(seed=seed)
         cfg = self.config
-        options = options or {}
         seeds = self.np_random.integers(0, 2**31 - 1, size=6)
-        scenario_seed = int(options.get("scenario_seed", seeds[0]))
+        scenario_seed = options.get("scenario_seed")
+        scenario_seed = int(seeds[0] if scenario_seed is None else scenario_seed)
         names = cfg.scenarios
         name = names[int(self.np_random.integers(len(names)))] if len(names) > 1 else names[0]
         self.scenario = make_scenario(
@@ -151,6 +187,7 @@ class FollowEnv(gym.Env):
             scenario_seed,
             follow_distance_m=cfg.follow_distance_m,
             follow_height_m=cfg.follow_height_m,
+            **dict(cfg.scenario_kwargs),
         )
         if self.sim is None:
             self.sim = Simulator(
@@ -158,11 +195,13 @@ class FollowEnv(gym.Env):
                     physics_hz=cfg.physics_hz, control_hz=cfg.control_hz, ground=cfg.ground_render
                 )
             )
+            self._nominal_airframe = self.sim.config.quadrotor
         sim = self.sim
         self._rng_sim = np.random.default_rng(int(seeds[1]))
         self._rng_sensors = np.random.default_rng(int(seeds[2]))
         start_rng = np.random.default_rng(int(seeds[3]))
-        sim.reset(self.scenario, self._rng_sim)
+        jitter = self._randomize_domain(int(seeds[5]))
+        sim.reset(self.scenario, self._rng_sim, jitter)
         if cfg.ray_caster == "analytic":
             from jitgym.sensors.raycast import RayScene
 
@@ -186,15 +225,23 @@ class FollowEnv(gym.Env):
         self._time_since_seen = 0.0
         self._lock_time = 0.0
         self._sensor_data = None
+        self._ended = ""
         obs = self._sense_and_observe(first=True)
         info = self._info({"track": 0.0, "altitude": 0.0, "collision": 0.0, "smoothness": 0.0})
         info["scenario_seed"] = scenario_seed
         info["scenario"] = name
-        return obs, info
+        if self.domain:
+            info["domain_randomization"] = dict(self.domain)
+        return self.observation(obs), info
 
     def step(self, action):
         if self.sim is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            raise RuntimeError(
+                f"step() after the episode ended ({self._ended} at t = {self.sim.time:.1f} s); "
+                "call reset() first"
+            )
         a = np.asarray(action, dtype=np.float32).reshape(-1)
         if a.shape != (4,):
             raise ValueError(f"action must have 4 values, got shape {np.shape(action)}")
@@ -205,21 +252,46 @@ class FollowEnv(gym.Env):
         self.sim.step()
         self.timing["physics"] += time.perf_counter() - t0
         obs = self._sense_and_observe(first=False, action=a)
-        reward, terminated, info = self._finish_step(a)
-        return obs, reward, terminated, False, info
+        reward, terminated, truncated, info = self._finish_step(a)
+        if terminated or truncated:
+            self._ended = info["termination_reason"] if terminated else "truncated at episode_s"
+        return self.observation(obs), reward, terminated, truncated, info
 
-    def _finish_step(self, action: np.ndarray) -> tuple[float, bool, dict]:
-        """Reward, termination and ``info`` of the step just sensed (the single and the batched
-        env share it)."""
+    def observation(self, flat: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
+        """The observation of ``observation_mode`` from the flat vector (a dict of its fields'
+        slices, or the vector itself)."""
+        if self.config.observation_mode == "dict":
+            return self.observation_layout.unpack(flat)
+        return flat
+
+    def _finish_step(self, action: np.ndarray) -> tuple[float, bool, bool, dict]:
+        """Reward, termination, truncation at ``episode_s`` and ``info`` of the step just sensed
+        (the single and the batched env share it)."""
         t0 = time.perf_counter()
         collided = self.sim.collision is not None
         reward, terms = self.task.reward(self._truth, action, self._prev_action, collided)
         terminated, reason = self.task.step(self._truth, collided, self.sim.control_dt)
+        truncated = self.task.steps >= self.config.max_episode_steps
         self._prev_action = action
         info = self._info(terms)
         info["termination_reason"] = reason
+        info["follow_summary"] = self.task.summary()
         self.timing["task"] += time.perf_counter() - t0
-        return reward, terminated, info
+        return reward, terminated, truncated, info
+
+    def _randomize_domain(self, seed: int):
+        """Draw this episode's domain (:class:`~jitgym.envs.config.DomainRandomization`) from
+        its own generator (``seed``, drawn from the env's), set the airframe and the
+        perception-error strength; returns the scenario's jitter scaled, or None."""
+        dr = self.config.domain_randomization
+        self.domain = drawn = dr.draw(np.random.default_rng(seed)) if dr.enabled else {}
+        if dr.airframe_varies:
+            self.sim.set_airframe(DomainRandomization.airframe(self._nominal_airframe, drawn))
+        if "perception_strength" in drawn:
+            self.backend.sampler.strength = drawn["perception_strength"]
+        if "jitter_scale" in drawn:
+            return DomainRandomization.jitter(self.scenario.config.jitter, drawn)
+        return None
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -228,7 +300,7 @@ class FollowEnv(gym.Env):
         if sim is None:
             raise RuntimeError("call reset() before render()")
         rgb = self._last_rgb
-        if rgb is None:
+        if rgb is None:  # perception needed no image this step: render the view now, once
             pose = self.camera.pose(sim.drone.position, sim.drone.rotation)
             rgb, _ = self.camera.render(
                 sim.client,
@@ -238,6 +310,7 @@ class FollowEnv(gym.Env):
                 segmentation=False,
                 ground=sim.world.analytic_ground,
             )
+            self._last_rgb = rgb
         frame = upscale(rgb, 2)
         sd = self._sensor_data
         if sd is not None:
@@ -300,7 +373,7 @@ class FollowEnv(gym.Env):
 
         t0 = time.perf_counter()
         rgb = None
-        if self.backend.needs_image or self.render_mode == "rgb_array":
+        if self.backend.needs_image:  # render() draws the view only when it is called
             rgb, seg = self.camera.render(
                 sim.client,
                 true_pose,
@@ -432,6 +505,30 @@ class FollowEnv(gym.Env):
             "is_success": self.task.success,  # the name SB3's Monitor / EvalCallback read
             "time_s": self.sim.time,
         }
+
+
+def check_reset_options(options: object) -> dict:
+    """``reset``'s options as a dict: None, or a dict with keys from :data:`RESET_OPTIONS`;
+    anything else raises naming it (``ConfigTypeError`` for a wrong type)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ConfigTypeError(
+            f"reset options must be a dict (keys {list(RESET_OPTIONS)}) or None, "
+            f"got {options!r} ({type(options).__name__})"
+        )
+    unknown = [k for k in options if k not in RESET_OPTIONS]
+    if unknown:
+        raise ValueError(f"unknown reset options {unknown}; accepted: {list(RESET_OPTIONS)}")
+    seed = options.get("scenario_seed")
+    if seed is not None:
+        if not isinstance(seed, (int, np.integer)) or isinstance(seed, (bool, np.bool_)):
+            raise ConfigTypeError(
+                f"options['scenario_seed'] must be an int, got {seed!r} ({type(seed).__name__})"
+            )
+        if not 0 <= seed < 2**31:
+            raise ValueError(f"options['scenario_seed'] must be in [0, 2**31), got {seed!r}")
+    return dict(options)
 
 
 def lidar_sectors(

@@ -1,9 +1,11 @@
-"""The observation vector's named layout (one float32 vector, slices by name)."""
+"""The observation vector's named layout (one float32 vector, slices by name), and the same
+fields as a gymnasium ``Dict`` (``observation_mode="dict"``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 
 
@@ -96,6 +98,19 @@ class ObservationLayout:
             out[self.slices[f.name]] = parts[f.name]
         out = np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(out, self.low, self.high)
+
+    def dict_space(self) -> gym.spaces.Dict:
+        """A ``Dict`` with one float32 ``Box((size,))`` per field, in layout order."""
+        return gym.spaces.Dict(
+            [
+                (f.name, gym.spaces.Box(f.low, f.high, shape=(f.size,), dtype=np.float32))
+                for f in self.fields
+            ]
+        )
+
+    def unpack(self, flat: np.ndarray) -> dict[str, np.ndarray]:
+        """The fields of ``flat`` ((size,) or (N, size)) by name, views along the last axis."""
+        return {name: flat[..., s] for name, s in self.slices.items()}
 
     def markdown_table(self) -> str:
         rows = ["| index | name | meaning | unit | range |", "| --- | --- | --- | --- | --- |"]

@@ -1,4 +1,10 @@
-"""Versioned Gymnasium ids. Time limits are a registration setting, not env code."""
+"""Versioned Gymnasium ids, and :func:`register_scenario` (``jitgym.register_scenario``).
+
+The ids register no step limit (``max_episode_steps=None``): an episode lasts ``episode_s``
+seconds (default 50), a number of steps that depends on ``control_hz``, so the env truncates
+itself; ``env.spec.max_episode_steps`` reports that count, and ``gymnasium.make(...,
+max_episode_steps=k)`` ends episodes after k steps if that is sooner.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,6 @@ import gymnasium as gym
 ENTRY_POINT = "jitgym.envs.follow_env:FollowEnv"
 # gymnasium.make_vec(..., vectorization_mode="vector_entry_point"): the batched env (oracle)
 VECTOR_ENTRY_POINT = "jitgym.envs.vector:make_vector_env"
-MAX_EPISODE_STEPS = 500  # 50 s at the default 10 Hz control rate
 
 SCENARIO_IDS = {
     "Straight": "straight",
@@ -34,6 +39,7 @@ def version_kwargs(version: int) -> dict:
     default = FollowConfig.__dataclass_fields__
     return {k: VERSION_KWARGS[version].get(k, default[k].default) for k in names}
 
+
 # id → fixed kwargs. Follow-vN takes the scenario as an argument (default: occlusion).
 ENV_IDS: dict[str, dict] = {}
 for _version, _fixed in VERSION_KWARGS.items():
@@ -49,6 +55,15 @@ def register_envs() -> None:
                 id=env_id,
                 entry_point=ENTRY_POINT,
                 vector_entry_point=VECTOR_ENTRY_POINT,
-                max_episode_steps=MAX_EPISODE_STEPS,
+                max_episode_steps=None,  # the env ends episodes at episode_s
                 kwargs=dict(kwargs),
             )
+
+
+def register_scenario(name: str, factory, *, overwrite: bool = False) -> None:
+    """Register scenario ``name``: ``factory(seed, **params) -> Scenario`` or a
+    ``ScenarioConfig`` (:func:`jitgym.sim.scenarios.register_scenario`); then
+    ``gymnasium.make(..., scenario=name, scenario_kwargs={...})`` flies it."""
+    from jitgym.sim.scenarios import register_scenario as register
+
+    register(name, factory, overwrite=overwrite)

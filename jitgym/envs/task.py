@@ -87,6 +87,8 @@ class FollowTask:
         self.id_switches = 0
         self._last_target_id: int | None = None
         self.steps = 0
+        self.time_s = 0.0
+        self.time_in_view_s = 0.0
         self.steps_in_view = 0
         self.steps_locked_correct = 0
         self.sum_distance_error = 0.0
@@ -125,6 +127,8 @@ class FollowTask:
         """Update the bookkeeping; returns (terminated, reason)."""
         cfg = self.config
         self.steps += 1
+        self.time_s += dt
+        self.time_in_view_s += dt if truth.target_in_view else 0.0
         self.lost_time = 0.0 if truth.target_in_view else self.lost_time + dt
         self.mislead_time = (
             self.mislead_time + dt if truth.locked_on in ("distractor", "bystander") else 0.0
@@ -163,16 +167,23 @@ class FollowTask:
         return band is None or self.steps_in_band >= self.config.follow_band_fraction * self.steps
 
     def summary(self) -> dict[str, float]:
+        """The episode so far: steps and seconds flown, the time and fraction of steps with the
+        target in view, the fraction locked on it, the mean |horizontal distance − follow
+        distance| (m), the fraction within the distance band (only with a band: the v1 ids),
+        the identity switches of the track on the target, the longest lost and mislead spells
+        (s)."""
         n = max(self.steps, 1)
-        return {
+        out = {
             "episode_steps": self.steps,
+            "duration_s": self.time_s,
+            "time_in_view_s": self.time_in_view_s,
             "fraction_in_view": self.steps_in_view / n,
             "fraction_locked_on_target": self.steps_locked_correct / n,
             "mean_distance_error_m": self.sum_distance_error / n,
-            "fraction_in_band": (
-                self.steps_in_band / n if self.config.follow_band_m is not None else float("nan")
-            ),
             "target_id_switches": self.id_switches,
             "max_lost_time_s": self.max_lost_time,
             "max_mislead_time_s": self.max_mislead_time,
         }
+        if self.config.follow_band_m is not None:
+            out["fraction_in_band"] = self.steps_in_band / n
+        return out

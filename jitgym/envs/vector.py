@@ -1,4 +1,4 @@
-"""A native batched vector env: ``gymnasium.make_vec("jitgym/Follow-v0", num_envs=N)``.
+"""A native batched vector env: ``gymnasium.make_vec("jitgym/Follow-v1", num_envs=N)``.
 
 :class:`FollowVectorEnv` steps N follow envs in one process. Each env keeps its own world
 (scenario, PyBullet client for the rare exact contact query, perception backend, target lock,
@@ -17,7 +17,9 @@ Autoreset follows Gymnasium 1.x's default (next step): the step after an env's e
 returns that env's reset observation with reward 0, not terminated, not truncated, and the reset
 info. Env ``i``'s episodes are seeded from ``seed + i`` (``reset(seed=s)``) as
 ``SyncVectorEnv`` seeds its envs, so episode k of env ``i`` is episode k of a single env reset
-with ``seed + i`` (and ``ray_caster="analytic"``).
+with ``seed + i`` (and ``ray_caster="analytic"``). An episode is truncated at the env's
+``episode_s`` or after ``max_episode_steps`` steps, whichever comes first (as
+``gymnasium.make(..., max_episode_steps=k)`` does for the single env).
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from jitgym.envs import vector_kernels as K
+from jitgym.envs.config import ConfigTypeError
 from jitgym.envs.follow_env import STAGES, FollowEnv, SensorData
-from jitgym.envs.registration import MAX_EPISODE_STEPS
 from jitgym.envs.task import truth_step
 from jitgym.perception.fusion import TargetEstimate
 from jitgym.sensors.lidar import LidarScan
@@ -55,11 +57,15 @@ class FollowVectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self, num_envs: int = 1, max_episode_steps: int | None = MAX_EPISODE_STEPS, **kwargs
-    ):
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs):
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if max_episode_steps is not None and not (
+            isinstance(max_episode_steps, int) and max_episode_steps >= 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be None or an int >= 1, got {max_episode_steps!r}"
+            )
         if kwargs.get("render_mode") is not None:
             raise ValueError("the batched vector env does not render; use render_mode=None")
         kwargs.setdefault("perception", "jittrack")
@@ -80,13 +86,17 @@ class FollowVectorEnv(VectorEnv):
         self.observation_layout = e0.observation_layout
         self.single_observation_space = e0.observation_space
         self.single_action_space = e0.action_space
+        self._dict_obs = self.config.observation_mode == "dict"
+        self._obs_shape = (num_envs, self.observation_layout.size)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.render_mode = None
         self.spec = None
         self._action_scale = np.array(self.config.action_limits.scale)
         self.timing = dict.fromkeys(STAGES, 0.0)
+        # Airframe constants, one row per env (rows differ only with domain randomisation).
         self._params: np.ndarray | None = None
+        self._airframe_varies = self.config.domain_randomization.airframe_varies
         n = num_envs
         self._state = np.zeros((n, B.STATE_COLS))
         self._dist = np.zeros((n, B.DIST_COLS))
@@ -117,10 +127,17 @@ class FollowVectorEnv(VectorEnv):
             seeds = list(seed)
             if len(seeds) != n:
                 raise ValueError(f"seed must be an int or a list of {n} values, got {seed!r}")
-        options = options or {}
+        if options is None:
+            options = {}
+        if not isinstance(options, dict):
+            raise ConfigTypeError(
+                f"reset options must be a dict or None, got {options!r} ({type(options).__name__})"
+            )
         mask = options.get("reset_mask")
+        if mask is not None and np.shape(mask) != (n,):
+            raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask!r}")
         env_options = {k: v for k, v in options.items() if k != "reset_mask"}
-        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        obs = np.zeros(self._obs_shape, dtype=np.float32)
         infos: dict = {}
         ids = range(n) if mask is None else np.nonzero(np.asarray(mask))[0]
         for i in ids:
@@ -133,17 +150,27 @@ class FollowVectorEnv(VectorEnv):
                     obs[i] = self._last_obs[i]
         self._last_obs = obs.copy()
         self._autoreset[:] = False if mask is None else self._autoreset & ~np.asarray(mask)
-        return obs, infos
+        return self._observations(obs), infos
+
+    def _observations(self, obs: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
+        """(N, size) observations as ``observation_mode`` has them (a dict of (N, field size)
+        arrays, or the array)."""
+        return self.observation_layout.unpack(obs) if self._dict_obs else obs
 
     def _reset_one(self, i: int, seed, options):
         env = self.envs[i]
         obs, info = env.reset(seed=seed, options=options or None)
+        if self._dict_obs:
+            obs = np.concatenate([obs[name] for name in self.observation_layout.names()])
         sim = env.sim
-        if self._params is None:
+        if self._params is None or self._airframe_varies:
             cfg = sim.config
-            self._params = B.pack_params(
+            row = B.pack_params(
                 cfg.quadrotor, cfg.cascade, cfg.crash_impact_speed_mps, cfg.crash_tilt_deg
             )
+            if self._params is None:
+                self._params = np.tile(row, (self.num_envs, 1))
+            self._params[i] = row
             self._outer = cfg.cascade.outer_decimation
             self._n_sub = sim.decimation
             self._physics_dt = sim.physics_dt
@@ -257,7 +284,7 @@ class FollowVectorEnv(VectorEnv):
             raise ValueError(f"actions must have shape ({n}, 4), got {np.shape(actions)}")
         if self._people_dirty:
             self._build_people()
-        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        obs = np.zeros(self._obs_shape, dtype=np.float32)
         rewards = np.zeros(n, dtype=np.float64)
         terms = np.zeros(n, dtype=bool)
         truncs = np.zeros(n, dtype=bool)
@@ -275,23 +302,28 @@ class FollowVectorEnv(VectorEnv):
         cand = np.zeros((n, 8, 8))
         cand_n = np.zeros(n, dtype=np.int64)
         event = np.zeros((n, 2), dtype=np.int64)
-        B.step_drones(
-            self._state,
-            self._dist,
-            self._params,
-            active,
-            self._n_sub,
-            self._physics_dt,
-            self._outer,
-            gusts,
-            self._cgroups,
-            self._cg_start,
-            self._cg_count,
-            CONTACT_MARGIN_M,
-            cand,
-            cand_n,
-            event,
-        )
+        if self._airframe_varies:  # each drone has its own constants: one call per drone
+            groups = [slice(i, i + 1) for i in np.nonzero(active)[0]]
+        else:
+            groups = [slice(0, n)]
+        for rows in groups:
+            B.step_drones(
+                self._state[rows],
+                self._dist[rows],
+                self._params[rows.start],
+                active[rows],
+                self._n_sub,
+                self._physics_dt,
+                self._outer,
+                gusts[rows],
+                self._cgroups,
+                self._cg_start[rows],
+                self._cg_count[rows],
+                CONTACT_MARGIN_M,
+                cand[rows],
+                cand_n[rows],
+                event[rows],
+            )
         B.update_people(
             self._people,
             self._polys,
@@ -316,11 +348,10 @@ class FollowVectorEnv(VectorEnv):
                 continue
             ai = a[i]
             o = self._observe_one(i, ai, sensed)
-            r, term, info = env._finish_step(ai)
+            r, term, trunc, info = env._finish_step(ai)
             self._elapsed[i] += 1
-            trunc = (
-                self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps
-            )
+            if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
+                trunc = True
             obs[i] = o
             rewards[i] = r
             terms[i] = term
@@ -331,7 +362,7 @@ class FollowVectorEnv(VectorEnv):
             self._build_people()
         self._autoreset = terms | truncs
         self._last_obs = obs
-        return obs, rewards, terms, truncs, infos
+        return self._observations(obs), rewards, terms, truncs, infos
 
     def _batch_infos(self, env_infos: list[tuple[int, dict]]) -> dict:
         """What ``VectorEnv._add_info`` builds from the envs' infos added in this order (the

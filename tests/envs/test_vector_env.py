@@ -73,6 +73,74 @@ def test_batched_matches_single_env_with_perception_error_model(perception):
         np.testing.assert_array_equal(got[key], want[key], err_msg=key)
 
 
+@pytest.mark.parametrize(
+    "perception, ranges",
+    [
+        (
+            "oracle",
+            {
+                "mass_scale": (0.7, 1.4),
+                "drag_scale": (0.5, 2.0),
+                "motor_constant_scale": (0.9, 1.3),
+                "jitter_scale": (0.5, 3.0),
+            },
+        ),
+        ("jittrack-pem", {"mass_scale": (0.8, 1.2), "perception_strength": (0.2, 3.0)}),
+    ],
+)
+def test_batched_matches_single_env_with_domain_randomization(perception, ranges):
+    """Per-episode airframes (one constants row per env), jitter and perception-error
+    strength: the batched env against single envs, over two episodes of each env."""
+    n, horizon, limit = 2, 20, 9
+    kwargs = {
+        "scenario": "occlusion",
+        "perception": perception,
+        "max_episode_steps": limit,
+        "domain_randomization": ranges,
+    }
+    actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
+    batched = gym.make_vec(
+        "jitgym/Follow-v1", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+    )
+    single = gym.make_vec(
+        "jitgym/Follow-v1", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
+    )
+    got, want = _run(batched, actions, 11), _run(single, actions, 11)
+    from jitgym.sim import batched as B
+
+    params = batched.unwrapped._params
+    masses = [e.sim.config.quadrotor.mass_kg for e in batched.unwrapped.envs]
+    np.testing.assert_array_equal(params[:, B.P_MASS], masses)  # each env its own airframe
+    assert masses[0] != masses[1] and masses[0] != 1.5
+    batched.close()
+    single.close()
+    for key in ("term", "trunc", "success", "reset_seed"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert want["reset_seed"].any()  # the second episodes drew their own domains
+    np.testing.assert_allclose(got["obs"], want["obs"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got["rew"], want["rew"], rtol=0, atol=1e-5)
+
+
+def test_batched_env_truncates_at_episode_s_as_the_single_env():
+    """No max_episode_steps: both end their episodes at episode_s (4 steps here)."""
+    n = 2
+    kwargs = {"scenario": "straight", "perception": "oracle", "episode_s": 0.4}
+    actions = np.zeros((9, n, 4), dtype=np.float32)
+    batched = gym.make_vec(
+        "jitgym/Follow-v1", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+    )
+    single = gym.make_vec(
+        "jitgym/Follow-v1", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
+    )
+    got, want = _run(batched, actions, 3), _run(single, actions, 3)
+    batched.close()
+    single.close()
+    np.testing.assert_array_equal(got["trunc"], want["trunc"])
+    # 4 steps, the next-step autoreset, 4 steps
+    assert got["trunc"][:, 0].tolist() == [False] * 3 + [True] + [False] * 4 + [True]
+    np.testing.assert_allclose(got["obs"], want["obs"], rtol=0, atol=1e-5)
+
+
 def test_batched_env_refuses_image_perception():
     with pytest.raises(ValueError, match="image-free perception backends.*'jittrack'"):
         FollowVectorEnv(2, scenario="straight", perception="jittrack")
