@@ -19,6 +19,8 @@ import json
 import sys
 import traceback
 
+from jitgym.scaling import add_backend_options
+
 USER_ERRORS = (
     ValueError,
     FileNotFoundError,
@@ -120,7 +122,14 @@ def _cmd_dataset_make(args: argparse.Namespace) -> int:
         ground=args.ground,
     )
     t0 = time.perf_counter()
-    stats = make_dataset(spec, workers=args.workers, overwrite=args.overwrite, resume=args.resume)
+    stats = make_dataset(
+        spec,
+        workers=args.workers,
+        overwrite=args.overwrite,
+        resume=args.resume,
+        backend=args.backend,
+        address=args.address,
+    )
     result = {
         "out": str(spec.out / spec.split),
         "sequences": len(stats),
@@ -312,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--jitter", default="mixed", choices=["none", "low", "medium", "high", "mixed"])
     dm.add_argument("--scenario", default="crowd")
     dm.add_argument("--workers", type=_count(1), default=None, help="processes (default: up to 2)")
+    add_backend_options(dm, "sequences", "--workers processes")
     dm_mode = dm.add_mutually_exclusive_group()
     dm_mode.add_argument(
         "--overwrite", action="store_true", help="clear OUT/SPLIT first if it holds anything"
@@ -411,6 +421,8 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
             num_envs=args.num_envs,
             trust_files=args.trust_files,
             env_version=args.env_version,
+            backend=args.backend,
+            address=args.address,
         )
         if args.overwrite:
             output.clear()
@@ -496,6 +508,7 @@ def _add_follow_commands(sub, bsub) -> None:
         "on 80 %% of the steps) or 0 (without the distance band)",
     )
     _add_episode_options(bf, "episode k uses reset(seed=k)")
+    add_backend_options(bf, "single-env episodes", "--workers processes")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument(
         "--overwrite",

@@ -15,7 +15,8 @@ Layers, lowest first; a module may import from its own unit and from units in lo
 0. ``errors`` (the user-error exception): nothing from ``jitgym``;
 1. ``outputs`` (atomic writes, the output-folder lock), on ``errors``;
 2. ``types`` (shared records and box operations), ``airframe`` (the quadrotor's numbers),
-   ``viz`` (drawing, videos, plots);
+   ``viz`` (drawing, videos, plots), ``scaling`` (Ray tasks and Tune sweeps: it runs the
+   callers' functions, imports none of them);
 3. ``control``: the PX4-style cascade and mixer, on the airframe;
 4. ``sim``: dynamics, world, people, scenarios, the simulator (which drives ``control``);
 5. ``sensors``: camera (with the ray-cast ground), LiDAR, odometry, reading ``sim``;
@@ -25,7 +26,8 @@ Layers, lowest first; a module may import from its own unit and from units in lo
 9. ``envs``: the Gymnasium env;
 10. ``policies``: the follow policies (the planner's, scripted, trained SB3 ones) and their
     loader, on ``envs`` and ``planning``;
-11. ``rl``, ``bench``; 12. ``demo`` (on ``bench``); 13. ``cli``.
+11. ``rl``, ``bench``, ``rllib`` (the env ids in Ray's registry); 12. ``demo`` (on ``bench``);
+13. ``cli``.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1] / "jitgym"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
     ("outputs",),
-    ("types", "airframe", "viz"),
+    ("types", "airframe", "viz", "scaling"),
     ("control",),
     ("sim",),
     ("sensors",),
@@ -46,7 +48,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("planning",),
     ("envs",),
     ("policies",),
-    ("rl", "bench"),
+    ("rl", "bench", "rllib"),
     ("demo",),
     ("cli",),
 )

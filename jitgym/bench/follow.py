@@ -5,7 +5,8 @@ Every (policy, scenario, perception) combination flies the same episodes: episod
 ``gymnasium.make("jitgym:jitgym/Follow-v0", scenario=…, perception=…)`` inside a worker process
 (``concurrent.futures.ProcessPoolExecutor``, spawned, so each worker imports the package). An
 episode therefore depends on its seed only, not on the worker or the order, and the same seeds
-give the same table with any number of workers.
+give the same table with any number of workers, or with ``backend="ray"`` (each episode a Ray
+task, :mod:`jitgym.scaling`).
 
 Per episode (:class:`EpisodeResult`): success (the env's ``info["success"]`` at the last step),
 termination reason, collision, mislead, lost, identity switches on the target, mean
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from jitgym.envs.registration import LATEST_ID, LATEST_VERSION
+from jitgym.scaling import check_backend, run_tasks
 
 ENV_ID = f"jitgym:{LATEST_ID}"
 """The id the benchmark flies: the latest version (success includes the distance band)."""
@@ -336,6 +338,8 @@ def run_benchmark(
     num_envs: int = 16,
     trust_files: bool = False,
     env_version: int = LATEST_VERSION,
+    backend: str = "local",
+    address: str | None = None,
 ) -> BenchmarkResult:
     """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
 
@@ -360,12 +364,17 @@ def run_benchmark(
         trust_files: let the policies load files that unpickle (a raw SB3 ``.zip``, a
             ``VecNormalize`` ``.pkl``); without it such a policy is refused up front.
         env_version: the env's version (1: success within the distance band; 0: without).
+        backend: where the single-env episodes run: ``local`` (``workers`` processes here)
+            or ``ray`` (one Ray task each, :mod:`jitgym.scaling`; ``workers`` is not used).
+        address: the Ray cluster (``host:port``, ``ray://host:port`` or ``auto``); None: a
+            new local Ray instance (or the cluster ``RAY_ADDRESS`` names).
     """
     from jitgym.perception.backends import backend_names
     from jitgym.policies import check_policy
     from jitgym.sim.scenarios import scenario_names
     from jitgym.tracking.shipped import TRACKER_RULES
 
+    check_backend(backend, address)
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     if not (isinstance(seed_start, int) and seed_start >= 0):
@@ -451,7 +460,11 @@ def run_benchmark(
                 )
         else:
             specs_single = specs
-        if workers == 1:
+        if backend == "ray":
+            for _, result in run_tasks(run_episode, [(s,) for s in specs_single], address=address):
+                results.append(result)
+                bar.update(1)
+        elif workers == 1:
             for spec in specs_single:
                 results.append(run_episode(spec))
                 bar.update(1)

@@ -127,8 +127,31 @@ def record_episode(spec: RecordSpec, k: int, backend) -> dict:
     return out
 
 
+_WORKER_BACKENDS: dict[str, object] = {}
+"""The perception backend a Ray worker process made, by tracker and options: a worker loads
+the tracker once and reuses it for every episode it records, as :func:`record` does here."""
+
+
+def _record_episode_in_worker(spec: RecordSpec, k: int, perception_kwargs: dict | None) -> dict:
+    """:func:`record_episode` as a Ray task (``record(..., backend="ray")``)."""
+    from jitgym.perception.backends import make_backend
+
+    key = json.dumps([spec.tracker, perception_kwargs or {}], sort_keys=True)
+    if key not in _WORKER_BACKENDS:
+        _WORKER_BACKENDS.clear()
+        _WORKER_BACKENDS[key] = make_backend(spec.tracker, **(perception_kwargs or {}))
+    return record_episode(spec, k, _WORKER_BACKENDS[key])
+
+
 def episode_path(out: Path, k: int) -> Path:
     return out / f"episode_{k:04d}.npz"
+
+
+def _write_episode(path: Path, arrays: dict) -> None:
+    """One episode's arrays as ``path``, written under a temporary name and renamed."""
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
 
 
 def record(
@@ -136,13 +159,21 @@ def record(
     out: str | Path,
     perception_kwargs: dict | None = None,
     progress: bool = True,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[Path]:
     """Record every episode of ``spec`` into ``out`` that is not there yet (resumes a killed
-    run); refuses a folder recorded with other settings. Returns the episode files."""
+    run); refuses a folder recorded with other settings. Returns the episode files.
+
+    ``backend="local"`` flies the episodes in this process; ``"ray"`` flies each as a Ray
+    task (:func:`jitgym.scaling.run_tasks`, on a local Ray instance or the cluster at
+    ``address``; the tracker loaded once per worker) and writes the files here."""
     from tqdm import tqdm
 
     from jitgym.perception.backends import make_backend
+    from jitgym.scaling import check_backend, run_tasks
 
+    check_backend(backend, address)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = out / "manifest.json"
@@ -166,12 +197,20 @@ def record(
         unit="ep",
         disable=not progress,
     )
-    backend = make_backend(spec.tracker, **(perception_kwargs or {})) if todo else None
-    for k in todo:
-        arrays = record_episode(spec, k, backend)
-        tmp = paths[k].with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, paths[k])
-        bar.update(1)
+    if backend == "ray":
+        threads = int((perception_kwargs or {}).get("threads", 1))
+        for position, arrays in run_tasks(
+            _record_episode_in_worker,
+            [(spec, k, perception_kwargs) for k in todo],
+            address=address,
+            num_cpus=max(1, threads),
+        ):
+            _write_episode(paths[todo[position]], arrays)
+            bar.update(1)
+    else:
+        tracker = make_backend(spec.tracker, **(perception_kwargs or {})) if todo else None
+        for k in todo:
+            _write_episode(paths[k], record_episode(spec, k, tracker))
+            bar.update(1)
     bar.close()
     return paths

@@ -47,6 +47,7 @@ from tqdm import tqdm
 
 from jitgym.errors import JitGymUserError
 from jitgym.outputs import OutputFolder, atomic_dir, imwrite, write_text_atomic
+from jitgym.scaling import check_backend, run_folder_tasks
 from jitgym.sensors.camera import Camera, CameraConfig
 from jitgym.sim.disturbance import JITTER_LEVELS
 from jitgym.sim.ground import check_ground_mode
@@ -326,9 +327,13 @@ def make_dataset(
     *,
     overwrite: bool = False,
     resume: bool = False,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict]:
     """Generate every sequence of ``spec`` into ``spec.out / spec.split`` in ``workers``
-    processes; returns per-sequence stats in sequence order.
+    processes (``backend="ray"``: one Ray task per sequence on a local Ray instance or the
+    cluster at ``address``, each sequence's folder sent back and written here,
+    :func:`jitgym.scaling.run_folder_tasks`); returns per-sequence stats in sequence order.
 
     The split folder must be empty or absent, unless ``overwrite`` (it is cleared first) or
     ``resume`` (its complete sequences are kept, the others rendered; it must have been made
@@ -341,6 +346,7 @@ def make_dataset(
     """
     if workers is not None and workers < 1:
         raise JitGymUserError(f"workers must be ≥ 1, got {workers}")
+    check_backend(backend, address)
     workers = workers or min(2, os.cpu_count() or 1)
     output = OutputFolder(spec.out / spec.split, overwrite=overwrite, resume=resume)
     with _sigterm_as_exit(), output as folder:
@@ -355,7 +361,11 @@ def make_dataset(
             unit="seq",
             disable=not progress,
         )
-        if workers == 1 or len(todo) <= 1:
+        if backend == "ray":
+            jobs = [(i, f"{spec.split}/{sequence_name(spec.split, i)}") for i in todo]
+            for _ in run_folder_tasks(make_sequence, spec, jobs, address=address):
+                bar.update()
+        elif workers == 1 or len(todo) <= 1:
             for i in todo:
                 make_sequence(spec, i)
                 bar.update()
