@@ -23,6 +23,7 @@ from jitgym.envs.config import (
     FollowConfig,
     check_fields,
 )
+from jitgym.sim import scenarios
 from jitgym.sim.scenarios import ScenarioConfig, build_scenario, scenario_config, scenario_names
 
 ORACLE = {"perception": "oracle", "scenario": "straight"}
@@ -141,9 +142,15 @@ def open_field(seed: int, follow_distance_m: float, follow_height_m: float, walk
     return build_scenario(cfg, seed)
 
 
-@pytest.fixture(scope="module")
-def open_field_registered():
-    jitgym.register_scenario("test-open-field", open_field, overwrite=True)
+@pytest.fixture(autouse=True)
+def scenario_registry(monkeypatch):
+    """Scenarios a test registers are gone after it (other tests list every registered one)."""
+    monkeypatch.setattr(scenarios, "_FACTORIES", dict(scenarios._FACTORIES))
+
+
+@pytest.fixture
+def open_field_registered(scenario_registry):
+    jitgym.register_scenario("test-open-field", open_field)
     return "test-open-field"
 
 
@@ -216,15 +223,16 @@ def test_scenario_kwargs_of_a_custom_factory_are_checked_against_its_signature(
 def test_register_scenario_refuses_builtins_duplicates_and_bad_factories():
     with pytest.raises(ValueError, match="built-in scenario"):
         jitgym.register_scenario("straight", open_field)
-    jitgym.register_scenario("test-dup", ScenarioConfig(name="ignored"), overwrite=True)
+    jitgym.register_scenario("test-dup", ScenarioConfig(name="ignored"))
     assert scenario_config("test-dup").name == "test-dup"  # registered under its name
     with pytest.raises(ValueError, match="already registered"):
         jitgym.register_scenario("test-dup", open_field)
+    jitgym.register_scenario("test-dup", open_field, overwrite=True)
     with pytest.raises(ValueError, match="without commas"):
         jitgym.register_scenario("a,b", open_field)
     with pytest.raises(TypeError, match="callable"):
         jitgym.register_scenario("test-bad", 42)
-    jitgym.register_scenario("test-no-env-args", lambda seed: None, overwrite=True)
+    jitgym.register_scenario("test-no-env-args", lambda seed: None)
     with pytest.raises(ValueError, match="must take the keywords"):
         FollowConfig(scenario="test-no-env-args")
 
@@ -495,3 +503,8 @@ def test_random_arguments_raise_only_the_documented_errors_or_build_a_valid_conf
     check_fields(cfg)  # every field, nested ones too, of its type and finite
     assert cfg.max_episode_steps >= 1 and set(cfg.scenarios) <= set(scenario_names())
     assert isinstance(cfg.domain_randomization, DomainRandomization)
+
+
+def test_registrations_end_with_their_test():
+    """(This module's tests registered test-* scenarios before it.)"""
+    assert not [n for n in scenario_names() if n.startswith("test-")]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from jitgym.sim import scenarios
+
 DOC = Path(__file__).resolve().parents[2] / "docs" / "rl.md"
 SECTION = "## The env for RL"
 
@@ -21,6 +23,7 @@ def test_the_env_for_rl_examples_run(tmp_path, monkeypatch):
     examples = _examples()
     assert len(examples) == 5
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(scenarios, "_FACTORIES", dict(scenarios._FACTORIES))  # registered here
     namespace: dict = {}
     for code in examples:
         exec(compile(code, str(DOC), "exec"), namespace)  # noqa: S102  (the docs' own code)
