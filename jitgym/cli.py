@@ -76,7 +76,11 @@ def _add_episode_options(parser: argparse.ArgumentParser, seed_help: str) -> Non
     parser.add_argument("--seed-start", type=int, default=0, help=seed_help)
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument(
-        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
+        "--max-episode-steps",
+        type=int,
+        default=None,
+        help="step limit, shorter than the env's episode_s only (default: episode_s, 50 s = 500 "
+        "steps at 10 Hz)",
     )
 
 
@@ -450,7 +454,11 @@ def _add_follow_commands(sub, bsub) -> None:
     bp.add_argument("--perception", default="oracle")
     bp.add_argument("--seed-start", type=int, default=0, help="first env seed")
     bp.add_argument(
-        "--max-episode-steps", type=int, default=None, help="time limit (default: 500 steps)"
+        "--max-episode-steps",
+        type=int,
+        default=None,
+        help="step limit, shorter than the env's episode_s only (default: episode_s, 50 s = 500 "
+        "steps at 10 Hz)",
     )
     bp.add_argument("--synthetic-scenes", type=int, default=50, help="scenes of the core bench")
     bp.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -52,7 +52,8 @@ class EpisodeSpec:
     seed: int
     """``env.reset(seed=seed)``."""
     max_episode_steps: int | None = None
-    """Time limit passed to ``gymnasium.make`` (None: the registration's 500 steps)."""
+    """Step limit passed to ``gymnasium.make``; it can only end episodes sooner than the env's
+    ``episode_s`` (None: ``episode_s``, 50 s = 500 steps at 10 Hz)."""
     tracker_rule: str = "shipped"
     """The trained trackers' run time (:data:`~jitgym.tracking.shipped.TRACKER_RULES`)."""
     ray_caster: str = "bullet"
