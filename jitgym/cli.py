@@ -71,9 +71,11 @@ def _report_follow(result, paths: dict[str, str], args: argparse.Namespace) -> i
     return 0
 
 
-def _add_episode_options(parser: argparse.ArgumentParser, seed_help: str) -> None:
+def _add_episode_options(
+    parser: argparse.ArgumentParser, seed_help: str, seed_default: int | None = 0
+) -> None:
     """Options shared by the demo and the follow benchmark: seeds, workers, time limit."""
-    parser.add_argument("--seed-start", type=int, default=0, help=seed_help)
+    parser.add_argument("--seed-start", type=int, default=seed_default, help=seed_help)
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument(
         "--max-episode-steps",
@@ -376,6 +378,11 @@ def _cmd_bench_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+RL_EVAL_SEED_START = 100_000
+"""First seed of ``--preset rl``: ``train_rl.py`` resets its envs with ``seed + i`` (i < n_envs)
+and its evaluation env with 10,000 + seed once, then draws every later scene from the envs'
+generators, so no training run resets to seeds 100,000 and up."""
+
 FOLLOW_PRESETS = {
     "paper": {
         "policies": "planner",
@@ -383,10 +390,19 @@ FOLLOW_PRESETS = {
         "perception": "jittrack,motr-baseline",
         "episodes": 50,
     },
+    "rl": {
+        "policies": "planner,ppo-follow",
+        "scenarios": "straight,turning,occlusion,aggressive,cluttered",
+        "perception": "jittrack,oracle,jittrack-pem",
+        "episodes": 50,
+        "seed_start": RL_EVAL_SEED_START,
+    },
 }
 """Named settings of ``jitgym benchmark follow --preset``. ``paper``: the JitTrack paper's
 closed-loop experiment (the planner following a person through occlusions with JitTrack vs
-the MOTR baseline; the paper flew 10 flights each, 90 % vs 0 % success)."""
+the MOTR baseline; the paper flew 10 flights each, 90 % vs 0 % success). ``rl``: the planner
+against the shipped learned policy in five scenarios with the tracker, the oracle and the
+tracker's perception-error model, on seeds no training run resets to."""
 
 
 def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
@@ -401,6 +417,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
         ("scenarios", "straight,turning,cluttered"),
         ("perception", "oracle"),
         ("episodes", 50),
+        ("seed_start", 0),
     ):
         if getattr(args, key) is None:
             setattr(args, key, default)
@@ -474,7 +491,8 @@ def _add_follow_commands(sub, bsub) -> None:
         "--preset",
         choices=sorted(FOLLOW_PRESETS),
         help="named settings (paper: occlusion, planner, jittrack vs motr-baseline, 50 "
-        "episodes); flags given explicitly win",
+        "episodes; rl: planner vs ppo-follow in five scenarios, jittrack / oracle / "
+        "jittrack-pem, 50 episodes from seed 100000); flags given explicitly win",
     )
     bf.add_argument(
         "--policies",
@@ -515,7 +533,9 @@ def _add_follow_commands(sub, bsub) -> None:
         help="the env's version: 1 (jitgym/Follow-v1: success also within follow distance ± 2 m "
         "on 80 %% of the steps) or 0 (without the distance band)",
     )
-    _add_episode_options(bf, "episode k uses reset(seed=k)")
+    _add_episode_options(
+        bf, "episode k uses reset(seed=k) (default 0; --preset rl: 100000)", seed_default=None
+    )
     add_backend_options(bf, "single-env episodes", "--workers processes")
     bf.add_argument("--out", default="runs/benchmark", help="folder for the CSVs and the chart")
     bf.add_argument(

@@ -110,6 +110,28 @@ def test_paper_preset_fills_only_what_is_not_given(monkeypatch, tmp_path):
         )
     assert seen["policies"] == ["planner"] and seen["scenarios"] == ["occlusion"]
     assert seen["perceptions"] == ["jittrack", "motr-baseline"] and seen["episodes"] == 3
+    assert seen["seed_start"] == 0
+    seen.clear()
+    with pytest.raises(SystemExit):
+        main(["benchmark", "follow", "--preset", "rl", "--out", str(tmp_path / "rl")])
+    assert seen["policies"] == ["planner", "ppo-follow"] and len(seen["scenarios"]) == 5
+    assert seen["perceptions"] == ["jittrack", "oracle", "jittrack-pem"]
+    assert seen["seed_start"] == 100_000 and seen["episodes"] == 50
+    seen.clear()
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "benchmark",
+                "follow",
+                "--preset",
+                "rl",
+                "--seed-start",
+                "7",
+                "--out",
+                str(tmp_path / "s"),
+            ]
+        )
+    assert seen["seed_start"] == 7
 
 
 def test_bad_names_are_rejected_with_the_choices():
@@ -187,13 +209,13 @@ def test_default_demo_policies_are_the_planner_and_the_shipped_learned_ones():
     assert names[0] == "planner" and "ppo-follow" in names and "pursuit" not in names
 
 
-HOVER_MODULE = '''
+HOVER_MODULE = """
 import numpy as np
 
 
 def hover(obs):
     return np.zeros(4, np.float32)
-'''
+"""
 
 
 def test_env_version_1_fails_a_drone_that_stays_behind(tmp_path, monkeypatch):
