@@ -21,7 +21,14 @@ def _cmd_record(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         seed_offset=args.seed_offset,
     )
-    paths = record(spec, args.out, {"threads": args.threads}, progress=not args.no_progress)
+    paths = record(
+        spec,
+        args.out,
+        {"threads": args.threads},
+        progress=not args.no_progress,
+        backend=args.backend,
+        address=args.address,
+    )
     result = {"out": str(args.out), "episodes": len(paths)}
     print(json.dumps(result) if args.json else f"recorded {len(paths)} episodes in {args.out}")
     return 0
@@ -96,7 +103,10 @@ def model_card(model, manifest: dict, args: argparse.Namespace) -> str:
         f"- Identity switch rate per frame: {q['switch']['rate']:.4f}; factors kept: "
         f"{factors['switch']}; swap share {q['switch']['swap_share']:.2f}.",
         f"- Id kept on return after a gap: {q['returns']['keep_rate']:.2f} "
-        f"({q['returns']['samples']} returns).",
+        f"({q['returns']['samples']} returns); by role, other people "
+        f"{q['returns']['keep_rate_by_role'][0]:.2f}, the followed person "
+        f"{q['returns']['keep_rate_by_role'][1]:.2f} ({q['returns']['target_samples']} returns).",
+        "- Id exchanges: at the smaller of the two people's switch hazards (model.py, step 3).",
         f"- False positives per frame: {q['fp_birth']['fp_per_frame']:.3f}; survival per frame "
         f"{q['fp_birth']['survival']:.2f}; birth factors kept: "
         f"{factors['fp_birth']}.",
@@ -143,6 +153,7 @@ def _pem_path(text: str):
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from jitgym.perception.pem.record import DEFAULT_SCENARIOS, RECORD_SEED_BASE, RecordSpec
+    from jitgym.scaling import add_backend_options
 
     defaults = RecordSpec(tracker="jittrack")
     pp = sub.add_parser("perception", help="perception-error models of the shipped trackers")
@@ -164,6 +175,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help=f"episode k resets with seed {RECORD_SEED_BASE} + offset + k",
     )
     rec.add_argument("--threads", type=int, default=1, help="the tracker's CPU threads")
+    add_backend_options(rec, "episodes", "one after another in this process")
     rec.add_argument("--out", required=True, help="folder (resumed when it holds the same run)")
     rec.add_argument("--no-progress", action="store_true")
     rec.add_argument("--json", action="store_true")

@@ -42,7 +42,7 @@ def known_model() -> PemModel:
         box_ar=np.array([0.5, 0.5, 0.7, 0.7]),
         p_switch=Table((), np.array(0.02)),
         swap_share=0.0,
-        p_keep=np.full(len(DEFAULT_BINS.unseen), 0.6),
+        p_keep=np.full((2, len(DEFAULT_BINS.unseen)), 0.6),
         score_quantiles=np.tile(np.linspace(0.5, 1.0, 21), (len(DEFAULT_BINS.visibility), 1)),
         fp_birth=Table((), np.array(0.3)),
         fp_survival=Table((), np.array(0.5)),
@@ -179,3 +179,34 @@ def test_shipped_pem_backend_is_seeded_and_deterministic(name: str) -> None:
         "pem", perception_kwargs={"path": str(shipped_pem(name.removesuffix("-pem")))}
     )
     np.testing.assert_array_equal(a, user)
+
+
+def _ids_over_frames(model: PemModel, targets, frames: int = 400) -> np.ndarray:
+    """(frames, 2) ids of two fully visible, overlapping people, always detected."""
+    sampler = PemSampler(model)
+    sampler.reset(3)
+    boxes = np.array([[100.0, 40.0, 30.0, 80.0], [110.0, 42.0, 30.0, 80.0]])
+    out = []
+    for _ in range(frames):
+        tracks = sampler.step(np.array([1, 2]), boxes, np.ones(2), 1.0, targets)
+        by_box = sorted(tracks, key=lambda tr: tr[1][0])[:2]  # left person first
+        out.append([tid for tid, _, _ in by_box])
+    return np.array(out)
+
+
+def test_an_id_exchange_fires_at_the_smaller_of_the_two_hazards() -> None:
+    """A passer-by with a high switch hazard next to the followed person, whose fitted hazard
+    is 0: the followed person keeps its id (an exchange would change two ids at the passer-by's
+    rate). Two passers-by with the same hazard h exchange at about h per frame."""
+    model = known_model()
+    model.p_detect = Table((), np.array(1.0))
+    model.fp_birth = Table((), np.array(0.0))
+    model.box_scale = Table((), np.full(4, 1e-4))
+    model.p_switch = Table(("target",), np.array([0.2, 0.0]))
+    model.swap_share = 1.0
+    ids = _ids_over_frames(model, np.array([False, True]))
+    assert len(set(ids[:, 1])) == 1  # the followed person's id never changes
+    both = _ids_over_frames(model, None)
+    changes = np.mean(both[1:, 0] != both[:-1, 0])
+    assert 0.12 < changes < 0.28  # ≈ 0.2: swaps per frame at one member's hazard
+    assert np.all(both[:, 0] != both[:, 1])

@@ -460,9 +460,17 @@ def fit_pem(
     back = p.detected & (p.gap >= 2) & (p.prev_id >= 0)
     keep = (p.track_id == p.prev_id)[back].astype(float)
     gap_idx = bins.index("unseen", p.gap[back].astype(float))
+    is_target = (p.role[back] == 0).astype(np.int64)
     prior = float(keep.mean()) if len(keep) else 0.5
-    p_keep = _bernoulli_table(keep, (gap_idx,), (len(bins.unseen),), prior)
-    quality["returns"] = {"samples": int(back.sum()), "keep_rate": round(prior, 4)}
+    # Each row shrinks toward its own pooled rate, that toward the overall one.
+    group = _bernoulli_table(keep, (is_target,), (2,), prior)
+    p_keep = _bernoulli_table(keep, (is_target, gap_idx), (2, len(bins.unseen)), group[:, None])
+    quality["returns"] = {
+        "samples": int(back.sum()),
+        "target_samples": int(is_target.sum()),
+        "keep_rate": round(prior, 4),
+        "keep_rate_by_role": [round(float(x), 4) for x in group],
+    }
 
     # 4. scores by visibility bin
     qs = np.linspace(0, 1, SCORE_QUANTILES)

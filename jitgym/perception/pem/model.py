@@ -15,9 +15,16 @@ rotation since the last frame (shake ``s``):
 3. **Identity.** A person detected in the previous frame keeps its id unless the switch hazard
    ``p_switch[o, s, v, h, a, c]`` (``a``: frames since its first detection, ``c``: its box
    centre's distance from the image centre) fires; then, with
-   probability ``swap_share``, it exchanges ids with the person its box overlaps most (who
-   must hold an id), else it gets a fresh id. A person
-   returning after ``k`` unseen frames keeps its old id with probability ``p_keep[k]``.
+   probability ``swap_share``, the switch is an exchange of ids with the person its box
+   overlaps most (who must hold an id), else it gets a fresh id. When both are detected, an
+   exchange changes two ids and either person's hazard can start it, while the fit counted it
+   once in each person's rows; so it goes ahead with probability ``min(1, h_j / h_i) / 2``
+   (``h_i``, ``h_j``: the two hazards) and otherwise nothing changes: each pair then exchanges
+   at the smaller of the rates fitted for its two members (the followed person, whose id the
+   tracker keeps, is not swapped at a passer-by's rate). When the other is not detected, the
+   person takes over its id (an event of one person's rows) at the full rate. A person
+   returning after ``k`` unseen frames keeps its old id with probability ``p_keep[target, k]``
+   (a row for passers-by, one for the followed person).
 4. **Score.** Drawn from the fitted score quantiles of the visibility bin.
 5. **False positives.** Spurious tracks are born at a Poisson rate (``fp_birth[s]``), live on
    with probability ``fp_survival[s]`` per frame, and take box and score from the recorded
@@ -132,7 +139,8 @@ class PemModel:
     p_switch: Table
     swap_share: float
     p_keep: np.ndarray
-    """(len(bins.unseen),) probability that a person back after k unseen frames keeps its id."""
+    """(2, len(bins.unseen)) probability that a person back after k unseen frames keeps its id:
+    row 0 for the other people, row 1 for the followed person (a file with one row gives both)."""
     score_quantiles: np.ndarray
     """(len(bins.visibility), Q) quantiles of a detected person's track score."""
     fp_birth: Table
@@ -215,7 +223,7 @@ class PemModel:
             box_ar=np.asarray(_require(d, "box_ar", list, what), dtype=np.float64),
             p_switch=Table.from_json(_require(d, "p_switch", dict, what), what),
             swap_share=float(_require(d, "swap_share", (float, int), what)),
-            p_keep=np.asarray(_require(d, "p_keep", list, what), dtype=np.float64),
+            p_keep=_keep_rows(np.asarray(_require(d, "p_keep", list, what), dtype=np.float64)),
             score_quantiles=np.asarray(_require(d, "score_quantiles", list, what), np.float64),
             fp_birth=Table.from_json(_require(d, "fp_birth", dict, what), what),
             fp_survival=Table.from_json(_require(d, "fp_survival", dict, what), what),
@@ -260,14 +268,19 @@ class PemModel:
             raise ValueError("box_scale must be > 0")
         if self.box_ar.shape != (4,) or np.any(np.abs(self.box_ar) >= 1):
             raise ValueError(f"box_ar must be 4 values in (-1, 1), got {self.box_ar.tolist()}")
-        if self.p_keep.shape != (len(self.bins.unseen),):
-            raise ValueError(f"p_keep needs {len(self.bins.unseen)} values")
+        if self.p_keep.shape != (2, len(self.bins.unseen)):
+            raise ValueError(f"p_keep needs 2 rows of {len(self.bins.unseen)} values")
         if self.score_quantiles.ndim != 2 or len(self.score_quantiles) != len(self.bins.visibility):
             raise ValueError("score_quantiles needs one row per visibility bin")
         if not 0 <= self.swap_share <= 1:
             raise ValueError("swap_share must be in [0, 1]")
         if len(self.image_size) != 2 or min(self.image_size) < 1:
             raise ValueError(f"image_size must be (width, height) >= 1, got {self.image_size}")
+
+
+def _keep_rows(p_keep: np.ndarray) -> np.ndarray:
+    """``p_keep`` as (2, K): a one-row table (no target row) serves both."""
+    return np.tile(p_keep, (2, 1)) if p_keep.ndim == 1 else p_keep
 
 
 def _require(d: dict, key: str, kind, what: str):
@@ -385,8 +398,12 @@ class PemSampler:
             )
             if len(detected):
                 p_sw = np.minimum(k * m.p_switch.lookup(idx), 1.0)
+                is_detected = np.zeros(n, dtype=bool)
+                is_detected[detected] = True
                 for i in detected:
-                    self._assign_id(states, int(i), full, partner, draws[i], p_sw[i], t)
+                    self._assign_id(
+                        states, int(i), full, partner, draws[i], p_sw, is_detected, t, targets
+                    )
                 sub = {f: None if v is None else v[detected] for f, v in idx.items()}
                 errors, boxes = self._box_errors(
                     [states[i] for i in detected],
@@ -416,26 +433,36 @@ class PemSampler:
         full: np.ndarray,
         partner: np.ndarray | None,
         draw: np.ndarray,
-        p_switch: float,
+        p_switch: np.ndarray,
+        is_detected: np.ndarray,
         t: int,
+        targets: np.ndarray | None,
     ) -> None:
         """Step 3 of the module docstring for detected person ``i`` (``partner``: per person
-        the one its box overlaps most, −1 when none; None: not computed yet)."""
+        the one its box overlaps most, −1 when none; None: not computed yet; ``p_switch`` and
+        ``is_detected``: every person's hazard and detection this frame)."""
         s, m = states[i], self.model
         if s.track_id is None:
             s.track_id = self._fresh_id()
         elif s.last_seen == t - 1:
-            if draw[0] < p_switch:
+            h = p_switch[i]
+            if draw[0] < h:
                 if partner is None:
                     partner = max_overlap(full)[1]
                 j = int(partner[i])
                 other = states[j] if j >= 0 else None
                 if other is not None and other.track_id is not None and draw[1] < m.swap_share:
-                    s.track_id, other.track_id = other.track_id, s.track_id
+                    # Both detected: an exchange, in both people's rows of the fit. The other
+                    # not detected: i takes over its id, an event of i's rows only.
+                    go = 0.5 * min(1.0, p_switch[j] / h) if is_detected[j] else 1.0
+                    if draw[1] < m.swap_share * go:
+                        s.track_id, other.track_id = other.track_id, s.track_id
                 else:
                     s.track_id = self._fresh_id()
-        elif draw[1] >= m.p_keep[self.model.bins.index1("unseen", t - s.last_seen)]:
-            s.track_id = self._fresh_id()
+        else:
+            row = 0 if targets is None else int(bool(targets[i]))
+            if draw[1] >= m.p_keep[row, self.model.bins.index1("unseen", t - s.last_seen)]:
+                s.track_id = self._fresh_id()
         if s.first_seen is None:
             s.first_seen = t
 
