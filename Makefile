@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml Makefile
 	# import, and check that exactly one OpenCV is present.
 	$(PY) -m pip install -q --no-deps trackeval==1.3.0 trackers==2.6.1 supervision==0.31.3 pydeprecate==0.13.0
 	$(PY) -m pip install -q requests==2.34.2 rich==15.0.0 PyYAML==6.0.4 defusedxml==0.7.1
-	$(PY) -c "import cv2, pybullet, torch, gymnasium, stable_baselines3, filterpy, trackeval, trackers, ray"
+	$(PY) -c "import cv2, pybullet, torch, gymnasium, stable_baselines3, filterpy, trackeval, trackers, ray, ray.rllib"
 	! $(PY) -m pip show -q opencv-python 2>/dev/null
 	touch $(STAMP)
 

@@ -15,6 +15,9 @@ A ``spec`` is one of (checked in this order):
      from ``vecnormalize=`` or found beside it
      (:func:`~jitgym.policies.sb3.vecnormalize_beside`). It unpickles, so it loads only with
      ``trust=True`` (``--trust-files``) and warns, naming the file;
+   - an RLlib checkpoint: an algorithm checkpoint folder, a folder holding one as
+     ``checkpoint/`` (:func:`jitgym.rllib.train_ppo`'s), or an ``RLModule`` folder
+     (:mod:`jitgym.policies.rllib_policy`). It unpickles: ``trust=True`` only, as a ``.zip``;
 4. ``module:callable``: a function ``obs -> action``, or a class with ``predict(obs)`` (and
    optionally ``reset()``), constructed with the env when its constructor takes an argument.
    The module is imported as Python would, the working directory searched last.
@@ -77,20 +80,21 @@ def policy_names() -> list[str]:
 def _accepted() -> str:
     return (
         f"give a shipped name ({', '.join(policy_names())}), a path to a policy folder, a "
-        "train_rl.py run folder or its final/, a path to an SB3 / sb3-contrib .zip "
-        "(with trust=True / --trust-files), or module:callable"
+        "train_rl.py run folder or its final/, a path to an SB3 / sb3-contrib .zip or an "
+        "RLlib checkpoint (with trust=True / --trust-files), or module:callable"
     )
 
 
 @dataclass(frozen=True)
 class ResolvedPolicy:
-    """What a spec names: ``kind`` (``scripted``, ``folder``, ``zip`` or ``callable``) and
-    ``target`` (the name, the folder or file, or ``module:callable``)."""
+    """What a spec names: ``kind`` (``scripted``, ``folder``, ``zip``, ``rllib`` or
+    ``callable``) and ``target`` (the name, the folder or file, or ``module:callable``)."""
 
     kind: str
     target: str
     needs_trust: bool = False
-    """Loading it unpickles (a raw SB3 ``.zip``, or an earlier model.zip policy folder)."""
+    """Loading it unpickles (a raw SB3 ``.zip``, an earlier model.zip policy folder, an RLlib
+    checkpoint)."""
 
 
 def _looks_like_path(spec: str) -> bool:
@@ -108,6 +112,7 @@ def resolve_policy(spec: str) -> ResolvedPolicy:
     Raises:
         JitGymUserError: ``spec`` is none of the accepted forms, or a path to nothing loadable.
     """
+    from jitgym.policies.rllib_policy import rllib_checkpoint_in
     from jitgym.policies.sb3 import is_safe_folder
 
     if not isinstance(spec, str) or not spec:
@@ -136,9 +141,12 @@ def resolve_policy(spec: str) -> ResolvedPolicy:
             newest = _newest_checkpoint(path / "checkpoints")
             if newest is not None:
                 return ResolvedPolicy("zip", str(newest), needs_trust=True)
+            rllib = rllib_checkpoint_in(path)
+            if rllib is not None:
+                return ResolvedPolicy("rllib", str(rllib), needs_trust=True)
             raise JitGymUserError(
-                f"policy folder {spec} holds no policy.json, no final/ and no checkpoints/: "
-                f"{_accepted()}"
+                f"policy folder {spec} holds no policy.json, no final/, no checkpoints/ and no "
+                f"RLlib checkpoint: {_accepted()}"
             )
         raise JitGymUserError(f"unknown policy {spec!r}: no such file or folder; {_accepted()}")
     if _MODULE_SPEC.fullmatch(spec):
@@ -154,7 +162,16 @@ def check_policy(spec: str, trust: bool = False) -> ResolvedPolicy:
     resolved = resolve_policy(spec)
     if resolved.needs_trust and not trust:
         target = Path(resolved.target)
-        require_trust(target / "model.zip" if target.is_dir() else target, trust)
+        if resolved.kind == "rllib":
+            from jitgym.policies.rllib_policy import TRUST_KIND
+
+            require_trust(target, trust, kind=TRUST_KIND)
+        else:
+            require_trust(target / "model.zip" if target.is_dir() else target, trust)
+    if resolved.kind == "rllib":
+        from jitgym.policies.rllib_policy import import_rllib
+
+        import_rllib()  # RLlib missing: one line naming the install command, before any episode
     if resolved.kind == "callable":
         _import_callable(resolved.target)
     return resolved
@@ -178,7 +195,8 @@ def load_policy(
         env: the env the policy flies (``planner`` needs it; classes given as
             ``module:callable`` get it when their constructor takes an argument).
         trust: allow loading files that unpickle (a raw SB3 ``.zip``, a ``VecNormalize``
-            ``.pkl``); each is named in an :class:`~jitgym.policies.trust.UnsafeFileWarning`.
+            ``.pkl``, an RLlib checkpoint); each is named in an
+            :class:`~jitgym.policies.trust.UnsafeFileWarning`.
         vecnormalize: a raw ``.zip``'s normalisation statistics (``.pkl`` or ``.npz``),
             when they are not beside it under a usual name.
         algo: a raw ``.zip``'s algorithm (``ppo``, ``sac``, ``recurrentppo``, ...) when the
@@ -206,6 +224,10 @@ def load_policy(
             target, trust=trust, vecnormalize=vecnormalize, algo=algo, name=label,
             frame_stack=_run_frame_stack(target) if frame_stack is None else frame_stack,
         )  # fmt: skip
+    if resolved.kind == "rllib":
+        from jitgym.policies.rllib_policy import RLlibFollowPolicy
+
+        return RLlibFollowPolicy.from_checkpoint(resolved.target, trust=trust, env=env, name=label)
     return _from_callable(resolved.target, env)
 
 

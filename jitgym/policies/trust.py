@@ -1,9 +1,10 @@
 """Files that unpickle: refused unless trusted, and a warning naming each one that is loaded.
 
-SB3's ``.zip`` files hold cloudpickled objects (the policy class, the spaces, schedules) and
-``VecNormalize`` statistics are ``pickle`` files: loading either runs whatever code the file
-was made to run. The project's own policy files (:mod:`jitgym.policies.sb3`'s safe format) do
-not unpickle; a raw ``.zip`` or ``.pkl`` is loaded only with an explicit ``trust=True`` (the
+SB3's ``.zip`` files hold cloudpickled objects (the policy class, the spaces, schedules),
+``VecNormalize`` statistics are ``pickle`` files and an RLlib checkpoint is a folder of
+cloudpickle files: loading any of them runs whatever code the file was made to run. The
+project's own policy files (:mod:`jitgym.policies.sb3`'s safe format) do not unpickle; a raw
+``.zip``, a ``.pkl`` or an RLlib checkpoint is loaded only with an explicit ``trust=True`` (the
 command lines' ``--trust-files``), and then with an :class:`UnsafeFileWarning` that names the
 file.
 """
@@ -26,14 +27,21 @@ class UntrustedFileError(JitGymUserError):
     """A file that would unpickle was given without ``trust=True`` / ``--trust-files``."""
 
 
-def require_trust(path: str | Path, trust: bool, flag: str = "trust=True (--trust-files)") -> None:
-    """Refuse ``path`` (an SB3 ``.zip`` or a ``.pkl``) unless ``trust``; warn when trusted.
+def require_trust(
+    path: str | Path,
+    trust: bool,
+    flag: str = "trust=True (--trust-files)",
+    kind: str | None = None,
+) -> None:
+    """Refuse ``path`` (an SB3 ``.zip``, a ``.pkl``, or what ``kind`` names, e.g. an RLlib
+    checkpoint folder) unless ``trust``; warn when trusted.
 
     Raises:
         UntrustedFileError: ``trust`` is false. Nothing of the file has been read.
     """
     path = Path(path)
-    kind = "a pickle (.pkl)" if path.suffix.lower() == ".pkl" else "a raw SB3 .zip"
+    if kind is None:
+        kind = "a pickle (.pkl)" if path.suffix.lower() == ".pkl" else "a raw SB3 .zip"
     if not trust:
         raise UntrustedFileError(
             f"{path} is {kind}: loading it unpickles, which runs any code the file holds; "
