@@ -5,9 +5,11 @@
 
 Writes to ``--out``: ``final/`` (the safe policy format: policy.json, policy.pt, spaces.npz,
 obs_norm.npz, nothing unpickled when loaded; load it, or the run folder, with
-``jitgym.policies.load_policy("<folder>", env)``), ``checkpoints/`` (model + VecNormalize every
-``checkpoint_freq`` steps, for ``--resume``: SB3 files that unpickle, so ``--resume`` and
-``--init-from`` load them only with ``--trust-files``), ``best_sb3/`` (SB3's best-evaluation
+``jitgym.policies.load_policy("<folder>", env)``), ``checkpoints/`` (every ``checkpoint_freq``
+steps and at the end, each file written whole or not at all: the model .zip and VecNormalize
+.pkl, SB3 files that unpickle, so ``--resume`` and ``--init-from`` load them only with
+``--trust-files``; sac / td3 / tqc's replay buffer as .npz; a JSON state file with the RNG and
+env generators and the monitor row counts), ``best_sb3/`` (SB3's best-evaluation
 model.zip; pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs), ``tb/``
 (TensorBoard) and ``eval/evaluations.npz`` (the evaluation curve) and ``training_curves.png``
 (evaluation and training returns and the training success rate against env steps).
@@ -15,6 +17,13 @@ model.zip; pair it with a checkpoint's VecNormalize), ``monitor/`` (episode CSVs
 ``args.json`` holds the flags, ``settings.json`` what the run trains with once they are merged
 with ``--hyperparams`` and the defaults, ``summary.json`` the steps trained, the wall time and
 the env steps/s (also in ``final/policy.json`` and, while training, in the progress bar).
+
+An ``--out`` with content is refused unless ``--overwrite`` (cleared first) or ``--resume``:
+the run its ``args.json`` / ``settings.json`` record continues from its newest checkpoint whose
+files all load, if it is this configuration (a difference is refused, naming it); its monitor
+CSVs and evaluations are cut back to that checkpoint and the envs continue with the scenes
+they would have drawn next (docs/reliability.md says what is and is not as in an
+uninterrupted run).
 
 Algorithms: ``ppo``, ``a2c``, ``sac``, ``td3`` (stable-baselines3), ``recurrentppo`` (its
 ``MlpLstmPolicy``) and ``tqc`` (sb3-contrib). Hyperparameters come, highest first, from the
@@ -32,7 +41,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +74,11 @@ RUN_KEYS = ("n_timesteps", "n_envs", "policy", "normalize", "frame_stack", "env_
 """Keys of a ``--hyperparams`` file that are not the algorithm's constructor arguments."""
 NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
 FLAG_OWNED_ENV_KWARGS = ("scenario", "perception", "perception_kwargs")
+VEC_ENVS = ("subproc", "dummy", "batched")
+RUN_IDENTITY = ("algo", "env_id", "seed", "vec_env", "init_from")
+"""The flags that make another run beside the settings (:class:`Settings` holds the rest of
+them merged: scenario, perception and its kwargs, env kwargs, hyperparameters, n_envs,
+frame_stack); ``--resume`` refuses a folder whose recorded values differ."""
 
 
 @dataclass(frozen=True)
@@ -109,7 +123,9 @@ class Args:
     eval_episodes: int = 6
     """episodes per evaluation, on held-out seeds (10,000 and up)"""
     checkpoint_freq: int = 50_000
-    """save model + VecNormalize every this many steps"""
+    """save a checkpoint (model, VecNormalize, replay buffer for sac / td3 / tqc, the RNG and
+    env state) at the first rollout start at or past every multiple of this many steps, and at
+    the end"""
     n_steps: int | None = None
     """ppo, a2c, recurrentppo: steps per env per rollout (default 1024); sac, td3, tqc: n-step
     returns (SB3's default 1)"""
@@ -122,7 +138,11 @@ class Args:
     out: str = "runs/rl/ppo-oracle"
     """output folder"""
     resume: bool = False
-    """continue from the newest checkpoint in OUT/checkpoints"""
+    """continue the run in OUT from its newest checkpoint whose files all load (refused when
+    OUT's args.json / settings.json record another configuration: seed, algo, env, scenario,
+    perception, kwargs, hyperparameters, n_envs, frame_stack, vec_env)"""
+    overwrite: bool = False
+    """clear OUT first (without it, or --resume, an OUT with content is refused)"""
     init_from: str = ""
     """start from another run's checkpoint (rl_model_<N>_steps.zip, its VecNormalize .pkl
     beside it) and continue its step count: the next stage of a curriculum (ignored when
@@ -154,9 +174,37 @@ class Settings:
 
 
 def main(args: Args):
-    """Train; returns (folder of the saved final policy, the SB3 model)."""
+    """Train; returns (folder of the saved final policy, the SB3 model).
+
+    Raises:
+        ValueError: a bad flag or hyperparameter; an ``--out`` that holds content without
+            ``--overwrite`` / ``--resume``, or (``--resume``) another configuration's run, or
+            no checkpoint that loads (``JitGymUserError`` subclasses: one line on the command
+            line); SB3 files without ``--trust-files`` (``UntrustedFileError``).
+    """
+    from jitgym.outputs import OutputFolder
+
+    settings = resolve_settings(args)  # every check before anything is written
+    if args.vec_env not in VEC_ENVS:
+        raise ValueError(f"--vec-env must be one of {', '.join(VEC_ENVS)}, got {args.vec_env!r}")
+    for flag in ("eval_freq", "eval_episodes", "checkpoint_freq", "threads"):
+        _positive_int("--" + flag.replace("_", "-"), getattr(args, flag))
+    init_from = None
+    if args.init_from:
+        init_from = _checkpoint_pair(Path(args.init_from), settings.normalize is not None)
+    # One writer per folder; a folder with content is refused unless --overwrite (cleared
+    # first) or --resume (checked to be this run's below).
+    folder = OutputFolder(args.out, overwrite=args.overwrite, resume=args.resume)
+    with folder as out:
+        return _train(args, settings, out, folder.resumed, init_from)
+
+
+def _train(args: Args, settings: Settings, out: Path, resumed: bool, init_from):
+    """``main`` once the flags are checked and ``out`` is this run's (``resumed``: it holds an
+    earlier part of it)."""
+    import numpy as np
     import torch
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import (
         DummyVecEnv,
@@ -166,38 +214,64 @@ def main(args: Args):
         VecNormalize,
     )
 
+    from jitgym.outputs import is_partial, write_text_atomic
     from jitgym.policies.sb3 import algorithm_classes
-    from jitgym.rl import ThroughputProgressBar, make_env_fn, plot_training_curves, save_policy
+    from jitgym.policies.trust import require_trust
+    from jitgym.rl import (
+        AtomicCheckpointCallback,
+        ThroughputProgressBar,
+        batched_monitor,
+        checkpoint_files,
+        list_checkpoints,
+        load_checkpoint,
+        load_newest_checkpoint,
+        make_env_fn,
+        plot_training_curves,
+        restore_training_state,
+        save_policy,
+    )
 
-    settings = resolve_settings(args)  # every check before anything is written
-    if args.vec_env not in ("subproc", "dummy", "batched"):
-        raise ValueError(f"--vec-env must be subproc, dummy or batched, got {args.vec_env!r}")
-    for flag in ("eval_freq", "eval_episodes", "checkpoint_freq", "threads"):
-        _positive_int("--" + flag.replace("_", "-"), getattr(args, flag))
     algo_cls = algorithm_classes()[args.algo]
     n_envs = settings.n_envs
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "args.json").write_text(json.dumps(asdict(args), indent=2))
-    (out / "settings.json").write_text(json.dumps(asdict(settings), indent=2))
-
-    # ---- the checkpoint to continue from: SB3 files that unpickle, refused unless trusted ----
     normalized = settings.normalize is not None
-    ckpt_dir = out / "checkpoints"
-    source = _newest_checkpoint(ckpt_dir, normalized) if args.resume else None
-    resumed = source is not None
-    if source is None and args.init_from:
-        source = _checkpoint_pair(Path(args.init_from), normalized)
-    if source is not None:
-        from jitgym.policies.trust import require_trust
+    off_policy = args.algo not in ON_POLICY
+    ckpt_dir, monitor_dir = out / "checkpoints", out / "monitor"
 
-        flag = "--trust-files (train_rl.py " + ("--resume" if resumed else "--init-from") + ")"
-        for path in (p for p in source if p is not None):
-            require_trust(path, args.trust_files, flag)
+    # ---- resuming: this run's folder, its newest checkpoint whose files all load ------------
+    candidates = list_checkpoints(ckpt_dir) if resumed else []
+    flag = "--trust-files (train_rl.py --resume)"
+    if candidates and not args.trust_files:  # SB3 files unpickle: refused before any is read
+        newest = candidates[0]
+        pickles = (newest.model, newest.vecnormalize)
+        require_trust(next((p for p in pickles if p.is_file()), newest.model), False, flag)
+    if resumed:
+        _check_same_run(out, args, settings)
+    write_text_atomic(out / "args.json", json.dumps(asdict(args), indent=2) + "\n")
+    write_text_atomic(out / "settings.json", json.dumps(asdict(settings), indent=2) + "\n")
+    for leftover in ckpt_dir.glob(".*"):  # a killed checkpoint write's temporary file
+        if is_partial(leftover.name):
+            leftover.unlink()
 
-    # ---- seeding: one labelled block --------------------------------------------------------
+    # ---- seeding: one labelled block (a resumed run restores its checkpoint's state below) ---
     set_random_seed(args.seed)
     torch.set_num_threads(args.threads)
+
+    checkpoint = None
+    if candidates:
+        checkpoint = load_newest_checkpoint(
+            candidates, algo_cls, normalized=normalized, off_policy=off_policy,
+            trust=args.trust_files, flag=flag,
+        )  # fmt: skip
+    if resumed:  # the logs as they were at the checkpoint (or none: the run starts over)
+        _cut_logs_back(out, checkpoint, n_envs)
+    source = checkpoint
+    if source is None and init_from is not None:  # the next stage of a curriculum
+        steps = int(init_from[0].stem.split("_")[2])
+        source = load_checkpoint(
+            checkpoint_files(init_from[0].parent, steps), algo_cls, normalized=normalized,
+            replay_buffer=False, state=False, trust=args.trust_files,
+            flag="--trust-files (train_rl.py --init-from)",
+        )  # fmt: skip
 
     # ---- env stack: Monitor → (Subproc|Dummy)VecEnv → VecFrameStack → VecNormalize ----------
     env_kwargs = settings.env_kwargs
@@ -211,20 +285,19 @@ def main(args: Args):
         spec = gym.spec(args.env_id.rpartition(":")[2])
         env_kwargs = {**spec.kwargs, **env_kwargs}
 
-        (out / "monitor").mkdir(parents=True, exist_ok=True)
-        venv = VecMonitor(
-            FollowSB3VecEnv(n_envs, **env_kwargs),
-            str(out / "monitor" / "batched"),
-            info_keywords=("success",),
+        monitor_dir.mkdir(parents=True, exist_ok=True)
+        venv = batched_monitor(
+            FollowSB3VecEnv(n_envs, **env_kwargs), monitor_dir / "batched.monitor.csv", resumed
         )
-        venv.seed(args.seed)
         # The evaluation env is wrapped as the training env is (SB3 syncs the statistics
         # wrapper by wrapper).
         eval_env = VecMonitor(FollowSB3VecEnv(1, **env_kwargs))
-        eval_env.seed(10_000 + args.seed)
+        if checkpoint is None:  # seeded at the first reset (make_env_fn seeds the others)
+            venv.seed(args.seed)
+            eval_env.seed(10_000 + args.seed)
     else:
         fns = [
-            make_env_fn(args.env_id, env_kwargs, args.seed, i, str(out / "monitor"), args.resume)
+            make_env_fn(args.env_id, env_kwargs, args.seed, i, str(monitor_dir), resumed)
             for i in range(n_envs)
         ]
         vec_cls = SubprocVecEnv if (args.vec_env == "subproc" and n_envs > 1) else DummyVecEnv
@@ -237,8 +310,9 @@ def main(args: Args):
         venv = VecFrameStack(venv, settings.frame_stack)
         eval_env = VecFrameStack(eval_env, settings.frame_stack)
     norm = None
-    if source is not None and source[1] is not None:
-        norm = VecNormalize.load(str(source[1]), venv)
+    if source is not None and source.normalizer is not None:
+        norm = source.normalizer
+        norm.set_venv(venv)
     elif source is None and normalized:
         norm = VecNormalize(venv, **settings.normalize)
     if norm is not None:
@@ -251,13 +325,27 @@ def main(args: Args):
         eval_env.obs_rms = norm.obs_rms
 
     if source is not None:
-        model = algo_cls.load(source[0], env=venv, device="cpu")
+        model = source.model
+        model.set_env(venv)
+        model.tensorboard_log = str(out / "tb")
     else:
         model = algo_cls(
             settings.policy, venv, seed=args.seed, tensorboard_log=str(out / "tb"),
             device="cpu", verbose=0, **_algo_objects(settings, venv.action_space),
         )  # fmt: skip
     continued = source is not None
+
+    # ---- where the envs' scenes and the generators continue -----------------------------------
+    if checkpoint is not None and checkpoint.state is not None:
+        # As they were at the checkpoint: the next resets draw the scenes the stopped run's
+        # envs would have drawn next (the episodes under way then are not finished).
+        restore_training_state(checkpoint.state, model, eval_env)
+    elif checkpoint is not None:  # a checkpoint without state: new scenes, not the first ones
+        sequence = np.random.SeedSequence([args.seed, checkpoint.files.steps])
+        venv.seed(int(sequence.generate_state(1)[0]))
+    elif source is not None:  # --init-from: seeded as a new run of --seed
+        model.seed = args.seed
+        model.set_random_seed(args.seed)
 
     evaluation = EvalCallback(
         eval_env,
@@ -267,14 +355,17 @@ def main(args: Args):
         log_path=str(out / "eval"),
         deterministic=True,
     )
-    if resumed:  # continue this run's evaluation curve and best-so-far
+    if checkpoint is not None:  # continue this run's evaluation curve and best-so-far
         _restore_evaluations(evaluation, out / "eval" / "evaluations.npz")
     callbacks = [
         evaluation,
-        CheckpointCallback(
-            save_freq=max(1, args.checkpoint_freq // n_envs),
-            save_path=str(ckpt_dir),
-            save_vecnormalize=True,
+        AtomicCheckpointCallback(
+            ckpt_dir,
+            args.checkpoint_freq,
+            save_replay_buffer=off_policy,
+            monitor_dir=monitor_dir,
+            eval_env=eval_env,
+            start_steps=None if checkpoint is None else checkpoint.files.steps,
         ),
     ]
     if args.progress_bar:  # SB3's bar, with the env steps/s
@@ -308,13 +399,157 @@ def main(args: Args):
             **{k: v for k, v in summary.items() if k != "algo"},
         },
     )
-    from jitgym.outputs import write_text_atomic
-
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     venv.close()
     eval_env.close()
     plot_training_curves(out, out / "training_curves.png")
     return final, model
+
+
+# ---- resuming: the same run, its logs cut back to the checkpoint ------------------------------
+
+
+def run_configuration(args: dict, settings: dict) -> dict:
+    """What makes a run the run it is, as JSON data: the :data:`RUN_IDENTITY` flags (a key
+    absent from an older ``args.json`` is the flag's default) and the settings but the step
+    budget. A resume must match it; the budget, evaluation and checkpoint frequencies, the
+    progress bar, the thread count and ``--hyperparams``' path (its contents are in the
+    settings) may change."""
+    defaults = {f.name: f.default for f in fields(Args)}
+    config = {k: args.get(k, defaults[k]) for k in RUN_IDENTITY}
+    config.update({k: v for k, v in settings.items() if k != "total_timesteps"})
+    return json.loads(json.dumps(config))
+
+
+def _check_same_run(out: Path, args: Args, settings: Settings) -> None:
+    """Refuse ``--resume`` into a folder whose ``args.json`` / ``settings.json`` record another
+    run (:func:`run_configuration`), naming each difference with both values. A folder
+    without ``settings.json`` (older runs) is compared with the settings its flags give."""
+    from jitgym.outputs import OutputFolderError
+
+    recorded_args = _read_json_object(out / "args.json")
+    if recorded_args is None:
+        raise OutputFolderError(
+            f"--resume: {out} holds no args.json, so it is not a train_rl.py run whose "
+            "configuration can be checked; pass --overwrite to replace what it holds, or "
+            "choose another --out"
+        )
+    recorded_settings = _read_json_object(out / "settings.json")
+    if recorded_settings is None:
+        known = {f.name for f in fields(Args)}
+        try:
+            rebuilt = resolve_settings(
+                Args(**{k: v for k, v in recorded_args.items() if k in known})
+            )
+        except (ValueError, TypeError) as exc:
+            raise OutputFolderError(
+                f"--resume: the settings of {out / 'args.json'} cannot be rebuilt ({exc})"
+            ) from None
+        recorded_settings = asdict(rebuilt)
+    recorded = run_configuration(recorded_args, recorded_settings)
+    given = run_configuration(asdict(args), asdict(settings))
+    differences = _differences(recorded, given)
+    if differences:
+        listed = "; ".join(f"{key}: recorded {a}, given {b}" for key, a, b in differences)
+        raise OutputFolderError(
+            f"--resume: {out} holds a run of another configuration (its args.json and "
+            f"settings.json): {listed}. Resume it with the recorded values, or start this run "
+            "in another --out (--overwrite replaces that run)"
+        )
+
+
+def _differences(recorded, given, prefix: str = "") -> list[tuple[str, str, str]]:
+    """(dotted key, recorded value, given value) for every leaf where two JSON objects differ."""
+    if isinstance(recorded, dict) and isinstance(given, dict):
+        out = []
+        for key in sorted(set(recorded) | set(given), key=str):
+            a, b = recorded.get(key, _ABSENT), given.get(key, _ABSENT)
+            out += _differences(a, b, f"{prefix}{key}.")
+        return out
+    if recorded == given:
+        return []
+    show = [("(absent)" if v is _ABSENT else repr(v)) for v in (recorded, given)]
+    return [(prefix.rstrip("."), show[0], show[1])]
+
+
+_ABSENT = object()
+
+
+def _read_json_object(path: Path) -> dict | None:
+    """A JSON object from ``path``; None when the file is absent.
+
+    Raises:
+        OutputFolderError: the file is not a JSON object.
+    """
+    from jitgym.outputs import OutputFolderError
+
+    if not path.is_file():
+        return None
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise OutputFolderError(f"--resume: {path} cannot be read as JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise OutputFolderError(f"--resume: {path} must hold a JSON object")
+    return value
+
+
+def _cut_logs_back(out: Path, checkpoint, n_envs: int) -> None:
+    """A resumed run's logs as they were at ``checkpoint``, so the episodes and evaluations
+    the stopped run made after it are not kept beside the ones the resumed run makes: each
+    monitor CSV keeps the episodes that had ended by then (the rows its state file counted;
+    for a checkpoint without one, the rows whose lengths sum to at most the steps each env
+    had taken, N / n_envs, or N for the batched file of all envs, where that is an upper
+    bound) and ``evaluations.npz`` the evaluations up to its step. Without a checkpoint the
+    run starts over: the monitor CSVs, the evaluations and ``best_sb3/`` are removed."""
+    import shutil
+
+    from jitgym.rl import MONITOR_SUFFIX, monitor_rows_within, truncate_monitor
+
+    monitors = sorted((out / "monitor").glob("*" + MONITOR_SUFFIX))
+    evaluations = out / "eval" / "evaluations.npz"
+    if checkpoint is None:
+        for path in monitors:
+            path.unlink()
+        evaluations.unlink(missing_ok=True)
+        shutil.rmtree(out / "best_sb3", ignore_errors=True)
+        return
+    steps = checkpoint.files.steps
+    for path in monitors:
+        if checkpoint.state is not None:
+            rows = checkpoint.state.monitor_rows.get(path.name, 0)
+        elif path.name == "batched" + MONITOR_SUFFIX:
+            rows = monitor_rows_within(path, steps)
+        else:
+            rows = monitor_rows_within(path, steps / n_envs)
+        truncate_monitor(path, rows)
+    _cut_evaluations(evaluations, steps)
+
+
+def _cut_evaluations(path: Path, steps: int) -> None:
+    """Keep the evaluations of ``evaluations.npz`` made at or before ``steps`` (rewritten
+    atomically); an unreadable file (SB3 writes it in place) is removed with a warning."""
+    import warnings
+
+    import numpy as np
+
+    from jitgym.outputs import atomic_file
+
+    if not path.exists():
+        return
+    try:
+        with np.load(path) as data:
+            arrays = {key: data[key] for key in data.files}
+        keep = arrays["timesteps"] <= steps
+    except (OSError, ValueError, KeyError, EOFError) as exc:
+        warnings.warn(f"--resume: {path} does not load ({exc}); the evaluation curve starts over",
+                      stacklevel=2)  # fmt: skip
+        path.unlink()
+        return
+    if keep.all():
+        return
+    with atomic_file(path) as tmp:
+        np.savez(tmp, **{key: value[keep] for key, value in arrays.items()})
 
 
 # ---- hyperparameters: flags > --hyperparams > defaults ---------------------------------------
@@ -557,11 +792,6 @@ def _checkpoint_pair(model_zip: Path, normalized: bool = True) -> tuple[Path, Pa
         if not path.exists():
             raise FileNotFoundError(f"checkpoint file {path} does not exist")
     return model_zip, pkl if normalized else None
-
-
-def _newest_checkpoint(ckpt_dir: Path, normalized: bool = True) -> tuple[Path, Path | None] | None:
-    zips = sorted(ckpt_dir.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2]))
-    return _checkpoint_pair(zips[-1], normalized) if zips else None
 
 
 def _json_object(flag: str, text: str) -> dict:
