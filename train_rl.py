@@ -822,6 +822,12 @@ def _restore_evaluations(callback, path: Path) -> None:
 
 
 if __name__ == "__main__":
+    import sys
+
+    if "--sweep" in sys.argv[1:]:  # a Ray Tune sweep of runs of this script (docs/scaling.md)
+        from jitgym.scaling.sweep import main as sweep_main
+
+        raise SystemExit(sweep_main(sys.argv[1:], script=__file__))
     from jitgym.rl import dataclass_parser
 
     ns = dataclass_parser(Args, __doc__).parse_args()

@@ -349,3 +349,13 @@ def test_total_timesteps_below_one_exits_2_with_one_line(tmp_path):
 def test_shipped_hyperparameter_files_write_out_the_defaults(train_rl, algo):
     path = ROOT / "policies" / "hyperparams" / f"{algo}.yml"
     assert _settings(train_rl, algo=algo, hyperparams=str(path)) == _settings(train_rl, algo=algo)
+
+
+def test_the_shipped_policys_hyperparameter_file_holds_its_card_settings(train_rl):
+    """policies/hyperparams/ppo-follow.yml: what the ppo-follow model card says it trained with."""
+    s = _settings(train_rl, hyperparams=str(ROOT / "policies" / "hyperparams" / "ppo-follow.yml"))
+    assert (s.total_timesteps, s.n_envs, s.frame_stack) == (1_000_000, 32, 1)
+    assert s.algo_kwargs == {
+        "learning_rate": 3e-4, "gamma": 0.98, "batch_size": 512, "n_steps": 256,
+        "policy_kwargs": {"net_arch": [128, 128]},
+    }  # fmt: skip
