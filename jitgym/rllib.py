@@ -34,7 +34,7 @@ from typing import Any
 from jitgym.errors import JitGymUserError
 from jitgym.outputs import OutputFolder, atomic_dir
 from jitgym.policies.rllib_policy import CHECKPOINT_DIR, import_rllib
-from jitgym.scaling import check_backend, import_ray, ray_session
+from jitgym.scaling import check_backend, import_ray, ray_connection
 
 ID_PREFIX = "jitgym/"
 
@@ -115,7 +115,7 @@ def train_ppo(
         hidden_sizes: the policy and value networks' hidden layer widths.
         seed: RLlib's seed (``config.debugging(seed=...)``).
         address: the Ray cluster (``host:port``, ``ray://host:port`` or ``auto``); None: the
-            Ray session this process holds, else a new local instance (or ``RAY_ADDRESS``'s
+            Ray connection this process holds, else a new local instance (or ``RAY_ADDRESS``'s
             cluster), shut down at the end.
         overwrite: clear ``out`` first.
 
@@ -173,7 +173,7 @@ def train_ppo(
         .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=hidden))
         .debugging(seed=seed)
     )
-    with OutputFolder(out, overwrite=overwrite, resume_flag=None) as folder, ray_session(address):
+    with OutputFolder(out, overwrite=overwrite, resume_flag=None) as folder, ray_connection(address):
         register()
         algo = config.build_algo()
         try:

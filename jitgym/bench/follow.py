@@ -23,11 +23,9 @@ from __future__ import annotations
 import csv
 import math
 import multiprocessing
-import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -35,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from jitgym.envs.registration import LATEST_ID, LATEST_VERSION
-from jitgym.scaling import check_backend, run_tasks
+from jitgym.scaling import check_backend, run_tasks, single_threaded_children
 
 ENV_ID = f"jitgym:{LATEST_ID}"
 """The id the benchmark flies: the latest version (success includes the distance band)."""
@@ -307,23 +305,6 @@ def summarize(episodes: Sequence[EpisodeResult]) -> list[SummaryRow]:
     return rows
 
 
-@contextmanager
-def _single_threaded_children() -> Iterator[None]:
-    """Spawned workers inherit one BLAS / OpenMP thread each (the planner's many tiny matrix
-    calls are ≈20× slower with a thread pool fighting over 2 shared cores)."""
-    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-    saved = {name: os.environ.get(name) for name in names}
-    os.environ.update(dict.fromkeys(names, "1"))
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
-
-
 def run_benchmark(
     policies: Sequence[str],
     scenarios: Sequence[str],
@@ -471,8 +452,10 @@ def run_benchmark(
                 bar.update(1)
         else:
             context = multiprocessing.get_context("spawn")
+            # One BLAS / OpenMP thread per spawned worker: the planner's many tiny matrix
+            # calls are ≈20× slower with a thread pool fighting over 2 shared cores.
             with (
-                _single_threaded_children(),
+                single_threaded_children(),
                 ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool,
             ):
                 futures = [pool.submit(run_episode, spec) for spec in specs_single]

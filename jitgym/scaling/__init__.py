@@ -12,9 +12,10 @@ from jitgym.scaling.ray_tasks import (
     add_backend_options,
     check_backend,
     import_ray,
-    ray_session,
+    ray_connection,
     run_folder_tasks,
     run_tasks,
+    single_threaded_children,
 )
 
 __all__ = [
@@ -22,7 +23,8 @@ __all__ = [
     "add_backend_options",
     "check_backend",
     "import_ray",
-    "ray_session",
+    "ray_connection",
     "run_folder_tasks",
     "run_tasks",
+    "single_threaded_children",
 ]

@@ -10,7 +10,7 @@ torch read). Results
 come back through Ray's object store and are written by this process, so workers on other
 machines need no shared file system.
 
-Where the tasks run (:func:`ray_session`): the Ray session this process already holds, if any;
+Where the tasks run (:func:`ray_connection`): the Ray connection this process already holds, if any;
 else the cluster at ``address`` (``host:port`` of ``ray start --head``, ``ray://host:10001``
 for Ray Client, ``auto`` for the cluster started on this machine); else, with no address,
 the cluster ``RAY_ADDRESS`` names, or a new local Ray instance on this machine's CPUs that is
@@ -101,9 +101,9 @@ def add_backend_options(parser, tasks: str, local: str) -> None:
 
 
 @contextlib.contextmanager
-def ray_session(address: str | None = None) -> Iterator[Any]:
+def ray_connection(address: str | None = None) -> Iterator[Any]:
     """Yield the ``ray`` module connected to a cluster (see the module docstring for which);
-    a local instance started here is shut down on exit, a session that was open stays open."""
+    a local instance started here is shut down on exit, a connection that was open stays open."""
     check_backend("ray", address)
     ray = import_ray()
     if ray.is_initialized():
@@ -112,7 +112,7 @@ def ray_session(address: str | None = None) -> Iterator[Any]:
     if address is None and not os.environ.get("RAY_ADDRESS"):
         # A fresh instance on this machine (not one a `ray start` left running); its workers
         # inherit the environment its processes start with.
-        with _environment(SINGLE_THREAD_ENV):
+        with single_threaded_children():
             ray.init(address="local", include_dashboard=False, logging_level=logging.WARNING)
     else:
         try:
@@ -126,6 +126,12 @@ def ray_session(address: str | None = None) -> Iterator[Any]:
         yield ray
     finally:
         ray.shutdown()
+
+
+def single_threaded_children() -> contextlib.AbstractContextManager[None]:
+    """``os.environ`` with one BLAS / OpenMP thread (``SINGLE_THREAD_ENV``) for the block, so
+    processes started inside it (local pool workers, a local Ray instance) inherit it."""
+    return _environment(SINGLE_THREAD_ENV)
 
 
 @contextlib.contextmanager
@@ -169,7 +175,7 @@ def run_tasks(
         raise JitGymUserError(f"num_cpus must be a number > 0, got {num_cpus!r}")
     if not arguments:
         return
-    with ray_session(address) as ray:
+    with ray_connection(address) as ray:
         remote = ray.remote(function).options(
             num_cpus=num_cpus, max_retries=max_retries, retry_exceptions=False
         )

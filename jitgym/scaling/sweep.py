@@ -45,7 +45,7 @@ from typing import Any
 
 from jitgym.errors import JitGymUserError
 from jitgym.outputs import OutputFolder, write_text_atomic
-from jitgym.scaling.ray_tasks import import_ray, ray_session
+from jitgym.scaling.ray_tasks import import_ray, ray_connection
 
 METRICS = ("eval_mean_reward", "eval_success_rate")
 """What a sweep can rank runs by: the last evaluation's mean return or success rate."""
@@ -274,7 +274,7 @@ def run_sweep(
             }
             for k, options in enumerate(trials)
         ]
-        with ray_session(address):
+        with ray_connection(address):
             tuner = tune.Tuner(
                 tune.with_resources(
                     tune.with_parameters(_trial, plan=plan), {"cpu": config.cpus_per_trial}
