@@ -26,6 +26,16 @@ def _run(venv, actions, seed):
     return {k: np.array(v) for k, v in out.items()}
 
 
+def _batched_and_single(env_id: str, n: int, **kwargs):
+    """The batched env and Gymnasium's SyncVectorEnv of n single envs with the batched env's
+    (analytic) ray caster, made with the same kwargs."""
+    batched = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    single = gym.make_vec(
+        env_id, num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
+    )
+    return batched, single
+
+
 @pytest.mark.parametrize("scenario", scenario_names())
 def test_batched_matches_single_env_episodes(scenario):
     """Episodes 1 and 2 of each of two envs (time limit 9 steps, so the next-step autoreset and a
@@ -34,12 +44,7 @@ def test_batched_matches_single_env_episodes(scenario):
     n, horizon, limit = 2, 20, 9
     kwargs = {"scenario": scenario, "perception": "oracle", "max_episode_steps": limit}
     actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
-    batched = gym.make_vec(
-        "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
-    )
-    single = gym.make_vec(
-        "jitgym/Follow-v0", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
-    )
+    batched, single = _batched_and_single("jitgym/Follow-v0", n, **kwargs)
     assert isinstance(batched.unwrapped, FollowVectorEnv)
     got, want = _run(batched, actions, 11), _run(single, actions, 11)
     batched.close()
@@ -60,12 +65,7 @@ def test_batched_matches_single_env_with_perception_error_model(perception):
     n, horizon, limit = 2, 40, 25
     kwargs = {"scenario": "occlusion", "perception": perception, "max_episode_steps": limit}
     actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
-    batched = gym.make_vec(
-        "jitgym/Follow-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
-    )
-    single = gym.make_vec(
-        "jitgym/Follow-v0", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
-    )
+    batched, single = _batched_and_single("jitgym/Follow-v0", n, **kwargs)
     got, want = _run(batched, actions, 11), _run(single, actions, 11)
     batched.close()
     single.close()
@@ -99,12 +99,7 @@ def test_batched_matches_single_env_with_domain_randomization(perception, ranges
         "domain_randomization": ranges,
     }
     actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
-    batched = gym.make_vec(
-        "jitgym/Follow-v1", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
-    )
-    single = gym.make_vec(
-        "jitgym/Follow-v1", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
-    )
+    batched, single = _batched_and_single("jitgym/Follow-v1", n, **kwargs)
     got, want = _run(batched, actions, 11), _run(single, actions, 11)
     from jitgym.sim import batched as B
 
@@ -126,12 +121,7 @@ def test_batched_env_truncates_at_episode_s_as_the_single_env():
     n = 2
     kwargs = {"scenario": "straight", "perception": "oracle", "episode_s": 0.4}
     actions = np.zeros((9, n, 4), dtype=np.float32)
-    batched = gym.make_vec(
-        "jitgym/Follow-v1", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
-    )
-    single = gym.make_vec(
-        "jitgym/Follow-v1", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
-    )
+    batched, single = _batched_and_single("jitgym/Follow-v1", n, **kwargs)
     got, want = _run(batched, actions, 3), _run(single, actions, 3)
     batched.close()
     single.close()

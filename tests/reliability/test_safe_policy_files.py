@@ -14,7 +14,6 @@ import base64
 import json
 import os
 import pickle
-import sys
 import zipfile
 from pathlib import Path
 
@@ -139,23 +138,13 @@ def test_train_rl_resume_and_init_from_refuse_crafted_checkpoints(train_rl, tmp_
     assert not marker.exists()
 
 
-def test_train_rl_command_line_refusal_is_one_line_with_status_2(tmp_path, marker):
-    import subprocess
-
+def test_train_rl_command_line_refusal_is_one_line_with_status_2(tmp_path, marker, train_rl_cli):
     run = tmp_path / "run"
     crafted_zip(run / "checkpoints" / "rl_model_64_steps.zip", marker)
     crafted_pkl(run / "checkpoints" / "rl_model_vecnormalize_64_steps.pkl", marker)
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "train_rl.py"), "--resume", "--out", str(run),
-         "--vec-env", "dummy", "--n-envs", "1", "--no-progress-bar"],
-        capture_output=True, text=True, env=env, timeout=120,
-    )  # fmt: skip
-    err = [
-        line
-        for line in done.stderr.splitlines()
-        if line.strip() and not line.startswith("pybullet build time")
-    ]
+    done, err = train_rl_cli(
+        "--resume", "--out", str(run), "--vec-env", "dummy", "--n-envs", "1", "--no-progress-bar"
+    )
     assert done.returncode == 2 and len(err) == 1, done.stderr
     assert err[0].startswith("train_rl.py: error: ") and "--trust-files" in err[0]
     assert not marker.exists()

@@ -5,9 +5,6 @@ perception, the straight scenario)."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -328,18 +325,11 @@ def test_progress_bar_shows_env_steps_per_second():
     assert bar.steps_per_s > 0
 
 
-def test_total_timesteps_below_one_exits_2_with_one_line(tmp_path):
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "train_rl.py"), "--total-timesteps", "-5", "--out",
-         str(tmp_path / "run"), "--vec-env", "dummy", "--n-envs", "1"],
-        capture_output=True, text=True, env=env, timeout=120,
+def test_total_timesteps_below_one_exits_2_with_one_line(tmp_path, train_rl_cli):
+    done, err = train_rl_cli(
+        "--total-timesteps", "-5", "--out", str(tmp_path / "run"), "--vec-env", "dummy",
+        "--n-envs", "1",
     )  # fmt: skip
-    err = [
-        line
-        for line in done.stderr.splitlines()
-        if line.strip() and not line.startswith("pybullet build time")
-    ]
     assert done.returncode == 2 and len(err) == 1, done.stderr
     assert err[0] == "train_rl.py: error: --total-timesteps must be a positive integer, got -5"
     assert done.stdout == ""
