@@ -145,8 +145,10 @@ class Args:
     """clear OUT first (without it, or --resume, an OUT with content is refused)"""
     init_from: str = ""
     """start from another run's checkpoint (rl_model_<N>_steps.zip, its VecNormalize .pkl
-    beside it) and continue its step count: the next stage of a curriculum (ignored when
-    --resume finds a checkpoint in OUT)"""
+    beside it) or from a saved policy folder (policy.json in the safe format, e.g.
+    policies/ppo-follow: its weights and observation statistics, nothing unpickled) and
+    continue its step count: the next stage of a curriculum (ignored when --resume finds a
+    checkpoint in OUT)"""
     trust_files: bool = False
     """let --resume / --init-from load SB3 checkpoints (.zip and VecNormalize .pkl unpickle,
     which runs any code a crafted file holds): for files you trust only"""
@@ -190,7 +192,9 @@ def main(args: Args):
     for flag in ("eval_freq", "eval_episodes", "checkpoint_freq", "threads"):
         _positive_int("--" + flag.replace("_", "-"), getattr(args, flag))
     init_from = None
-    if args.init_from:
+    if args.init_from and Path(args.init_from).is_dir():
+        init_from = _policy_folder(Path(args.init_from), args, settings)
+    elif args.init_from:
         init_from = _checkpoint_pair(Path(args.init_from), settings.normalize is not None)
     # One writer per folder; a folder with content is refused unless --overwrite (cleared
     # first) or --resume (checked to be this run's below).
@@ -265,7 +269,10 @@ def _train(args: Args, settings: Settings, out: Path, resumed: bool, init_from):
     if resumed:  # the logs as they were at the checkpoint (or none: the run starts over)
         _cut_logs_back(out, checkpoint, n_envs)
     source = checkpoint
-    if source is None and init_from is not None:  # the next stage of a curriculum
+    init_policy = None  # a saved policy folder's weights, loaded into the new model below
+    if source is None and isinstance(init_from, InitPolicy):
+        init_policy = init_from
+    elif source is None and init_from is not None:  # the next stage of a curriculum
         steps = int(init_from[0].stem.split("_")[2])
         source = load_checkpoint(
             checkpoint_files(init_from[0].parent, steps), algo_cls, normalized=normalized,
@@ -334,6 +341,9 @@ def _train(args: Args, settings: Settings, out: Path, resumed: bool, init_from):
             device="cpu", verbose=0, **_algo_objects(settings, venv.action_space),
         )  # fmt: skip
     continued = source is not None
+    if init_policy is not None:  # the next stage of a curriculum, from a saved policy
+        init_policy.load_into(model, norm)
+        continued = True
 
     # ---- where the envs' scenes and the generators continue -----------------------------------
     if checkpoint is not None and checkpoint.state is not None:
@@ -777,6 +787,64 @@ def _positive_int(name: str, value) -> int:
     if not ok or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+@dataclass(frozen=True)
+class InitPolicy:
+    """A saved policy folder (the safe format) a run starts from: its weights, its observation
+    statistics and the steps it was trained for."""
+
+    folder: Path
+    policy: object  # the SB3FollowPolicy
+    steps: int
+
+    def load_into(self, model, norm) -> None:
+        """Copy the weights into ``model``'s policy (the same architecture, or a ``ValueError``
+        naming the folder), the observation statistics into ``norm`` (counted as the steps
+        trained) and the step count into ``model``."""
+        source = self.policy.policy.state_dict()
+        target = model.policy.state_dict()
+        shapes = {k: tuple(v.shape) for k, v in source.items()}
+        if shapes != {k: tuple(v.shape) for k, v in target.items()}:
+            raise ValueError(
+                f"--init-from {self.folder}: its network differs from this run's (policy class "
+                "and policy_kwargs must match the folder's policy.json)"
+            )
+        model.policy.load_state_dict(source)
+        stats = self.policy.normalizer
+        if norm is not None and stats is not None:
+            norm.obs_rms.mean = stats.mean.copy()
+            norm.obs_rms.var = stats.var.copy()
+            norm.obs_rms.count = float(self.steps)
+        model.num_timesteps = self.steps
+
+
+def _policy_folder(folder: Path, args: Args, settings: Settings) -> InitPolicy:
+    """The saved policy in ``folder`` for ``--init-from``: the safe format (nothing unpickled),
+    of this run's algorithm and frame stack, with observation statistics when the run
+    normalises."""
+    from jitgym.policies.sb3 import FORMAT, SB3FollowPolicy
+
+    meta_path = folder / "policy.json"
+    if not meta_path.is_file():
+        raise ValueError(f"--init-from {folder}: a folder needs a policy.json (a saved policy)")
+    meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"--init-from {folder}: policy.json is not the {FORMAT!r} format")
+    if meta.get("algo") != args.algo:
+        raise ValueError(
+            f"--init-from {folder} holds a {meta.get('algo')!r} policy, not --algo {args.algo}"
+        )
+    if int(meta.get("frame_stack", 1)) != settings.frame_stack:
+        raise ValueError(
+            f"--init-from {folder} stacks {meta.get('frame_stack', 1)} frames, this run "
+            f"{settings.frame_stack}"
+        )
+    policy = SB3FollowPolicy.from_folder(folder)
+    if settings.normalize is not None and policy.normalizer is None:
+        raise ValueError(f"--init-from {folder} has no obs_norm.npz and this run normalises")
+    steps = int(meta.get("timesteps", meta.get("args", {}).get("total_timesteps", 0)))
+    return InitPolicy(folder, policy, steps)
 
 
 def _checkpoint_pair(model_zip: Path, normalized: bool = True) -> tuple[Path, Path | None]:

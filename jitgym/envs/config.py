@@ -192,6 +192,7 @@ class RewardWeights:
     altitude: float = 0.2
     collision: float = 10.0
     smoothness: float = 0.05
+    proximity: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, "reward_weights.")
@@ -385,6 +386,9 @@ class FollowConfig:
     start_position_noise_m: float = 0.3
     start_yaw_noise_deg: float = 10.0
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
+    # The clearance (drone centre to the nearest obstacle surface) under which the proximity
+    # reward term is negative: −(1 − clearance / margin); weighted by reward_weights.proximity.
+    proximity_margin_m: float = 1.5
     action_limits: ActionLimits = field(default_factory=ActionLimits)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     lock: LockConfig = field(default_factory=LockConfig)
@@ -479,7 +483,9 @@ class FollowConfig:
             raise ValueError(
                 f"follow_band_fraction must be in [0, 1], got {self.follow_band_fraction!r}"
             )
-        for name in ("lost_timeout_s", "mislead_timeout_s", "lidar_sector_range_m"):
+        for name in (
+            "lost_timeout_s", "mislead_timeout_s", "lidar_sector_range_m", "proximity_margin_m"
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         for name, hi in (("start_position_noise_m", 5.0), ("start_yaw_noise_deg", 180.0)):

@@ -13,7 +13,7 @@ import numpy as np
 
 from jitgym.envs.config import ConfigTypeError, DomainRandomization, FollowConfig
 from jitgym.envs.observation import ObservationLayout, default_fields
-from jitgym.envs.task import FollowTask, TruthStep, truth_step
+from jitgym.envs.task import REWARD_TERMS, FollowTask, TruthStep, truth_step
 from jitgym.perception.backends import make_backend
 from jitgym.perception.fusion import TargetEstimate, TargetFusion
 from jitgym.perception.target_lock import TargetLock
@@ -23,6 +23,7 @@ from jitgym.sensors.odometry import Odometry, OdometryReading
 from jitgym.sim.frames import euler_from_quat, yaw_frame_matrix
 from jitgym.sim.scenarios import make_scenario
 from jitgym.sim.simulator import SimConfig, Simulator
+from jitgym.sim.world import ObstacleDistance
 from jitgym.types import Frame, Track
 from jitgym.viz import ROLE_COLORS, draw_box, put_text, upscale
 
@@ -82,8 +83,11 @@ class FollowEnv(gym.Env):
     ``track = clip(1 − |θ|/(FOV/2) − |d − d*|/d*, −1, 1)`` with θ the ground-truth bearing of the
     target from the drone's heading and d its horizontal distance (d* = ``follow_distance_m``);
     ``altitude = −min(1, |z − z*|/z*)``; ``collision = −1`` on a collision; ``smoothness =
-    −‖a − a_prev‖²/4``. Reward = Σ weight × term (``reward_weights``: 1.0, 0.2, 10, 0.05); each
-    weighted term is in ``info["reward_terms"]``.
+    −‖a − a_prev‖²/4``; ``proximity = −max(0, 1 − c/proximity_margin_m)`` with c the distance
+    from the drone's centre to the nearest obstacle surface (margin 1.5 m). Reward = Σ weight ×
+    term (``reward_weights``: 1.0, 0.2, 10, 0.05, 0: the proximity term is off unless weighted);
+    each weighted term is in ``info["reward_terms"]``, the clearance c in
+    ``info["obstacle_distance_m"]``.
 
     ## Starting State
     The scenario (a fresh seed drawn from the env's generator, or ``options["scenario_seed"]``)
@@ -202,6 +206,7 @@ class FollowEnv(gym.Env):
         start_rng = np.random.default_rng(int(seeds[3]))
         jitter = self._randomize_domain(int(seeds[5]))
         sim.reset(self.scenario, self._rng_sim, jitter)
+        self._obstacle_distance = ObstacleDistance(self.scenario.obstacles)
         if cfg.ray_caster == "analytic":
             from jitgym.sensors.raycast import RayScene
 
@@ -227,7 +232,7 @@ class FollowEnv(gym.Env):
         self._sensor_data = None
         self._ended = ""
         obs = self._sense_and_observe(first=True)
-        info = self._info({"track": 0.0, "altitude": 0.0, "collision": 0.0, "smoothness": 0.0})
+        info = self._info(dict.fromkeys(REWARD_TERMS, 0.0))
         info["scenario_seed"] = scenario_seed
         info["scenario"] = name
         if self.domain:
@@ -413,8 +418,9 @@ class FollowEnv(gym.Env):
 
         t0 = time.perf_counter()
         self._truth = truth_step(
-            cfg, drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked
-        )
+            cfg, drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked,
+            self._obstacle_distance(drone.position),
+        )  # fmt: skip
         self._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
         obs = self._observation(odo, estimate, locked, scan, action)
         self.timing["task"] += time.perf_counter() - t0
@@ -504,6 +510,7 @@ class FollowEnv(gym.Env):
             "success": self.task.success,
             "is_success": self.task.success,  # the name SB3's Monitor / EvalCallback read
             "time_s": self.sim.time,
+            "obstacle_distance_m": tr.obstacle_distance_m,
         }
 
 

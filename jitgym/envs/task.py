@@ -15,6 +15,10 @@ from jitgym.sim.frames import wrap_angle
 from jitgym.types import PersonGroundTruth, Track, box_iou
 
 
+REWARD_TERMS = ("track", "altitude", "collision", "smoothness", "proximity")
+"""The reward's terms, in ``info["reward_terms"]`` order (each times its ``RewardWeights``)."""
+
+
 @dataclass(frozen=True)
 class TruthStep:
     """Ground truth of one step (what a benchmark needs and a policy may not see)."""
@@ -27,6 +31,7 @@ class TruthStep:
     locked_is_target: bool
     locked_on: str  # "target", "distractor", "bystander" or "none"
     target_track_id: int | None  # id of the track covering the target (IoU ≥ threshold)
+    obstacle_distance_m: float = math.inf  # drone centre to the nearest obstacle's surface
 
 
 def truth_step(
@@ -37,6 +42,7 @@ def truth_step(
     gts: list[PersonGroundTruth],
     tracks: list[Track],
     locked: Track | None,
+    obstacle_distance_m: float = math.inf,
 ) -> TruthStep:
     d = target_pos[:2] - drone_pos[:2]
     dist = float(np.hypot(d[0], d[1]))
@@ -68,6 +74,7 @@ def truth_step(
         locked_on == "target",
         locked_on,
         target_track,
+        float(obstacle_distance_m),
     )
 
 
@@ -95,6 +102,7 @@ class FollowTask:
         self.steps_in_band = 0
         self.ever_mislead = False
         self.ever_lost = False
+        self.min_obstacle_distance_m = math.inf
 
     def reward(
         self, truth: TruthStep, action: np.ndarray, prev_action: np.ndarray, collided: bool
@@ -115,11 +123,15 @@ class FollowTask:
         altitude = -min(1.0, abs(truth.height_m - z_star) / z_star)
         collision = -1.0 if collided else 0.0
         smooth = -float(np.sum((action - prev_action) ** 2)) / 4.0
+        # Obstacle proximity: −(1 − c/margin) for a clearance c under the margin, else 0.
+        margin = cfg.proximity_margin_m
+        proximity = -max(0.0, 1.0 - max(truth.obstacle_distance_m, 0.0) / margin)
         terms = {
             "track": w.track * track,
             "altitude": w.altitude * altitude,
             "collision": w.collision * collision,
             "smoothness": w.smoothness * smooth,
+            "proximity": w.proximity * proximity,
         }
         return float(sum(terms.values())), terms
 
@@ -145,6 +157,9 @@ class FollowTask:
             if self._last_target_id is not None and truth.target_track_id != self._last_target_id:
                 self.id_switches += 1
             self._last_target_id = truth.target_track_id
+        self.min_obstacle_distance_m = min(
+            self.min_obstacle_distance_m, truth.obstacle_distance_m
+        )
         self.collided = self.collided or collided
         if collided:
             return True, "collision"
@@ -171,7 +186,8 @@ class FollowTask:
         target in view, the fraction locked on it, the mean |horizontal distance − follow
         distance| (m), the fraction within the distance band (only with a band: the v1 ids),
         the identity switches of the track on the target, the longest lost and mislead spells
-        (s)."""
+        (s), the smallest distance from the drone's centre to an obstacle's surface (m; inf
+        in a scene without obstacles)."""
         n = max(self.steps, 1)
         out = {
             "episode_steps": self.steps,
@@ -183,6 +199,7 @@ class FollowTask:
             "target_id_switches": self.id_switches,
             "max_lost_time_s": self.max_lost_time,
             "max_mislead_time_s": self.max_mislead_time,
+            "min_obstacle_distance_m": self.min_obstacle_distance_m,
         }
         if self.config.follow_band_m is not None:
             out["fraction_in_band"] = self.steps_in_band / n

@@ -607,8 +607,9 @@ class FollowVectorEnv(VectorEnv):
             env.lock.report_measurement(applied)
         t3 = time.perf_counter()
         env._truth = truth_step(
-            cfg, sim.drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked
-        )
+            cfg, sim.drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked,
+            env._obstacle_distance(sim.drone.position),
+        )  # fmt: skip
         env._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
         obs = self._observation(env, odo, estimate, locked, pts, action)
         t4 = time.perf_counter()

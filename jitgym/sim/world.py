@@ -274,3 +274,58 @@ def obstacle_clearance(obstacles: tuple[ObstacleSpec, ...], points_xy: np.ndarra
     radii = np.array([o.footprint_radius for o in obstacles])
     d = np.linalg.norm(points_xy[:, None, :] - centers[None], axis=2) - radii[None]
     return d.min(axis=1)
+
+
+class ObstacleDistance:
+    """Exact Euclidean distance (m) from a 3-D point to the nearest obstacle's collision shapes,
+    as :meth:`World._make_obstacle` builds them: a box (yawed), a pillar (a vertical cylinder on
+    the ground), a tree (its trunk cylinder and the canopy sphere centred 0.7 canopy radii above
+    the trunk's top). Negative inside a shape; ``inf`` with no obstacles."""
+
+    def __init__(self, obstacles: tuple[ObstacleSpec, ...] | list[ObstacleSpec]) -> None:
+        boxes = [o for o in obstacles if o.kind == "box"]
+        cylinders = [(o.x, o.y, o.size[0], o.size[1]) for o in obstacles if o.kind != "box"]
+        self._box_center = np.array([[o.x, o.y, o.size[2] / 2] for o in boxes]).reshape(-1, 3)
+        self._box_half = np.array([[s / 2 for s in o.size] for o in boxes]).reshape(-1, 3)
+        self._box_cos = np.cos([o.yaw for o in boxes])
+        self._box_sin = np.sin([o.yaw for o in boxes])
+        self._cyl = np.array(cylinders, dtype=float).reshape(-1, 4)  # x, y, radius, height
+        self._sphere = np.array(
+            [[o.x, o.y, o.size[1] + 0.7 * o.size[2], o.size[2]] for o in obstacles
+             if o.kind == "tree"],
+            dtype=float,
+        ).reshape(-1, 4)  # fmt: skip
+
+    def __call__(self, point: np.ndarray) -> float:
+        px, py, pz = (float(v) for v in point[:3])
+        best = math.inf
+        if len(self._box_center):
+            dx = px - self._box_center[:, 0]
+            dy = py - self._box_center[:, 1]
+            q = np.abs(
+                np.stack(
+                    [
+                        self._box_cos * dx + self._box_sin * dy,
+                        -self._box_sin * dx + self._box_cos * dy,
+                        pz - self._box_center[:, 2],
+                    ],
+                    axis=1,
+                )
+            ) - self._box_half
+            best = min(best, float(np.min(_box_sdf(q))))
+        if len(self._cyl):
+            c = self._cyl
+            radial = np.hypot(px - c[:, 0], py - c[:, 1]) - c[:, 2]
+            axial = np.abs(pz - c[:, 3] / 2) - c[:, 3] / 2
+            best = min(best, float(np.min(_box_sdf(np.stack([radial, axial], axis=1)))))
+        if len(self._sphere):
+            s = self._sphere
+            d = np.sqrt((px - s[:, 0]) ** 2 + (py - s[:, 1]) ** 2 + (pz - s[:, 2]) ** 2) - s[:, 3]
+            best = min(best, float(np.min(d)))
+        return best
+
+
+def _box_sdf(q: np.ndarray) -> np.ndarray:
+    """Signed distance of a box-like shape from its per-axis excess ``q`` (rows of |p| − half)."""
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    return outside + np.minimum(q.max(axis=1), 0.0)

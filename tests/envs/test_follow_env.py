@@ -159,6 +159,32 @@ def test_reward_terms_match_hand_computation():
     assert terms["track"] == -1.0 and terms["collision"] == -10.0 and terms["smoothness"] == 0.0
 
 
+def test_proximity_term_is_off_by_default_and_linear_under_the_margin():
+    a = np.zeros(4)
+    near = TruthStep(4.0, 0.0, 3.0, True, None, True, "target", 1, obstacle_distance_m=0.5)
+    _, terms = FollowTask(FollowConfig()).reward(near, a, a, collided=False)
+    assert terms["proximity"] == 0.0  # weight 0: the registered ids' reward is unchanged
+    cfg = FollowConfig(reward_weights={"proximity": 2.0}, proximity_margin_m=2.0)
+    task = FollowTask(cfg)
+    assert math.isclose(task.reward(near, a, a, False)[1]["proximity"], -2.0 * (1 - 0.5 / 2.0))
+    far = TruthStep(4.0, 0.0, 3.0, True, None, True, "target", 1, obstacle_distance_m=2.5)
+    assert task.reward(far, a, a, False)[1]["proximity"] == 0.0
+    inside = TruthStep(4.0, 0.0, 3.0, True, None, True, "target", 1, obstacle_distance_m=-0.1)
+    assert task.reward(inside, a, a, False)[1]["proximity"] == -2.0
+    with pytest.raises(ValueError, match="proximity_margin_m"):
+        FollowConfig(proximity_margin_m=0.0)
+
+
+def test_cluttered_info_reports_the_obstacle_clearance():
+    env = gym.make("jitgym/FollowCluttered-v1", perception="oracle")
+    _, info = env.reset(seed=2)
+    assert 0 < info["obstacle_distance_m"] < 60
+    _, _, _, _, info = env.step(np.zeros(4, dtype=np.float32))
+    summary = info["follow_summary"]
+    assert summary["min_obstacle_distance_m"] <= info["obstacle_distance_m"]
+    env.close()
+
+
 def test_termination_rules():
     cfg = FollowConfig()
     task = FollowTask(cfg)

@@ -178,6 +178,45 @@ def test_init_from_starts_a_curriculum_stage_from_another_runs_checkpoint(train_
         mod.main(_args(mod, tmp_path / "bad", init_from=str(tmp_path / "rl_model_5_steps.zip")))
 
 
+def test_init_from_a_saved_policy_folder_continues_its_weights_and_statistics(
+    train_rl, tmp_path
+):
+    """--init-from a safe-format folder: the new run starts from its weights (the first
+    stage's actions before any update), its observation statistics and its step count;
+    nothing unpickled, so no --trust-files; a folder of another network is refused."""
+    import warnings
+
+    from jitgym.policies import load_policy
+
+    mod = train_rl
+    stage1, _ = mod.main(_args(mod, tmp_path / "stage1", total_timesteps=64))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnsafeFileWarning)  # nothing unpickled
+        _, model = mod.main(
+            _args(mod, tmp_path / "stage2", total_timesteps=128, init_from=str(stage1),
+                  learning_rate=1e-12)
+        )  # fmt: skip
+    assert 128 <= model.num_timesteps < 192  # continued from 64
+    env = gym.make("jitgym/FollowStraight-v0", perception="oracle")
+    obs, _ = env.reset(seed=5)
+    first = load_policy(str(stage1), env)
+    second = load_policy(str(tmp_path / "stage2" / "final"), env)
+    # lr 1e-12: the weights are the first stage's; the statistics moved on from its 64 steps.
+    for a, b in zip(first.policy.parameters(), second.policy.parameters(), strict=True):
+        assert torch.allclose(a, b, atol=1e-6)
+    assert not np.array_equal(first.normalizer.mean, second.normalizer.mean)
+    env.close()
+    with pytest.raises(ValueError, match="network differs"):
+        mod.main(
+            _args(mod, tmp_path / "wide", init_from=str(stage1),
+                  algo_kwargs='{"policy_kwargs": {"net_arch": [8]}}')
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="not --algo a2c"):
+        mod.main(_args(mod, tmp_path / "a2c", algo="a2c", batch_size=None, init_from=str(stage1)))
+    with pytest.raises(ValueError, match="needs a policy.json"):
+        mod.main(_args(mod, tmp_path / "empty", init_from=str(tmp_path)))
+
+
 def test_tracker_envs_get_one_torch_thread_unless_told(train_rl, tmp_path):
     mod = train_rl
     _, model = mod.main(_args(mod, tmp_path / "jt", perception="jittrack"))

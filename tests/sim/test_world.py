@@ -64,3 +64,47 @@ def test_pybullet_connect_writes_nothing_to_stdout():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
     assert out.stdout == "done\n", out.stdout
+
+
+def test_obstacle_distance_is_bullets_closest_point_distance():
+    """ObstacleDistance agrees with PyBullet's closest points to the same collision shapes (a
+    probe sphere of 1 mm) for points around every obstacle kind, inside shapes included."""
+    import pybullet as pb
+
+    from jitgym.sim.world import ObstacleDistance, ObstacleSpec
+
+    obstacles = (
+        ObstacleSpec("box", 2.0, 1.0, (1.5, 0.9, 3.0), yaw=0.6),
+        ObstacleSpec("pillar", -3.0, 2.0, (0.3, 5.0, 0.0)),
+        ObstacleSpec("tree", 1.0, -4.0, (0.2, 2.8, 1.2), yaw=1.1),
+    )
+    world = World(QuadrotorParams())
+    try:
+        world.build(obstacles, [], "sand")
+        c = world.client
+        probe_r = 1e-3
+        probe = c.createMultiBody(0, c.createCollisionShape(pb.GEOM_SPHERE, radius=probe_r), -1)
+        distance = ObstacleDistance(obstacles)
+        rng = np.random.default_rng(3)
+        points = np.column_stack(
+            [rng.uniform(-5, 4, 300), rng.uniform(-6, 3.5, 300), rng.uniform(0.2, 6.5, 300)]
+        )
+        checked_inside = 0
+        for point in points:
+            c.resetBasePositionAndOrientation(probe, list(point), [0, 0, 0, 1])
+            bullet = min(
+                cp[8]
+                for body in world.obstacle_ids
+                for cp in c.getClosestPoints(probe, body, 20.0)
+            )
+            got = distance(point)
+            if bullet > 0:  # Bullet's penetration depth inside a shape is not a distance
+                assert abs((got - probe_r) - bullet) < 2e-3, (point, got, bullet)
+            else:
+                checked_inside += 1
+                assert got <= probe_r + 1e-3, (point, got, bullet)
+        assert checked_inside > 0
+        assert distance(np.array([2.0, 1.0, 1.0])) < 0  # inside the box
+        assert ObstacleDistance(())(np.zeros(3)) == math.inf
+    finally:
+        world.close()
