@@ -383,6 +383,15 @@ RL_EVAL_SEED_START = 100_000
 and its evaluation env with 10,000 + seed once, then draws every later scene from the envs'
 generators, so no training run resets to seeds 100,000 and up."""
 
+FAULT_SETTINGS = [
+    {},
+    {"camera_drop_prob": 0.2},
+    {"lidar_drop_prob": 0.3},
+    {"perception_latency_steps": 3},
+]
+"""The env settings of ``--preset faults``: none, then one sensor fault each (FollowConfig's
+``camera_drop_prob``, ``lidar_drop_prob``, ``perception_latency_steps``)."""
+
 FOLLOW_PRESETS = {
     "paper": {
         "policies": "planner",
@@ -397,12 +406,46 @@ FOLLOW_PRESETS = {
         "episodes": 50,
         "seed_start": RL_EVAL_SEED_START,
     },
+    "faults": {
+        "policies": "planner,ppo-follow",
+        "scenarios": "occlusion,aggressive",
+        "perception": "jittrack-pem",
+        "episodes": 50,
+        "seed_start": RL_EVAL_SEED_START,
+        "env_kwargs": FAULT_SETTINGS,
+    },
 }
 """Named settings of ``jitgym benchmark follow --preset``. ``paper``: the JitTrack paper's
 closed-loop experiment (the planner following a person through occlusions with JitTrack vs
 the MOTR baseline; the paper flew 10 flights each, 90 % vs 0 % success). ``rl``: the planner
 against the shipped learned policy in five scenarios with the tracker, the oracle and the
-tracker's perception-error model, on seeds no training run resets to."""
+tracker's perception-error model, on seeds no training run resets to. ``faults``: the planner
+and the shipped learned policy in ``occlusion`` and ``aggressive`` with the tracker's
+perception-error model, a row per sensor fault of :data:`FAULT_SETTINGS`, on the same
+seeds."""
+
+
+def _env_settings(value: object) -> list[dict] | None:
+    """``--env-kwargs``: a JSON object of FollowConfig fields (one setting) or a list of them
+    (a row each); a preset gives the list itself. None when not given."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError as error:
+            raise ValueError(
+                f"--env-kwargs must be a JSON object of FollowConfig fields or a list of them, "
+                f"got {value!r} ({error.msg})"
+            ) from None
+    if isinstance(value, dict):
+        return [value]
+    if isinstance(value, list) and all(isinstance(v, dict) for v in value):
+        return value
+    raise ValueError(
+        "--env-kwargs must be a JSON object of FollowConfig fields (e.g. "
+        f"'{{\"camera_drop_prob\": 0.2}}') or a list of them, got {value!r}"
+    )
 
 
 def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
@@ -444,6 +487,7 @@ def _cmd_benchmark_follow(args: argparse.Namespace) -> int:
             env_version=args.env_version,
             backend=args.backend,
             address=args.address,
+            env_settings=_env_settings(args.env_kwargs),
         )
         if args.overwrite:
             output.clear()
@@ -492,7 +536,10 @@ def _add_follow_commands(sub, bsub) -> None:
         choices=sorted(FOLLOW_PRESETS),
         help="named settings (paper: occlusion, planner, jittrack vs motr-baseline, 50 "
         "episodes; rl: planner vs ppo-follow in five scenarios, jittrack / oracle / "
-        "jittrack-pem, 50 episodes from seed 100000); flags given explicitly win",
+        "jittrack-pem, 50 episodes from seed 100000; faults: planner vs ppo-follow in "
+        "occlusion and aggressive with jittrack-pem, a row per sensor fault (none, "
+        "camera_drop_prob 0.2, lidar_drop_prob 0.3, perception_latency_steps 3), 50 episodes "
+        "from seed 100000); flags given explicitly win",
     )
     bf.add_argument(
         "--policies",
@@ -525,6 +572,14 @@ def _add_follow_commands(sub, bsub) -> None:
         "analytically, as the batched env does",
     )
     bf.add_argument("--num-envs", type=int, default=16, help="slots of the batched env")
+    bf.add_argument(
+        "--env-kwargs",
+        metavar="JSON",
+        help="FollowConfig fields for every episode, a JSON object (e.g. "
+        "'{\"camera_drop_prob\": 0.2}'), or a JSON list of objects: each list item is an env "
+        "setting flown on the same seeds, a row each, named in the env_setting column ({} : "
+        "none, the defaults)",
+    )
     bf.add_argument(
         "--env-version",
         type=int,

@@ -8,6 +8,12 @@ episode therefore depends on its seed only, not on the worker or the order, and 
 give the same table with any number of workers, or with ``backend="ray"`` (each episode a Ray
 task, :mod:`jitgym.scaling`).
 
+Named env settings (``env_settings``: dicts of :class:`~jitgym.envs.config.FollowConfig`
+fields, such as the sensor faults ``camera_drop_prob``, ``lidar_drop_prob``,
+``perception_latency_steps``) are one more axis: every combination flies each setting on the
+same seeds, and each row names its setting (``env_setting``: ``none`` for the env's defaults,
+else ``field=value`` pairs, :func:`env_setting_name`).
+
 Per episode (:class:`EpisodeResult`): success (the env's ``info["success"]`` at the last step),
 termination reason, collision, mislead, lost, identity switches on the target, mean
 ``|d − d*|``, fraction of steps with the target in view and with the lock on it, accumulated
@@ -21,12 +27,13 @@ the onboard render (:func:`run_episode_with_video`).
 from __future__ import annotations
 
 import csv
+import json
 import math
 import multiprocessing
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +45,17 @@ from jitgym.scaling import check_backend, run_tasks, single_threaded_children
 ENV_ID = f"jitgym:{LATEST_ID}"
 """The id the benchmark flies: the latest version (success includes the distance band)."""
 WILSON_Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
+NO_ENV_SETTING = "none"
+"""The ``env_setting`` of episodes flown with the env's defaults (no extra env keywords)."""
+RESERVED_ENV_KWARGS = {
+    "scenario": "--scenarios",
+    "perception": "--perception",
+    "ray_caster": "--vec-env",
+    "render_mode": "the videos' rendering",
+    "follow_band_m": "--env-version",
+    "follow_band_fraction": "--env-version",
+}
+"""FollowConfig fields the benchmark sets itself (an env setting may not), and what sets them."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +78,10 @@ class EpisodeSpec:
     """Let :func:`~jitgym.policies.load_policy` load policy files that unpickle."""
     env_version: int = LATEST_VERSION
     """The env's version (its success rule, :func:`~jitgym.envs.registration.version_kwargs`)."""
+    env_setting: str = NO_ENV_SETTING
+    """The name of ``extra_kwargs`` (:func:`env_setting_name`)."""
+    extra_kwargs: tuple[tuple[str, Any], ...] = ()
+    """More ``gymnasium.make`` keywords (FollowConfig fields, e.g. sensor faults), sorted."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +122,9 @@ class EpisodeResult:
     """Median wall-clock time of ``policy.predict`` per step, ms."""
     wall_s: float
     """Wall-clock time of the episode, s."""
+    env_setting: str = NO_ENV_SETTING
+    """The env setting flown (:func:`env_setting_name`: ``none``, or ``field=value`` pairs such
+    as ``camera_drop_prob=0.2``)."""
 
 
 @dataclass(frozen=True)
@@ -124,14 +149,18 @@ class SummaryRow:
     percent_locked_on_target: float
     mean_reward: float
     mean_length: float
+    env_setting: str = NO_ENV_SETTING
+    """The env setting flown (:func:`env_setting_name`)."""
 
 
 @dataclass(frozen=True)
 class BenchmarkResult:
     episodes: list[EpisodeResult]
-    """Sorted by policy, scenario, perception, seed."""
+    """Sorted by policy, scenario, perception, env setting, seed."""
     summary: list[SummaryRow]
     wall_s: float
+    env_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Env setting name → its extra ``gymnasium.make`` keywords (``none`` → ``{}``)."""
 
 
 def wilson_interval(successes: int, n: int, z: float = WILSON_Z_95) -> tuple[float, float]:
@@ -152,6 +181,82 @@ def wilson_interval(successes: int, n: int, z: float = WILSON_Z_95) -> tuple[flo
     return max(0.0, (centre - half) / denominator), min(1.0, (centre + half) / denominator)
 
 
+def env_setting_name(kwargs: Mapping[str, Any]) -> str:
+    """The name of an env setting: ``none`` for no keywords, else ``field=value`` pairs in
+    field-name order, joined by ``;`` (values as compact JSON, strings bare):
+    ``{"camera_drop_prob": 0.2}`` → ``camera_drop_prob=0.2``."""
+    if not kwargs:
+        return NO_ENV_SETTING
+    parts = []
+    for key in sorted(kwargs):
+        value = kwargs[key]
+        text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+        parts.append(f"{key}={text}")
+    return ";".join(parts)
+
+
+def check_env_settings(
+    env_settings: Sequence[Mapping[str, Any]] | None,
+    scenarios: Sequence[str],
+    perceptions: Sequence[str],
+    tracker_rule: str = "shipped",
+    env_version: int = LATEST_VERSION,
+) -> dict[str, dict[str, Any]]:
+    """Name → keywords of the env settings to fly (``None``: the defaults only, ``none``).
+
+    Each setting is a dict of :class:`~jitgym.envs.config.FollowConfig` fields; every one is
+    checked up front against every (scenario, perception) (unknown names, types and ranges
+    raise naming the field); fields the benchmark sets itself (:data:`RESERVED_ENV_KWARGS`)
+    and two settings of the same name are refused."""
+    from jitgym.envs.config import ConfigTypeError, FollowConfig
+    from jitgym.envs.registration import version_kwargs
+
+    if env_settings is None:
+        return {NO_ENV_SETTING: {}}
+    if isinstance(env_settings, (Mapping, str)) or not isinstance(env_settings, Sequence):
+        raise ConfigTypeError(
+            "env_settings must be a list of dicts of FollowConfig fields, got "
+            f"{env_settings!r} ({type(env_settings).__name__})"
+        )
+    if not env_settings:
+        raise ValueError("env_settings must hold at least one setting ({} for the defaults)")
+    out: dict[str, dict[str, Any]] = {}
+    for k, setting in enumerate(env_settings):
+        if not isinstance(setting, Mapping):
+            raise ConfigTypeError(
+                f"env_settings[{k}] must be a dict of FollowConfig fields, got {setting!r} "
+                f"({type(setting).__name__})"
+            )
+        keys = [key for key in setting if not isinstance(key, str)]
+        if keys:
+            raise ConfigTypeError(f"env_settings[{k}] keys must be field names, got {keys!r}")
+        taken = sorted(set(setting) & set(RESERVED_ENV_KWARGS))
+        if taken:
+            raise ValueError(
+                f"env_settings[{k}] sets {taken}, which the benchmark sets itself (with "
+                f"{', '.join(RESERVED_ENV_KWARGS[t] for t in taken)})"
+            )
+        if "perception_kwargs" in setting and tracker_rule != "shipped":
+            raise ValueError(
+                f"env_settings[{k}] sets perception_kwargs, which tracker_rule "
+                f"{tracker_rule!r} sets too: give the rule in one place"
+            )
+        setting = dict(setting)
+        for scenario in scenarios:
+            for perception in perceptions:
+                FollowConfig.from_kwargs(
+                    scenario=scenario,
+                    perception=perception,
+                    **version_kwargs(env_version),
+                    **setting,
+                )
+        name = env_setting_name(setting)
+        if name in out:
+            raise ValueError(f"env_settings holds the setting {name!r} twice")
+        out[name] = setting
+    return out
+
+
 def env_kwargs(
     scenario: str,
     perception: str,
@@ -159,10 +264,12 @@ def env_kwargs(
     tracker_rule: str = "shipped",
     ray_caster: str = "bullet",
     env_version: int = LATEST_VERSION,
+    extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``gymnasium.make`` keywords of one benchmark env (of :data:`ENV_ID`, made to behave as
     version ``env_version``); a trained tracker's run time other than its file's
-    (``tracker_rule``) goes through ``perception_kwargs``."""
+    (``tracker_rule``) goes through ``perception_kwargs``; ``extra``: an env setting's
+    FollowConfig fields (:func:`check_env_settings`)."""
     from jitgym.envs.registration import version_kwargs
 
     kwargs: dict[str, Any] = {"scenario": scenario, "perception": perception}
@@ -172,6 +279,8 @@ def env_kwargs(
         kwargs["ray_caster"] = ray_caster
     if tracker_rule != "shipped" and perception != "oracle":
         kwargs["perception_kwargs"] = {"rule": tracker_rule}
+    if extra:
+        kwargs.update(extra)
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(max_episode_steps)
     return kwargs
@@ -225,6 +334,7 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         spec.tracker_rule,
         spec.ray_caster,
         spec.env_version,
+        dict(spec.extra_kwargs),
     )
     try:
         policy = load_policy(spec.policy, env, trust=spec.trust_files)
@@ -265,18 +375,18 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         length=steps,
         policy_ms_median=float(np.median(predict_ms)) if predict_ms else float("nan"),
         wall_s=time.perf_counter() - t_begin,
+        env_setting=spec.env_setting,
     )
 
 
 def summarize(episodes: Sequence[EpisodeResult]) -> list[SummaryRow]:
-    """One row per (policy, scenario, perception), in order of first appearance."""
-    groups: dict[tuple[str, str, str], list[EpisodeResult]] = {}
+    """One row per (policy, scenario, perception, env setting), in order of first appearance."""
+    groups: dict[tuple[str, str, str, str], list[EpisodeResult]] = {}
     for episode in episodes:
-        groups.setdefault((episode.policy, episode.scenario, episode.perception), []).append(
-            episode
-        )
+        key = (episode.policy, episode.scenario, episode.perception, episode.env_setting)
+        groups.setdefault(key, []).append(episode)
     rows = []
-    for (policy, scenario, perception), group in groups.items():
+    for (policy, scenario, perception, env_setting), group in groups.items():
         n = len(group)
         successes = sum(e.success for e in group)
         low, high = wilson_interval(successes, n)
@@ -300,6 +410,7 @@ def summarize(episodes: Sequence[EpisodeResult]) -> list[SummaryRow]:
                 * float(np.mean([e.fraction_locked_on_target for e in group])),
                 mean_reward=float(np.mean([e.total_reward for e in group])),
                 mean_length=float(np.mean([e.length for e in group])),
+                env_setting=env_setting,
             )
         )
     return rows
@@ -322,6 +433,7 @@ def run_benchmark(
     env_version: int = LATEST_VERSION,
     backend: str = "local",
     address: str | None = None,
+    env_settings: Sequence[Mapping[str, Any]] | None = None,
 ) -> BenchmarkResult:
     """Run every combination on seeds ``seed_start … seed_start + episodes - 1``.
 
@@ -350,6 +462,9 @@ def run_benchmark(
             or ``ray`` (one Ray task each, :mod:`jitgym.scaling`; ``workers`` is not used).
         address: the Ray cluster (``host:port``, ``ray://host:port`` or ``auto``); None: a
             new local Ray instance (or the cluster ``RAY_ADDRESS`` names).
+        env_settings: dicts of FollowConfig fields (e.g. ``{"camera_drop_prob": 0.2}``), each
+            flown by every combination on the same seeds, a row each (``{}``: the defaults);
+            None: the defaults only. Checked up front (:func:`check_env_settings`).
     """
     from jitgym.perception.backends import backend_names
     from jitgym.policies import check_policy
@@ -393,6 +508,7 @@ def run_benchmark(
         for name in names:
             if name not in valid:
                 raise ValueError(f"unknown {kind} {name!r}; valid: {valid}")
+    settings = check_env_settings(env_settings, scenarios, perceptions, tracker_rule, env_version)
     from tqdm import tqdm
 
     specs = [
@@ -406,10 +522,13 @@ def run_benchmark(
             ray_caster,
             trust_files,
             env_version,
+            setting,
+            tuple(sorted(extra.items())),
         )
         for policy in policies
         for scenario in scenarios
         for perception in perceptions
+        for setting, extra in settings.items()
         for seed in range(seed_start, seed_start + episodes)
     ]
     t_begin = time.perf_counter()
@@ -424,7 +543,11 @@ def run_benchmark(
             for spec, info, reason, measured in run_batched_episodes(
                 batched,
                 lambda s: env_kwargs(
-                    s.scenario, s.perception, s.max_episode_steps, env_version=s.env_version
+                    s.scenario,
+                    s.perception,
+                    s.max_episode_steps,
+                    env_version=s.env_version,
+                    extra=dict(s.extra_kwargs),
                 ),
                 num_envs,
                 on_done=lambda: bar.update(1),
@@ -437,6 +560,7 @@ def run_benchmark(
                         spec.seed,
                         info,
                         reason,
+                        env_setting=spec.env_setting,
                         **measured,
                     )
                 )
@@ -464,20 +588,28 @@ def run_benchmark(
                     bar.update(1)
     finally:
         bar.close()
-    order = {(s.policy, s.scenario, s.perception, s.seed): k for k, s in enumerate(specs)}
-    results.sort(key=lambda r: order[(r.policy, r.scenario, r.perception, r.seed)])
-    return BenchmarkResult(results, summarize(results), time.perf_counter() - t_begin)
+
+    def key(e: EpisodeSpec | EpisodeResult) -> tuple:
+        return (e.policy, e.scenario, e.perception, e.env_setting, e.seed)
+
+    order = {key(s): k for k, s in enumerate(specs)}
+    results.sort(key=lambda r: order[key(r)])
+    return BenchmarkResult(results, summarize(results), time.perf_counter() - t_begin, settings)
 
 
 def format_table(summary: Sequence[SummaryRow]) -> str:
-    """The summary as a Markdown table."""
+    """The summary as a Markdown table (with a last column, ``env setting``, when a row flew
+    a setting other than the defaults)."""
+    settings = any(r.env_setting != NO_ENV_SETTING for r in summary)
     header = (
         "| policy | scenario | perception | n | success (95 % CI) | mislead | lost | collisions "
         "| IDs | |d-d*| m | in view | locked | reward | length |"
     )
-    lines = [header, "|" + " --- |" * 14]
+    if settings:
+        header += " env setting |"
+    lines = [header, "|" + " --- |" * (15 if settings else 14)]
     for r in summary:
-        lines.append(
+        line = (
             f"| {r.policy} | {r.scenario} | {r.perception} | {r.episodes} "
             f"| {100 * r.success_rate:.0f} % ({100 * r.success_ci_low:.0f}–"
             f"{100 * r.success_ci_high:.0f}) | {100 * r.mislead_rate:.0f} % "
@@ -485,6 +617,7 @@ def format_table(summary: Sequence[SummaryRow]) -> str:
             f"| {r.mean_distance_error_m:.2f} | {r.percent_in_view:.1f} % "
             f"| {r.percent_locked_on_target:.1f} % | {r.mean_reward:.1f} | {r.mean_length:.0f} |"
         )
+        lines.append(line + (f" {r.env_setting} |" if settings else ""))
     return "\n".join(lines)
 
 
@@ -510,7 +643,7 @@ def plot_success_rates(summary: Sequence[SummaryRow], path: str | Path) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    groups = list(dict.fromkeys((r.scenario, r.perception) for r in summary))
+    groups = list(dict.fromkeys((r.scenario, r.perception, r.env_setting) for r in summary))
     series = list(dict.fromkeys(r.policy for r in summary))
     width = 0.8 / max(len(series), 1)
     fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(groups) + 2), 4.0))
@@ -518,7 +651,11 @@ def plot_success_rates(summary: Sequence[SummaryRow], path: str | Path) -> Path:
         xs, ys, err = [], [], [[], []]
         for g, group in enumerate(groups):
             row = next(
-                (r for r in summary if (r.scenario, r.perception) == group and r.policy == policy),
+                (
+                    r
+                    for r in summary
+                    if (r.scenario, r.perception, r.env_setting) == group and r.policy == policy
+                ),
                 None,
             )
             if row is None:
@@ -530,7 +667,9 @@ def plot_success_rates(summary: Sequence[SummaryRow], path: str | Path) -> Path:
             err[1].append(max(0.0, 100 * (row.success_ci_high - row.success_rate)))
         ax.bar(xs, ys, width, yerr=err, capsize=3, label=policy)
     ax.set_xticks(range(len(groups)))
-    ax.set_xticklabels([f"{s}\n({p})" for s, p in groups])
+    ax.set_xticklabels(
+        [f"{s}\n({p})" + ("" if e == NO_ENV_SETTING else f"\n{e}") for s, p, e in groups]
+    )
     ax.set_ylabel("success rate (%), 95 % Wilson interval")
     ax.set_ylim(0, 105)
     n = sorted({r.episodes for r in summary})
@@ -560,14 +699,15 @@ def write_outputs(result: BenchmarkResult, out_dir: str | Path) -> dict[str, str
 
 def representative_episodes(episodes: Sequence[EpisodeResult]) -> list[EpisodeResult]:
     """One episode per policy that looks like its typical flight: among the policy's episodes
-    in its first (scenario, perception) combination, those with the more common outcome
+    in its first (scenario, perception, env setting) combination, those with the more common
+    outcome
     (success or failure; success on a tie), and of those the one whose mean distance error is
     the median (the lower seed on a tie)."""
     chosen: list[EpisodeResult] = []
     for policy in dict.fromkeys(e.policy for e in episodes):
         mine = [e for e in episodes if e.policy == policy]
-        first = (mine[0].scenario, mine[0].perception)
-        combo = [e for e in mine if (e.scenario, e.perception) == first]
+        first = (mine[0].scenario, mine[0].perception, mine[0].env_setting)
+        combo = [e for e in mine if (e.scenario, e.perception, e.env_setting) == first]
         wins = [e for e in combo if e.success]
         pool = wins if 2 * len(wins) >= len(combo) else [e for e in combo if not e.success]
         pool = sorted(pool, key=lambda e: (e.mean_distance_error_m, e.seed))
@@ -672,13 +812,20 @@ def write_videos(
     """Re-fly each policy's :func:`representative_episodes` episode with the onboard render and
     write ``<policy>_<scenario>_seed<k>.mp4`` (and its flight plot) to ``out_dir``; returns
     policy → video path. Episodes depend only on their seed (and the ``ray_caster`` they flew
-    with: ``analytic`` for the batched env's), so the replay is the same flight."""
+    with: ``analytic`` for the batched env's; and their env setting, replayed with them), so
+    the replay is the same flight."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     videos: dict[str, str] = {}
     for ep in representative_episodes(result.episodes):
         kwargs = env_kwargs(
-            ep.scenario, ep.perception, max_episode_steps, tracker_rule, ray_caster, env_version
+            ep.scenario,
+            ep.perception,
+            max_episode_steps,
+            tracker_rule,
+            ray_caster,
+            env_version,
+            result.env_settings.get(ep.env_setting),
         )
         info = run_episode_with_video(
             ENV_ID, ep.policy, ep.seed, out, kwargs, progress, trust_files
@@ -698,6 +845,7 @@ def summary_json(result: BenchmarkResult, **extra: Any) -> dict[str, Any]:
             "termination_reason": e.termination_reason,
             "collision_kind": e.collision_kind,
             "length": e.length,
+            "env_setting": e.env_setting,
         }
         for e in result.episodes
         if not e.success
@@ -709,6 +857,7 @@ def summary_json(result: BenchmarkResult, **extra: Any) -> dict[str, Any]:
             for r in result.summary
         ],
         "failed_episodes": failed,
+        "env_settings": result.env_settings or {NO_ENV_SETTING: {}},
         "wall_s": round(result.wall_s, 1),
         **extra,
     }

@@ -1,11 +1,11 @@
 """The follow benchmark's episodes through the batched vector env (``--vec-env batched``).
 
-Episodes of one (policy, scenario, perception, time limit) group fly in the slots of one
-:class:`~jitgym.envs.vector.FollowVectorEnv`: slot ``i`` starts the next seed of the group with
-``reset(seed=…, options={"reset_mask": …})`` as soon as its episode ends, so episode ``k`` is
-``reset(seed=k)`` of a single env with the analytic ray caster, whatever slot flies it (a
-single env's episode depends on its seed only, and the batched env's episode ``k`` is the
-single env's to 1e-5 with the same terminations). Each slot has its own policy object; the
+Episodes of one (policy, scenario, perception, time limit, env setting) group fly in the slots
+of one :class:`~jitgym.envs.vector.FollowVectorEnv`: slot ``i`` starts the next seed of the
+group with ``reset(seed=…, options={"reset_mask": …})`` as soon as its episode ends, so
+episode ``k`` is ``reset(seed=k)`` of a single env with the analytic ray caster, whatever slot
+flies it (a single env's episode depends on its seed only, and the batched env's episode ``k``
+is the single env's to 1e-5 with the same terminations). Each slot has its own policy object; the
 planner reads its slot's sensor accessor (``venv.sensor_data(i)``, the slot env's
 ``sensor_data()``).
 
@@ -47,14 +47,21 @@ def run_batched_episodes(
     on_done: Callable[[], None] | None = None,
 ) -> Iterator[tuple[Any, dict[str, Any], str, dict[str, Any]]]:
     """Fly ``specs`` (:class:`~jitgym.bench.follow.EpisodeSpec`; grouped here by policy,
-    scenario, perception and time limit) in batched envs of up to ``num_envs`` slots.
+    scenario, perception, time limit and env setting) in batched envs of up to ``num_envs``
+    slots.
 
     ``make_kwargs(spec)``: the ``gymnasium.make_vec`` keywords of a spec's env. Yields per
     episode (spec, last step's info, termination reason, measured fields) in completion order.
     """
     groups: dict[tuple, list[Any]] = {}
     for spec in specs:
-        key = (spec.policy, spec.scenario, spec.perception, spec.max_episode_steps)
+        key = (
+            spec.policy,
+            spec.scenario,
+            spec.perception,
+            spec.max_episode_steps,
+            getattr(spec, "env_setting", None),
+        )
         groups.setdefault(key, []).append(spec)
     for group in groups.values():
         yield from _fly_group(group, make_kwargs(group[0]), num_envs, on_done)

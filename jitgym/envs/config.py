@@ -38,6 +38,10 @@ from jitgym.sim.scenarios import (
 RENDER_MODES = (None, "rgb_array")
 RAY_CASTERS = ("bullet", "analytic")
 OBSERVATION_MODES = ("flat", "dict")
+MAX_PERCEPTION_LATENCY_STEPS = 50
+"""The largest ``perception_latency_steps`` (5 s at the default 10 Hz)."""
+FAULT_FIELDS = ("camera_drop_prob", "lidar_drop_prob", "perception_latency_steps")
+"""The sensor-fault fields of :class:`FollowConfig` (all off by default)."""
 PERCEPTION_ERROR_MODELS = ("jittrack-pem", "motr-baseline-pem", "pem")
 """The perception backends that take a ``strength`` (the range ``perception_strength``)."""
 
@@ -406,6 +410,16 @@ class FollowConfig:
     # (jitgym.sensors.raycast: closed-form casting against the same primitives, compiled with
     # numba; the batched vector env's caster, agreeing with Bullet to its float precision).
     ray_caster: str = "bullet"
+    # Sensor faults, drawn per control step from the episode's own fault generator (off: 0).
+    # camera_drop_prob: the camera frame is lost; the perception backend is not called, the
+    # lock and the fusion get no tracks that step.
+    camera_drop_prob: float = 0.0
+    # lidar_drop_prob: the whole LiDAR scan is lost; the fusion and the observation's sectors
+    # get no points that step (the sectors read free, 1).
+    lidar_drop_prob: float = 0.0
+    # perception_latency_steps: the lock, fusion and observation get the backend's output of
+    # the frame this many control steps earlier (the episode's first frame until there is one).
+    perception_latency_steps: int = 0
 
     def __post_init__(self) -> None:
         self._normalise()
@@ -494,6 +508,16 @@ class FollowConfig:
         for name in ("in_view_visibility", "correct_lock_iou"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+        for name in ("camera_drop_prob", "lidar_drop_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"{name} must be a probability in [0, 1], got {getattr(self, name)!r}"
+                )
+        if not 0 <= self.perception_latency_steps <= MAX_PERCEPTION_LATENCY_STEPS:
+            raise ValueError(
+                f"perception_latency_steps must be an int in [0, {MAX_PERCEPTION_LATENCY_STEPS}] "
+                f"(control steps), got {self.perception_latency_steps!r}"
+            )
         from jitgym.sim.simulator import control_decimation
 
         control_decimation(self.physics_hz, self.control_hz)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
@@ -35,6 +36,68 @@ STAGES = ("physics", "lidar", "render", "truth", "perception", "fusion", "task")
 """Keys of :attr:`FollowEnv.timing`: seconds spent in each part of the steps since the last
 reset (``render``: the onboard camera; ``truth``: the per-person ground truth; ``perception``:
 the backend's ``update``)."""
+
+
+FAULT_SEED_KEY = 0xFA17
+"""Second word of the fault generator's seed: ``default_rng([sensor seed, FAULT_SEED_KEY])``,
+a stream of its own beside the sensors' generator (``default_rng(sensor seed)``)."""
+
+
+class SensorFaults:
+    """One episode's sensor faults (:class:`~jitgym.envs.config.FollowConfig`'s
+    ``camera_drop_prob``, ``lidar_drop_prob``, ``perception_latency_steps``).
+
+    :meth:`draw` decides per control step whether the camera frame and the LiDAR scan are lost,
+    from a generator of the episode's own (``default_rng([seed, FAULT_SEED_KEY])``, made only
+    when a drop probability is > 0 and drawn from only for a probability > 0: the camera's
+    draw, then the LiDAR's), so the env's other generators draw what they draw without faults.
+    :meth:`deliver` is the perception pipeline's delay: a FIFO of the last
+    ``perception_latency_steps + 1`` backend outputs, of which the oldest is delivered (the
+    episode's first frame's until the FIFO is full). The counters are the episode's.
+    """
+
+    def __init__(self, config: FollowConfig, seed: int) -> None:
+        self.camera_drop_prob = config.camera_drop_prob
+        self.lidar_drop_prob = config.lidar_drop_prob
+        self.latency_steps = config.perception_latency_steps
+        drops = self.camera_drop_prob > 0 or self.lidar_drop_prob > 0
+        self.rng = np.random.default_rng([seed, FAULT_SEED_KEY]) if drops else None
+        self._fifo: deque | None = (
+            deque(maxlen=self.latency_steps + 1) if self.latency_steps > 0 else None
+        )
+        self.camera_lost = False  # this step's draws
+        self.lidar_lost = False
+        self.camera_drops = 0  # frames lost this episode
+        self.lidar_drops = 0  # scans lost this episode
+
+    def draw(self) -> tuple[bool, bool]:
+        """(camera frame lost, LiDAR scan lost) for this control step."""
+        camera = lidar = False
+        if self.rng is not None:
+            if self.camera_drop_prob > 0:
+                camera = bool(self.rng.random() < self.camera_drop_prob)
+            if self.lidar_drop_prob > 0:
+                lidar = bool(self.rng.random() < self.lidar_drop_prob)
+        self.camera_lost, self.lidar_lost = camera, lidar
+        self.camera_drops += camera
+        self.lidar_drops += lidar
+        return camera, lidar
+
+    def deliver(self, output: tuple) -> tuple:
+        """What the perception pipeline delivers this step, given this step's backend
+        ``output``: the output itself without latency, else that of ``latency_steps`` steps
+        earlier (the oldest one held while the episode is younger)."""
+        if self._fifo is None:
+            return output
+        self._fifo.append(output)
+        return self._fifo[0]
+
+
+def lost_scan(scan: LidarScan) -> LidarScan:
+    """``scan`` with no returns (a lost scan: the same origin, no points)."""
+    return LidarScan(
+        scan.origin, scan.points[:0], scan.body_ids[:0], scan.ranges[:0], scan.directions[:0]
+    )
 
 
 @dataclass(frozen=True)
@@ -115,8 +178,9 @@ class FollowEnv(gym.Env):
     perception and its kwargs, camera size / FOV / pitch, control_hz, episode_s, follow
     distance and height, timeouts, LiDAR rays, reward_weights, action_limits,
     domain_randomization, render_mode ``None`` | ``"rgb_array"``, observation_mode ``"flat"``
-    | ``"dict"``). Bad values raise ``ValueError`` (a wrong type ``ConfigTypeError``, also a
-    ``TypeError``) naming the value and what is accepted.
+    | ``"dict"``, the sensor faults ``camera_drop_prob``, ``lidar_drop_prob`` and
+    ``perception_latency_steps``, off by default). Bad values raise ``ValueError`` (a wrong
+    type ``ConfigTypeError``, also a ``TypeError``) naming the value and what is accepted.
 
     ## Version History
     * v1: success also asks the distance band (``follow_band_m=2``).
@@ -152,6 +216,7 @@ class FollowEnv(gym.Env):
         self._truth: TruthStep | None = None
         self._ended = ""  # why the episode ended ("" while it runs)
         self.domain: dict[str, float] = {}  # this episode's domain-randomisation draws
+        self.sensor_faults = SensorFaults(cfg, 0)  # the episode's, made at reset
         self._spec: gym.envs.registration.EnvSpec | None = None
 
     @property
@@ -203,6 +268,7 @@ class FollowEnv(gym.Env):
         sim = self.sim
         self._rng_sim = np.random.default_rng(int(seeds[1]))
         self._rng_sensors = np.random.default_rng(int(seeds[2]))
+        self.sensor_faults = SensorFaults(cfg, int(seeds[2]))
         start_rng = np.random.default_rng(int(seeds[3]))
         jitter = self._randomize_domain(int(seeds[5]))
         sim.reset(self.scenario, self._rng_sim, jitter)
@@ -365,6 +431,7 @@ class FollowEnv(gym.Env):
         rays = sim.client
         if cfg.ray_caster == "analytic":
             rays = self._ray_scene.update(sim.people)
+        camera_lost, lidar_lost = self.sensor_faults.draw()
         t0 = time.perf_counter()
         odo = self.odometry.read(drone, rng)
         scan = self.lidar.scan(
@@ -374,6 +441,8 @@ class FollowEnv(gym.Env):
             rng,
             roi=self._lidar_roi(odo, 0.0 if first else sim.control_dt),
         )
+        if lidar_lost:  # cast (the sensor's noise drawn as ever), then lost on the way
+            scan = lost_scan(scan)
         self.timing["lidar"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -396,15 +465,12 @@ class FollowEnv(gym.Env):
         self.timing["truth"] += t0 - t1
         self._last_rgb = rgb
         frame = Frame(sim.time, rgb, true_pose, gts)
-        tracks = self.backend.update(frame)
+        tracks, target_box = self._perceive(frame, camera_lost)
         self.timing["perception"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
         odo_pose = self.camera.pose(odo.position, odo.rotation)
-        target_gt = next(g for g in gts if g.role == "target")
-        designation = (
-            target_gt.visible_box if self.lock.frame < cfg.lock.designation_frames else None
-        )
+        designation = target_box if self.lock.frame < cfg.lock.designation_frames else None
         locked = self.lock.select(tracks, self.fusion, odo_pose, scan.points, designation)
         estimate, applied = self.fusion.step(
             0.0 if first else sim.control_dt,
@@ -425,6 +491,20 @@ class FollowEnv(gym.Env):
         obs = self._observation(odo, estimate, locked, scan, action)
         self.timing["task"] += time.perf_counter() - t0
         return obs
+
+    def _perceive(self, frame: Frame, camera_lost: bool) -> tuple[list[Track], np.ndarray | None]:
+        """The tracks the lock, the fusion and the observation get this step, and the target's
+        true visible box in the frame they come from (what the operator designates on). The
+        backend steps on ``frame`` unless the frame was lost (then no tracks, no box);
+        :meth:`SensorFaults.deliver` delays the result by ``perception_latency_steps``. The
+        single and the batched env share it."""
+        if camera_lost:
+            output: tuple[list[Track], np.ndarray | None] = ([], None)
+        else:
+            tracks = self.backend.update(frame)
+            target_gt = next(g for g in frame.ground_truth if g.role == "target")
+            output = (tracks, target_gt.visible_box)
+        return self.sensor_faults.deliver(output)
 
     def _lidar_roi(self, odo: OdometryReading, dt: float) -> tuple[np.ndarray, float] | None:
         """Cone around where the fusion expects the target (full sensor density there).

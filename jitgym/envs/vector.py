@@ -34,7 +34,7 @@ from gymnasium.vector.utils import batch_space
 
 from jitgym.envs import vector_kernels as K
 from jitgym.envs.config import ConfigTypeError
-from jitgym.envs.follow_env import STAGES, FollowEnv, SensorData
+from jitgym.envs.follow_env import STAGES, FollowEnv, SensorData, lost_scan
 from jitgym.envs.task import truth_step
 from jitgym.perception.fusion import TargetEstimate
 from jitgym.sensors.lidar import LidarScan
@@ -561,10 +561,14 @@ class FollowVectorEnv(VectorEnv):
         cfg = env.config
         sim = env.sim
         t0 = time.perf_counter()
+        camera_lost, lidar_lost = env.sensor_faults.draw()
         odo = sensed["odo"][i]
         true_pose = sensed["pose"][i]
         pts = self._points[i, : sensed["npoints"][i]].copy()
         scan = LidarScan(None, pts, np.zeros(0, np.int32), np.zeros(0, np.float32), pts[:0])
+        if lidar_lost:  # cast with the others (its noise drawn as ever), then lost
+            scan = lost_scan(scan)
+            pts = scan.points
         gts = []
         rows, boxes = sensed["truth_rows"], sensed["truth32"]
         for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
@@ -588,13 +592,10 @@ class FollowVectorEnv(VectorEnv):
             )
         frame = Frame(sim.time, None, true_pose, gts)
         t1 = time.perf_counter()
-        tracks = env.backend.update(frame)
+        tracks, target_box = env._perceive(frame, camera_lost)
         t2 = time.perf_counter()
         odo_pose = env.camera.pose(odo.position, odo.rotation)
-        target_gt = next(g for g in gts if g.role == "target")
-        designation = (
-            target_gt.visible_box if env.lock.frame < cfg.lock.designation_frames else None
-        )
+        designation = target_box if env.lock.frame < cfg.lock.designation_frames else None
         locked = env.lock.select(tracks, env.fusion, odo_pose, scan.points, designation)
         estimate, applied = self._fusion_step(
             env.fusion,

@@ -46,3 +46,29 @@ def test_batched_benchmark_rejects_bad_settings():
         run_benchmark(
             ["pursuit"], ["straight"], episodes=1, progress=False, vec_env="batched", num_envs=0
         )
+
+
+def test_batched_benchmark_flies_the_env_settings_as_the_single_env():
+    """A row per env setting (sensor faults here), grouped per setting in the batched env."""
+    kwargs = dict(
+        policies=["pursuit"],
+        scenarios=["occlusion"],
+        perceptions=["jittrack-pem"],
+        episodes=2,
+        max_episode_steps=15,
+        progress=False,
+        workers=1,
+        ray_caster="analytic",
+        env_settings=[{}, {"camera_drop_prob": 0.3, "perception_latency_steps": 2}],
+    )
+    single = run_benchmark(vec_env="single", **kwargs)
+    batched = run_benchmark(vec_env="batched", num_envs=2, **kwargs)
+    assert [r.env_setting for r in single.summary] == [
+        "none",
+        "camera_drop_prob=0.3;perception_latency_steps=2",
+    ]
+    assert format_table(batched.summary) == format_table(single.summary)
+    for b, s in zip(batched.episodes, single.episodes, strict=True):
+        assert b.env_setting == s.env_setting and b.total_reward == pytest.approx(
+            s.total_reward, rel=0, abs=1e-5
+        )

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 from dataclasses import asdict, replace
 
 import pytest
@@ -241,3 +242,124 @@ def test_env_version_1_fails_a_drone_that_stays_behind(tmp_path, monkeypatch):
     assert v0.success and not v1.success
     with pytest.raises(ValueError, match="env version must be one of"):
         run_benchmark(env_version=3, **kwargs)
+
+
+def test_env_kwargs_fly_a_row_per_setting_named_in_the_csv_and_json(tmp_path, capsys):
+    out = tmp_path / "faults"
+    settings = '[{}, {"camera_drop_prob": 0.2}, {"perception_latency_steps": 3}]'
+    code = main(
+        [
+            "benchmark", "follow", "--policies", "pursuit", "--scenarios", "straight",
+            "--perception", "jittrack-pem", "--episodes", "2", "--max-episode-steps", "20",
+            "--workers", "1", "--no-videos", "--no-progress", "--json",
+            "--env-kwargs", settings, "--out", str(out),
+        ]
+    )  # fmt: skip
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    names = ["none", "camera_drop_prob=0.2", "perception_latency_steps=3"]
+    assert [row["env_setting"] for row in result["summary"]] == names
+    assert result["env_settings"] == {
+        "none": {},
+        "camera_drop_prob=0.2": {"camera_drop_prob": 0.2},
+        "perception_latency_steps=3": {"perception_latency_steps": 3},
+    }
+    assert any(line.endswith("| camera_drop_prob=0.2 |") for line in lines)
+    with open(out / "episodes.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0])[-1] == "env_setting"  # the new column comes last
+    assert [(r["env_setting"], r["seed"]) for r in rows] == [(n, s) for n in names for s in "01"]
+    with open(out / "summary.csv", newline="") as handle:
+        assert list(next(csv.DictReader(handle)))[-1] == "env_setting"
+    rewards = {(r["env_setting"], r["seed"]): float(r["total_reward"]) for r in rows}
+    assert rewards[("camera_drop_prob=0.2", "0")] != rewards[("none", "0")]  # the fault flew
+
+
+def test_without_env_kwargs_the_table_has_no_setting_column(tmp_path, capsys):
+    from jitgym.bench.follow import format_table
+
+    (row,) = summarize(
+        [
+            EpisodeResult(
+                "planner", "cluttered", "oracle", 0, True, "time_limit", False, "", False,
+                False, 1, 0.2, 1.0, 0.9, 100.0, 500, 5.0, 10.0,
+            )
+        ]
+    )  # fmt: skip
+    assert row.env_setting == "none"
+    assert format_table([row]).splitlines()[0].endswith("| reward | length |")
+    assert (
+        format_table([replace(row, env_setting="lidar_drop_prob=0.3")])
+        .splitlines()[0]
+        .endswith("| length | env setting |")
+    )
+
+
+def test_faults_preset_fills_only_what_is_not_given(monkeypatch, tmp_path):
+    import jitgym.bench.follow as follow
+    from jitgym.cli import FAULT_SETTINGS
+
+    seen = {}
+
+    def fake_run_benchmark(**kwargs):
+        seen.update(kwargs)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(follow, "run_benchmark", fake_run_benchmark)
+    with pytest.raises(SystemExit):
+        main(["benchmark", "follow", "--preset", "faults", "--out", str(tmp_path)])
+    assert seen["policies"] == ["planner", "ppo-follow"]
+    assert seen["scenarios"] == ["occlusion", "aggressive"]
+    assert seen["perceptions"] == ["jittrack-pem"] and seen["episodes"] == 50
+    assert seen["seed_start"] == 100_000
+    assert (
+        seen["env_settings"]
+        == FAULT_SETTINGS
+        == [
+            {},
+            {"camera_drop_prob": 0.2},
+            {"lidar_drop_prob": 0.3},
+            {"perception_latency_steps": 3},
+        ]
+    )
+    seen.clear()
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "benchmark", "follow", "--preset", "faults", "--env-kwargs",
+                '{"lidar_drop_prob": 0.5}', "--out", str(tmp_path / "s"),
+            ]
+        )  # fmt: skip
+    assert seen["env_settings"] == [{"lidar_drop_prob": 0.5}]
+    seen.clear()
+    with pytest.raises(SystemExit):  # the other presets fly the defaults only
+        main(["benchmark", "follow", "--preset", "rl", "--out", str(tmp_path / "rl")])
+    assert seen["env_settings"] is None
+
+
+@pytest.mark.parametrize(
+    "settings, match",
+    [
+        ('{"camera_drop_prob": 2}', r"camera_drop_prob must be a probability in \[0, 1\], got 2"),
+        ('{"perception_latency_steps": "3"}', "perception_latency_steps must be an int"),
+        ('{"wind": 1}', r"unknown FollowEnv arguments \['wind'\]"),
+        ('{"scenario": "crowd"}', r"sets \['scenario'\], which the benchmark sets itself "
+         r"\(with --scenarios\)"),
+        ("[{}, {}]", "holds the setting 'none' twice"),
+        ("camera_drop_prob=0.2", "--env-kwargs must be a JSON object of FollowConfig fields"),
+        ("[1, 2]", "--env-kwargs must be a JSON object"),
+    ],
+)  # fmt: skip
+def test_bad_env_kwargs_are_one_line_errors_naming_what_is_accepted(
+    settings, match, tmp_path, capsys
+):
+    code = main(
+        [
+            "benchmark", "follow", "--policies", "pursuit", "--scenarios", "straight",
+            "--episodes", "1", "--env-kwargs", settings, "--out", str(tmp_path / "bad"),
+        ]
+    )  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert re.search(match, err), err

@@ -116,6 +116,31 @@ def test_batched_matches_single_env_with_domain_randomization(perception, ranges
     np.testing.assert_allclose(got["rew"], want["rew"], rtol=0, atol=1e-5)
 
 
+def test_batched_matches_single_env_with_sensor_faults():
+    """Lost camera frames (the backend not stepped), lost LiDAR scans and a perception latency
+    with a perception-error model: the batched env against single envs, two episodes each
+    (19 steps: the second episodes end at the last one)."""
+    n, horizon, limit = 2, 19, 9
+    kwargs = {
+        "scenario": "occlusion",
+        "perception": "jittrack-pem",
+        "max_episode_steps": limit,
+        "camera_drop_prob": 0.3,
+        "lidar_drop_prob": 0.3,
+        "perception_latency_steps": 2,
+    }
+    actions = np.random.default_rng(7).uniform(-1, 1, (horizon, n, 4)).astype(np.float32)
+    batched, single = _batched_and_single("jitgym/Follow-v1", n, **kwargs)
+    got, want = _run(batched, actions, 11), _run(single, actions, 11)
+    faults = [e.sensor_faults for e in batched.unwrapped.envs]
+    assert all(f.camera_drops > 0 and f.lidar_drops > 0 for f in faults)  # in the 2nd episodes
+    batched.close()
+    single.close()
+    for key in ("term", "trunc", "success", "reset_seed", "obs", "rew"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert want["reset_seed"].any()  # the second episodes drew their own faults
+
+
 def test_batched_env_truncates_at_episode_s_as_the_single_env():
     """No max_episode_steps: both end their episodes at episode_s (4 steps here)."""
     n = 2
