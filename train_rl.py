@@ -510,8 +510,11 @@ def _cut_logs_back(out: Path, checkpoint, n_envs: int) -> None:
     monitor CSV keeps the episodes that had ended by then (the rows its state file counted;
     for a checkpoint without one, the rows whose lengths sum to at most the steps each env
     had taken, N / n_envs, or N for the batched file of all envs, where that is an upper
-    bound) and ``evaluations.npz`` the evaluations up to its step. Without a checkpoint the
-    run starts over: the monitor CSVs, the evaluations and ``best_sb3/`` are removed."""
+    bound), ``evaluations.npz`` the evaluations up to its step, the TensorBoard event files
+    the events up to its step, and ``best_sb3/best_model.zip`` is removed when it was saved
+    past it (the next evaluation better than the kept ones saves one again). Without a
+    checkpoint the run starts over: the monitor CSVs, the evaluations, ``tb/`` and
+    ``best_sb3/`` are removed."""
     import shutil
 
     from jitgym.rl import MONITOR_SUFFIX, monitor_rows_within, truncate_monitor
@@ -523,6 +526,7 @@ def _cut_logs_back(out: Path, checkpoint, n_envs: int) -> None:
             path.unlink()
         evaluations.unlink(missing_ok=True)
         shutil.rmtree(out / "best_sb3", ignore_errors=True)
+        shutil.rmtree(out / "tb", ignore_errors=True)
         return
     steps = checkpoint.files.steps
     for path in monitors:
@@ -534,6 +538,61 @@ def _cut_logs_back(out: Path, checkpoint, n_envs: int) -> None:
             rows = monitor_rows_within(path, steps / n_envs)
         truncate_monitor(path, rows)
     _cut_evaluations(evaluations, steps)
+    for events in sorted((out / "tb").glob("**/events.out.tfevents.*")):
+        cut_tensorboard_events(events, steps)
+    best = out / "best_sb3" / "best_model.zip"
+    if best.is_file() and _zip_timesteps(best) > steps:
+        best.unlink()
+
+
+def cut_tensorboard_events(path: Path, steps: int) -> int:
+    """Keep the events of a TensorBoard event file logged at or before ``steps`` (the file's
+    header, step 0, included), rewritten atomically when any is dropped; a record that does not
+    parse (a killed writer's last one) ends the file. Returns the events dropped."""
+    from tensorboard.compat.proto.event_pb2 import Event
+    from tensorboard.summary.writer.record_writer import RecordWriter
+
+    from jitgym.outputs import atomic_file
+
+    kept, dropped = [], 0
+    data = path.read_bytes()
+    offset = 0
+    while offset + 12 <= len(data):  # a record: length (8), its crc (4), data, data crc (4)
+        length = int.from_bytes(data[offset : offset + 8], "little")
+        end = offset + 12 + length + 4
+        if end > len(data):
+            dropped += 1
+            break
+        payload = data[offset + 12 : offset + 12 + length]
+        try:
+            event = Event.FromString(payload)
+        except Exception:  # noqa: BLE001 - protobuf's DecodeError: a torn record
+            dropped += 1
+            break
+        if event.step <= steps:
+            kept.append(payload)
+        else:
+            dropped += 1
+        offset = end
+    if dropped:
+        with atomic_file(path) as tmp, open(tmp, "wb") as handle:
+            writer = RecordWriter(handle)
+            for payload in kept:
+                writer.write(payload)
+            writer.flush()
+    return dropped
+
+
+def _zip_timesteps(model_zip: Path) -> int:
+    """The step count an SB3 ``.zip`` was saved at, from its ``data`` JSON (nothing
+    unpickled); -1 when the file does not tell."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(model_zip) as archive:
+            return int(json.loads(archive.read("data")).get("num_timesteps", -1))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return -1
 
 
 def _cut_evaluations(path: Path, steps: int) -> None:

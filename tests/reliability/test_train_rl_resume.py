@@ -158,6 +158,39 @@ def test_a_checkpoint_without_its_state_file_resumes_cut_by_episode_lengths(
     assert len(_rows(monitor)) == int(np.sum(ends <= 64))
 
 
+def _event_steps(tb: Path) -> list[int]:
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    files = sorted(tb.glob("**/events.out.tfevents.*"))
+    assert files, f"no event files under {tb}"
+    return [event.step for path in files for event in EventFileLoader(str(path)).Load()]
+
+
+def test_tensorboard_events_and_a_later_best_model_are_cut_back_to_the_checkpoint(
+    train_rl, finished_run, tmp_path
+):
+    """Resuming from step 64 keeps TensorBoard's events up to 64 only (the stopped run's
+    later ones would be doubled by the resumed run's) and drops a best_sb3 model saved past
+    64; a torn last record (a killed writer) ends the file without an error."""
+    run = _copy(finished_run, tmp_path)
+    ckpt = run / "checkpoints"
+    assert max(_event_steps(run / "tb")) > 64
+    best = run / "best_sb3" / "best_model.zip"
+    shutil.copy(ckpt / "rl_model_128_steps.zip", best)  # the best evaluation came after 64
+    for path in ckpt.glob("rl_model_*128_steps.*"):
+        path.unlink()
+    events = sorted((run / "tb").glob("**/events.out.tfevents.*"))[0]
+    with open(events, "ab") as handle:
+        handle.write(b"\x10\x00\x00\x00")  # a torn record header
+    _, model = train_rl.main(
+        _args(train_rl, run, total_timesteps=64, resume=True, trust_files=True)
+    )
+    assert model.num_timesteps == 64
+    steps = _event_steps(run / "tb")
+    assert steps and max(steps) <= 64 and 64 in steps
+    assert not best.exists()
+
+
 def test_an_off_policy_run_resumes_with_its_replay_buffer(train_rl, tmp_path):
     run = tmp_path / "sac"
     kw = dict(algo="sac", batch_size=32, n_steps=None, algo_kwargs='{"buffer_size": 1000}')
