@@ -14,7 +14,6 @@ from jitgym.envs.config import FollowConfig
 from jitgym.sim.frames import wrap_angle
 from jitgym.types import PersonGroundTruth, Track, box_iou
 
-
 REWARD_TERMS = ("track", "altitude", "collision", "smoothness", "proximity")
 """The reward's terms, in ``info["reward_terms"]`` order (each times its ``RewardWeights``)."""
 

@@ -1,11 +1,11 @@
 # The second stage of the shipped ppo-follow policy (policies/ppo-follow/MODEL_CARD.md): from the
 # first stage's policy folder, a scenario mix weighted towards cluttered and occlusion, the
 # obstacle-proximity reward term on, the perception-error strength drawn per episode.
-#   python train_rl.py --algo ppo --hyperparams policies/hyperparams/ppo-follow-finetune.yml \
-#       --init-from <first stage>/final \
+#   python train_rl.py --algo ppo --hyperparams policies/hyperparams/ppo-follow-stage2.yml \
+#       --init-from runs/rl/ppo-follow/final \
 #       --scenario straight,turning,occlusion,occlusion,aggressive,cluttered,cluttered,cluttered \
 #       --perception jittrack-pem --vec-env batched --eval-freq 100000 --eval-episodes 10 \
-#       --checkpoint-freq 100000 --out runs/rl/ppo-follow-finetune
+#       --checkpoint-freq 100000 --out runs/rl/ppo-follow-stage2
 # The network and the normalisation are the first stage's (policies/hyperparams/ppo-follow.yml).
 n_timesteps: !!float 1.4e6
 n_envs: 32
