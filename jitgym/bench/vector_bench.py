@@ -1,6 +1,8 @@
 """`jitgym bench env --num-envs N[,N...]`: the batched vector env side by side with the single
 env and with SubprocVecEnv(2) of single envs, in one process and one run, the single env's and
-the batched env's runs interleaved (the ratios are what counts: this machine's speed drifts)."""
+the batched env's runs interleaved (the ratios are what counts: this machine's speed drifts).
+Any perception the batched env runs, the camera trackers too (``--perception jittrack``: the
+stages then include each env's render)."""
 
 from __future__ import annotations
 
@@ -44,7 +46,15 @@ def _subproc_rate(scenario: str, perception: str, runs: int, steps: int, seed: i
 class _Batched:
     """One batched env of ``n_envs`` slots: built and warmed up, then timed one run at a time."""
 
-    def __init__(self, scenario: str, perception: str, n_envs: int, steps: int, seed: int):
+    def __init__(
+        self,
+        scenario: str,
+        perception: str,
+        n_envs: int,
+        steps: int,
+        seed: int,
+        batch_encode: bool = False,
+    ):
         import jitgym  # noqa: F401
 
         rss0 = _rss_mb()
@@ -54,6 +64,7 @@ class _Batched:
             vectorization_mode="vector_entry_point",
             scenario=scenario,
             perception=perception,
+            **({"batch_encode": True} if batch_encode else {}),
         )
         self.n = n_envs
         self.rng = np.random.default_rng(seed)
@@ -89,12 +100,15 @@ class _Batched:
     def result(self, ratios: list[float]) -> dict:
         self.venv.close()
         stages = self.stages
+        rendered = any(s["render"] for s in stages)  # camera perception: each env's frame
         return {
             "num_envs": self.n,
             "steps_per_s": round(median(self.rates), 1),
             "x_single": round(median(ratios), 2),
             "ms_per_env_step_by_stage": {
-                k: round(median([s[k] for s in stages]), 4) for k in stages[0] if k != "render"
+                k: round(median([s[k] for s in stages]), 4)
+                for k in stages[0]
+                if k != "render" or rendered
             },
             "memory_per_env_mb": round(self.memory_per_env_mb, 2),
             "batch_steps_per_run": self.batch_steps,
@@ -109,17 +123,31 @@ def bench_vector(
     steps: int = 300,
     seed: int = 0,
     subproc: bool = True,
+    batch_encode: bool | None = None,
 ) -> dict:
     """Steps/s (medians over ``runs``) of the single env, SubprocVecEnv(2) of single envs and
     the batched env at each N. The runs interleave: run r of the single env, then run r of
     the batched env at each N, so that the machine's drift hits all alike; ``x_single`` is the
-    median over runs of (batched run r) / (single run r)."""
-    import jitgym  # noqa: F401
+    median over runs of (batched run r) / (single run r).
 
+    batch_encode: also the batched env with ``batch_encode=True`` at each N (``batched_encode``
+    rows; ``x_batched``: the median over runs of its run r / the per-env-call batched env's run
+    r at that N); None: for the camera perception backends only."""
+    import jitgym  # noqa: F401
+    from jitgym.envs.vector import CAMERA_PERCEPTION
+
+    if batch_encode is None:
+        batch_encode = perception in CAMERA_PERCEPTION
     batched = [_Batched(scenario, perception, n, steps, seed) for n in num_envs]
+    encoded = [
+        _Batched(scenario, perception, n, steps, seed, batch_encode=True)
+        for n in (num_envs if batch_encode else [])
+    ]
     single_rates: list[float] = []
     single_stages: list[dict] = []
     ratios: list[list[float]] = [[] for _ in batched]
+    enc_ratios: list[list[float]] = [[] for _ in encoded]
+    enc_vs_batched: list[list[float]] = [[] for _ in encoded]
     for r in range(runs):
         one = bench_env(
             perception=perception, scenario=scenario, runs=1, steps=steps, seed=seed + r
@@ -128,6 +156,10 @@ def bench_vector(
         single_stages.append(one["ms_per_step_by_stage"])
         for k, b in enumerate(batched):
             ratios[k].append(b.run() / one["steps_per_s"])
+            if encoded:
+                rate = encoded[k].run()
+                enc_ratios[k].append(rate / one["steps_per_s"])
+                enc_vs_batched[k].append(rate / b.rates[-1])
     base = median(single_rates)
     out = {
         "benchmark": "env_vector",
@@ -146,6 +178,11 @@ def bench_vector(
         sp = _subproc_rate(scenario, perception, runs, steps, seed)
         out["subproc2"] = {"steps_per_s": round(sp, 1), "x_single": round(sp / base, 2)}
     out["batched"] = [b.result(ratios[k]) for k, b in enumerate(batched)]
+    if encoded:
+        out["batched_encode"] = [
+            {**b.result(enc_ratios[k]), "x_batched": round(median(enc_vs_batched[k]), 3)}
+            for k, b in enumerate(encoded)
+        ]
     out["target_x_single"] = 10
     out["machine"] = machine()
     return out

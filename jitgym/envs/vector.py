@@ -43,7 +43,12 @@ from jitgym.sim.frames import yaw_frame_matrix
 from jitgym.types import Frame, PersonGroundTruth
 
 IMAGE_FREE_PERCEPTION = ("oracle", "jittrack-pem", "motr-baseline-pem", "pem")
-"""Perception backends the batched env runs (they read the image-free ground truth)."""
+"""Image-free perception backends the batched env runs (they read the image-free ground
+truth of the batched visibility rays)."""
+
+CAMERA_PERCEPTION = ("jittrack", "motr-baseline")
+"""Camera perception backends the batched env runs: each env renders its own frame in its own
+PyBullet client and steps its own tracker on it, as the single env does."""
 
 _SOURCES = {K.SRC_LIDAR: "lidar", K.SRC_BOX: "box", K.SRC_NONE: "none"}
 
@@ -57,7 +62,13 @@ class FollowVectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        batch_encode: bool = False,
+        **kwargs,
+    ):
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if max_episode_steps is not None and not (
@@ -69,12 +80,26 @@ class FollowVectorEnv(VectorEnv):
         if kwargs.get("render_mode") is not None:
             raise ValueError("the batched vector env does not render; use render_mode=None")
         kwargs.setdefault("perception", "jittrack")
-        if kwargs["perception"] not in IMAGE_FREE_PERCEPTION:
+        perception = kwargs["perception"]
+        if not isinstance(perception, str) or perception not in (
+            *IMAGE_FREE_PERCEPTION,
+            *CAMERA_PERCEPTION,
+        ):
             raise ValueError(
                 f"the batched vector env runs the image-free perception backends "
-                f"{list(IMAGE_FREE_PERCEPTION)}; got {kwargs['perception']!r} (use "
-                "vectorization_mode='sync' for the trackers)"
+                f"{list(IMAGE_FREE_PERCEPTION)} and the camera backends "
+                f"{list(CAMERA_PERCEPTION)}; got perception={perception!r} (use "
+                "vectorization_mode='sync' for other backends)"
             )
+        if not isinstance(batch_encode, bool):
+            raise ConfigTypeError(f"batch_encode must be a bool, got {batch_encode!r}")
+        if batch_encode and perception not in CAMERA_PERCEPTION:
+            raise ValueError(
+                f"batch_encode=True encodes the camera trackers' frames in one call; it needs "
+                f"perception in {list(CAMERA_PERCEPTION)}, got perception={perception!r}"
+            )
+        self.batch_encode = batch_encode
+        """Encode the N frames in one network call (the trackers' other steps per env)."""
         ray_caster = kwargs.pop("ray_caster", "analytic")
         if ray_caster != "analytic":
             raise ValueError(f"the batched vector env casts rays analytically, got {ray_caster!r}")
@@ -112,6 +137,7 @@ class FollowVectorEnv(VectorEnv):
         self._fusion_scratch = np.empty((0, 4))
         self._no_box = np.zeros(4, dtype=np.float32)
         self._obs_kernel = tuple(self.observation_layout.names()) == K.OBS_FIELDS
+        self._camera = bool(e0.backend.needs_image)  # every env runs the same backend
         kk = self.envs[0].camera.K
         self._intr = np.array([kk[0, 0], kk[1, 1], kk[0, 2], kk[1, 2]], dtype=np.float64)
 
@@ -338,6 +364,8 @@ class FollowVectorEnv(VectorEnv):
             self._sync_to_objects(int(i), t_prev[i], cand[i], int(cand_n[i]), event[i])
         self.timing["physics"] += time.perf_counter() - t0
         sensed = self._sense(active)
+        if self.batch_encode:
+            self._perceive_batch(active, sensed)
 
         for i in range(n):
             env = self.envs[i]
@@ -522,6 +550,9 @@ class FollowVectorEnv(VectorEnv):
             poses[i] = pose
             lens[i] = pose.position
             rcam[i] = pose.rotation
+        if self._camera:  # the truth comes from each env's rendered segmentation
+            self.timing["lidar"] += t1 - t0
+            return {"odo": odos, "pose": poses, "npoints": npoints}
         cc = e0.camera.config
         kk = e0.camera.K
         K.geometric_truth(
@@ -561,7 +592,11 @@ class FollowVectorEnv(VectorEnv):
         cfg = env.config
         sim = env.sim
         t0 = time.perf_counter()
-        camera_lost, lidar_lost = env.sensor_faults.draw()
+        given = sensed.get("perceived")  # batch_encode: this step's frames already tracked
+        if given is None:
+            camera_lost, lidar_lost = env.sensor_faults.draw()
+        else:
+            camera_lost, lidar_lost, frame, new_tracks = given[i]
         odo = sensed["odo"][i]
         true_pose = sensed["pose"][i]
         pts = self._points[i, : sensed["npoints"][i]].copy()
@@ -569,30 +604,22 @@ class FollowVectorEnv(VectorEnv):
         if lidar_lost:  # cast with the others (its noise drawn as ever), then lost
             scan = lost_scan(scan)
             pts = scan.points
-        gts = []
-        rows, boxes = sensed["truth_rows"], sensed["truth32"]
-        for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
-            t = rows[j]
-            p = self._person_objs[j]
-            if not t[K.T_HAS_VIS] and p.role != "target":
-                # Image-free backends read only people with a box (visibility > 0; the full
-                # box exists only then); the task reads the target's row.
-                continue
-            b = boxes[j]  # float32 views of this step's truth (a fresh array every step)
-            gts.append(
-                PersonGroundTruth(
-                    p.body_id,
-                    p.role,
-                    b[K.T_VISBOX : K.T_VISBOX + 4] if t[K.T_HAS_VIS] else None,
-                    b[K.T_FULL : K.T_FULL + 4] if t[K.T_HAS_FULL] else None,
-                    b[K.T_BOX3D : K.T_BOX3D + 4] if t[K.T_HAS_BOX3D] else None,
-                    t[K.T_VIS],
-                    t[K.T_DEPTH],
-                )
-            )
-        frame = Frame(sim.time, None, true_pose, gts)
+        render_s = 0.0  # in env.timing["render"], not in its "truth"
+        if given is not None:
+            gts = frame.ground_truth
+        elif self._camera:
+            frame, render_s = self._render_frame(env, true_pose)
+            gts = frame.ground_truth
+        else:
+            gts = self._geometric_truth(i, sensed)
+            frame = Frame(sim.time, None, true_pose, gts)
         t1 = time.perf_counter()
-        tracks, target_box = env._perceive(frame, camera_lost)
+        if given is None:
+            tracks, target_box = env._perceive(frame, camera_lost)
+        else:  # FollowEnv._perceive on the tracks update_batch returned
+            target = next(g for g in gts if g.role == "target")
+            output = ([], None) if camera_lost else (new_tracks, target.visible_box)
+            tracks, target_box = env.sensor_faults.deliver(output)
         t2 = time.perf_counter()
         odo_pose = env.camera.pose(odo.position, odo.rotation)
         designation = target_box if env.lock.frame < cfg.lock.designation_frames else None
@@ -615,11 +642,84 @@ class FollowVectorEnv(VectorEnv):
         obs = self._observation(env, odo, estimate, locked, pts, action)
         t4 = time.perf_counter()
         tm = env.timing
-        tm["truth"] += t1 - t0
+        tm["truth"] += t1 - t0 - render_s
         tm["perception"] += t2 - t1
         tm["fusion"] += t3 - t2
         tm["task"] += t4 - t3
         return obs
+
+    def _perceive_batch(self, active: np.ndarray, sensed: dict) -> None:
+        """``batch_encode``: the fault draws and frames of every active env, then their
+        trackers' steps with the frames encoded in one network call
+        (:func:`~jitgym.tracking.model.runtime.update_batch`); what each env's
+        :meth:`_observe_one` reads (``sensed["perceived"]``)."""
+        from jitgym.tracking.model.runtime import update_batch
+
+        given: dict[int, list] = {}
+        for i in np.nonzero(active)[0]:
+            env = self.envs[i]
+            t0 = time.perf_counter()
+            camera_lost, lidar_lost = env.sensor_faults.draw()
+            frame, render_s = self._render_frame(env, sensed["pose"][i])
+            env.timing["truth"] += time.perf_counter() - t0 - render_s
+            given[int(i)] = [camera_lost, lidar_lost, frame, []]
+        stepped = [i for i, g in given.items() if not g[0]]  # a lost frame steps no tracker
+        if stepped:
+            t0 = time.perf_counter()
+            trackers = [self.envs[i].backend.tracker for i in stepped]
+            frames = [given[i][2].rgb for i in stepped]
+            for i, tracks in zip(stepped, update_batch(trackers, frames), strict=True):
+                given[i][3] = tracks
+            share = (time.perf_counter() - t0) / len(stepped)
+            for i in stepped:
+                self.envs[i].timing["perception"] += share
+        sensed["perceived"] = given
+
+    def _render_frame(self, env: FollowEnv, pose) -> tuple[Frame, float]:
+        """Env ``env``'s onboard frame and its ground truth from the segmentation, as the single
+        env makes them when its backend needs the image: the people's PyBullet bodies posed at
+        the step's state (the batched step moves only their objects), the frame rendered in the
+        env's own client. Returns the frame and the render's seconds."""
+        sim = env.sim
+        t0 = time.perf_counter()
+        sim.world.pose_people()
+        rgb, seg = env.camera.render(
+            sim.client,
+            pose,
+            env.scenario.light_direction,
+            env.scenario.light_ambient,
+            ground=sim.world.analytic_ground,
+        )
+        render_s = time.perf_counter() - t0
+        env.timing["render"] += render_s
+        gts = env.camera.ground_truth(sim.people, pose, seg)
+        env._last_rgb = rgb
+        return Frame(sim.time, rgb, pose, gts), render_s
+
+    def _geometric_truth(self, i: int, sensed: dict) -> list[PersonGroundTruth]:
+        """Env i's per-person truth from the batched visibility rays (the image-free path)."""
+        gts = []
+        rows, boxes = sensed["truth_rows"], sensed["truth32"]
+        for j in range(self._pfirst[i], self._pfirst[i] + self._pcount[i]):
+            t = rows[j]
+            p = self._person_objs[j]
+            if not t[K.T_HAS_VIS] and p.role != "target":
+                # Image-free backends read only people with a box (visibility > 0; the full
+                # box exists only then); the task reads the target's row.
+                continue
+            b = boxes[j]  # float32 views of this step's truth (a fresh array every step)
+            gts.append(
+                PersonGroundTruth(
+                    p.body_id,
+                    p.role,
+                    b[K.T_VISBOX : K.T_VISBOX + 4] if t[K.T_HAS_VIS] else None,
+                    b[K.T_FULL : K.T_FULL + 4] if t[K.T_HAS_FULL] else None,
+                    b[K.T_BOX3D : K.T_BOX3D + 4] if t[K.T_HAS_BOX3D] else None,
+                    t[K.T_VIS],
+                    t[K.T_DEPTH],
+                )
+            )
+        return gts
 
     def _observation(self, env, odo, estimate, locked, points, action) -> np.ndarray:
         """FollowEnv._observation for env i: its bookkeeping here, the vector in one numba

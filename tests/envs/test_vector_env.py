@@ -156,9 +156,104 @@ def test_batched_env_truncates_at_episode_s_as_the_single_env():
     np.testing.assert_allclose(got["obs"], want["obs"], rtol=0, atol=1e-5)
 
 
-def test_batched_env_refuses_image_perception():
-    with pytest.raises(ValueError, match="image-free perception backends.*'jittrack'"):
-        FollowVectorEnv(2, scenario="straight", perception="jittrack")
+@pytest.mark.parametrize("perception", ["jittrack", "motr-baseline"])
+def test_batched_matches_single_env_with_camera_tracker(perception):
+    """The camera backends in the batched env: each env renders its frame in its own client
+    and steps its own tracker, one call per env per step; episodes 1 and 2 of each of two envs
+    (time limit 12 steps) equal single envs' with the analytic caster."""
+    n, horizon, limit = 2, 25, 12
+    kwargs = {"scenario": "occlusion", "perception": perception, "max_episode_steps": limit}
+    actions = np.random.default_rng(7).uniform(-0.5, 0.5, (horizon, n, 4)).astype(np.float32)
+    batched, single = _batched_and_single("jitgym/Follow-v1", n, **kwargs)
+    got, want = _run(batched, actions, 11), _run(single, actions, 11)
+    tracked = [len(e.sensor_data().tracks) for e in batched.unwrapped.envs]
+    batched.close()
+    single.close()
+    for key in ("term", "trunc", "success", "reset_seed"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert want["reset_seed"].any()  # an autoreset happened inside the horizon
+    np.testing.assert_allclose(got["obs"], want["obs"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got["rew"], want["rew"], rtol=0, atol=1e-5)
+    box_visible = batched.unwrapped.observation_layout["box_visible"]
+    assert got["obs"][..., box_visible].any()  # the trackers locked on someone
+    assert sum(tracked) > 0
+
+
+def test_batched_env_batch_encode_tracks_as_the_single_env():
+    """batch_encode=True: the N frames encoded in one call of the ONNX graph with a dynamic
+    frame axis, whose floats round differently from the one-image graph's (about 1e-6 in the
+    encoder's outputs); over the 25 steps the episodes agree with single envs' to 1e-5 and
+    end at the same steps (a tracker decision at a threshold could flip over longer
+    horizons). Parity with the default per-env calls is the test above."""
+    n, horizon, limit = 2, 25, 12
+    kwargs = {"scenario": "occlusion", "perception": "jittrack", "max_episode_steps": limit}
+    actions = np.random.default_rng(7).uniform(-0.5, 0.5, (horizon, n, 4)).astype(np.float32)
+    batched = gym.make_vec(
+        "jitgym/Follow-v1",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        batch_encode=True,
+        **kwargs,
+    )
+    single = gym.make_vec(
+        "jitgym/Follow-v1", num_envs=n, vectorization_mode="sync", ray_caster="analytic", **kwargs
+    )
+    assert batched.unwrapped.batch_encode
+    got, want = _run(batched, actions, 11), _run(single, actions, 11)
+    batched.close()
+    single.close()
+    for key in ("term", "trunc", "success", "reset_seed"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    np.testing.assert_allclose(got["obs"], want["obs"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got["rew"], want["rew"], rtol=0, atol=1e-5)
+    box_visible = batched.unwrapped.observation_layout["box_visible"]
+    assert got["obs"][..., box_visible].mean() > 0.5  # it tracks
+
+
+def test_update_batch_equals_per_tracker_updates_on_torch():
+    """update_batch on the torch module: the trackers' tracks as their own update calls give
+    them, to float rounding (the batched convolutions may round differently)."""
+    from jitgym.tracking.model.runtime import update_batch
+    from jitgym.tracking.shipped import load_tracker
+
+    env = FollowVectorEnv(2, scenario="occlusion", perception="oracle")
+    env.reset(seed=3)
+    frames = []
+    for e in env.envs:
+        pose = e.camera.pose(e.sim.drone.position, e.sim.drone.rotation)
+        frames.append(FollowVectorEnv._render_frame(env, e, pose)[0].rgb)
+    env.close()
+    one = [load_tracker("jittrack", threads=None, backend="torch") for _ in frames]
+    many = [load_tracker("jittrack", threads=None, backend="torch") for _ in frames]
+    for _ in range(3):
+        want = [t.update(f) for t, f in zip(one, frames, strict=True)]
+        got = update_batch(many, frames)
+        for a, b in zip(got, want, strict=True):
+            assert [t.id for t in a] == [t.id for t in b]
+            for ta, tb in zip(a, b, strict=True):
+                np.testing.assert_allclose(ta.box_xywh_px, tb.box_xywh_px, rtol=0, atol=1e-3)
+                assert abs(ta.score - tb.score) < 1e-4
+    assert any(want)  # people were tracked
+    with pytest.raises(ValueError, match="2 trackers for 1 frames"):
+        update_batch(many, frames[:1])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"perception": "oracle", "batch_encode": True}, "batch_encode=True.*perception='oracle'"),
+        ({"perception": "jittrack", "batch_encode": 1}, "batch_encode must be a bool"),
+    ],
+)
+def test_batched_env_refuses_bad_batch_encode(kwargs, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        FollowVectorEnv(2, scenario="straight", **kwargs)
+
+
+@pytest.mark.parametrize("perception", ["nonexistent", "jittrack-sim", 3])
+def test_batched_env_refuses_other_perception(perception):
+    with pytest.raises(ValueError, match="image-free perception backends.*camera backends"):
+        FollowVectorEnv(2, scenario="straight", perception=perception)
 
 
 def test_vector_env_contract():

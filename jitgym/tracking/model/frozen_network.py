@@ -110,6 +110,21 @@ class FrozenNetwork:
     def encode(self, image: Tensor) -> EncodedFrames:
         return self._passes.encode(image)
 
+    def encode_batch(self, images: Tensor) -> list[EncodedFrames]:
+        """The encodings of T preprocessed images (T, 3, h, w) from one network call (the
+        torch module's ``encode``, or the ONNX graph with a dynamic frame axis), one
+        :class:`EncodedFrames` of one frame each, as :meth:`encode` returns them. Batched
+        float arithmetic may round differently from T one-image calls."""
+        if isinstance(self._passes, OnnxNetwork):
+            enc = self._passes.encode_batch(images)
+        else:
+            enc = self.model.encode(images)
+        heat = enc.heatmap
+        return [
+            EncodedFrames(enc.memory[t : t + 1], enc.memory_pos, enc.token_xy, heat.frame(t))
+            for t in range(enc.num_frames)
+        ]
+
     def decode(self, enc: EncodedFrames, queries: TrackQueries) -> FrameOutput:
         """The frame decoded with the track queries (MOTR's one pass; the torch module)."""
         return self.model.decode_frame(enc, 0, queries)

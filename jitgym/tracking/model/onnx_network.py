@@ -288,7 +288,7 @@ class OnnxNetwork:
         import onnxruntime as ort
 
         data, outputs = _EXPORTS[key]
-        options = self._options["encode" if name == "encode" else "decode"]
+        options = self._options["encode" if name.startswith("encode") else "decode"]
         session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
         self._sessions[name] = (session, outputs)
         return self._sessions[name]
@@ -297,9 +297,10 @@ class OnnxNetwork:
         model = self.model
         with torch.inference_mode(False), torch.no_grad():
             image = torch.rand(self._image_shape, generator=torch.Generator().manual_seed(0))
-            if name == "encode":
+            if name in ("encode", "encode-batch"):
                 outputs = ("memory", "logits", "log_size", "offset", "features")
-                return _export(_EncodeGraph(model), (image,), ["images"], {}), outputs
+                dynamic = {"images": {0: "frames"}} if name == "encode-batch" else {}
+                return _export(_EncodeGraph(model), (image,), ["images"], dynamic), outputs
             if name == "qim":
                 d = model.d_model
                 states = torch.randn(2, 1, 3, d, generator=torch.Generator().manual_seed(2))
@@ -352,6 +353,22 @@ class OnnxNetwork:
         if tuple(images.shape) != self._image_shape:
             raise ValueError(f"images must be {self._image_shape}, got {tuple(images.shape)}")
         session, _ = self._session("encode")
+        feed = {"images": _array(images, np.float32)}
+        memory, logits, log_size, offset, features = (
+            torch.from_numpy(a) for a in session.run(None, feed)
+        )
+        heat = HeatmapOutput(logits, log_size, offset, features)
+        return EncodedFrames(memory, self._memory_pos, self.model.token_xy, heat)
+
+    def encode_batch(self, images: Tensor) -> EncodedFrames:
+        """:meth:`JitTrackModel.encode` of T images (T, 3, H, W) at the model size in one run
+        of a graph with a dynamic frame axis (``encode-batch``, exported on first use beside
+        the one-image graph, which :meth:`encode` keeps running)."""
+        if images.dim() != 4 or tuple(images.shape[1:]) != self._image_shape[1:]:
+            raise ValueError(
+                f"images must be (T, *{self._image_shape[1:]}), got {tuple(images.shape)}"
+            )
+        session, _ = self._session("encode-batch")
         feed = {"images": _array(images, np.float32)}
         memory, logits, log_size, offset, features = (
             torch.from_numpy(a) for a in session.run(None, feed)

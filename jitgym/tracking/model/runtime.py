@@ -22,7 +22,7 @@ Observing changes nothing the tracker computes.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
@@ -359,6 +359,12 @@ class JitTrackTracker:
         return self._emb_dim
 
     @property
+    def reads_camera_motion(self) -> bool:
+        """Whether :meth:`update` estimates the camera motion (the run time's
+        ``camera_motion``; MOTR's rule never does)."""
+        return False
+
+    @property
     def num_live_tracks(self) -> int:
         """Tracks alive (reported or within their miss tolerance)."""
         return len(self.tracklets)
@@ -456,6 +462,71 @@ class JitTrackTracker:
             born.append(int(q))
             taken.append(det_boxes[q : q + 1])
         return born
+
+
+class _PreEncoded:
+    """A tracker's network during one :func:`update_batch` step: its frame's preprocessed
+    image, encoding and camera-motion waiter given; everything else the network's."""
+
+    def __init__(self, network: FrozenNetwork, rgb: np.ndarray, image, encoded, motion) -> None:
+        self._network = network
+        self._given = (rgb, image, encoded, motion)
+
+    def __getattr__(self, name: str):
+        return getattr(self._network, name)
+
+    def preprocess(self, rgb: np.ndarray) -> torch.Tensor:
+        return self._given[1] if rgb is self._given[0] else self._network.preprocess(rgb)
+
+    def encode(self, image: torch.Tensor):
+        if image is not self._given[1]:
+            raise RuntimeError("update_batch: a tracker encoded another image than its frame's")
+        return self._given[2]
+
+    def start_camera_motion(self, rgb: np.ndarray) -> Callable[[], np.ndarray]:
+        if rgb is not self._given[0] or self._given[3] is None:
+            raise RuntimeError("update_batch: the camera motion was not started for this frame")
+        return self._given[3]
+
+
+def update_batch(
+    trackers: Sequence[JitTrackTracker], frames: Sequence[np.ndarray]
+) -> list[list[Track]]:
+    """``[t.update(rgb) for t, rgb in zip(trackers, frames)]`` with the frames encoded in one
+    network call (:meth:`~.frozen_network.FrozenNetwork.encode_batch` of the first tracker's
+    network, so the trackers must hold the same weights; torch on its ``torch_threads``). Each
+    tracker's camera motion starts before that call (on its own worker thread when it
+    overlaps), the rest of each step is the tracker's own, in order. Batched float arithmetic
+    may round differently from one-image encodings (the ONNX Runtime CPU graphs have given the
+    same bits)."""
+    if len(trackers) != len(frames):
+        raise ValueError(f"{len(trackers)} trackers for {len(frames)} frames")
+    if not trackers:
+        return []
+    first = trackers[0]
+    want, have = first.torch_threads, torch.get_num_threads()
+    if want is not None and want != have:
+        torch.set_num_threads(want)
+    try:
+        with torch.inference_mode():
+            images = [t.network.preprocess(rgb) for t, rgb in zip(trackers, frames, strict=True)]
+            motions = [
+                t.network.start_camera_motion(rgb) if t.reads_camera_motion else None
+                for t, rgb in zip(trackers, frames, strict=True)
+            ]
+            encoded = first.network.encode_batch(torch.cat(images))
+    finally:
+        if want is not None and want != have:
+            torch.set_num_threads(have)
+    out = []
+    for t, rgb, image, enc, motion in zip(trackers, frames, images, encoded, motions, strict=True):
+        network = t.network
+        t.network = _PreEncoded(network, rgb, image, enc, motion)
+        try:
+            out.append(t.update(rgb))
+        finally:
+            t.network = network
+    return out
 
 
 def _model_of(model: JitTrackModel | FrozenNetwork) -> JitTrackModel:
@@ -558,6 +629,10 @@ class DetectionRuleTracker(JitTrackTracker):
         self._aspect = 1.0  # width / height of the frames (normalised boxes → pixel distances)
         self._rgb = np.zeros((1, 1, 3), dtype=np.uint8)
         self._rgb_sums: np.ndarray | None = None
+
+    @property
+    def reads_camera_motion(self) -> bool:
+        return bool(self.runtime.camera_motion)
 
     @property
     def _revives(self) -> bool:
