@@ -13,6 +13,12 @@ reset is the single env's reset to the bit. What a step costs is batched:
 * LiDAR and visibility rays: the analytic caster of :mod:`jitgym.sensors.raycast` (the single
   env's ``ray_caster="analytic"``).
 
+With a camera backend (:data:`CAMERA_PERCEPTION`) each env poses its people's PyBullet bodies,
+renders its frame in its own client, reads the ground truth from the segmentation and steps
+its own tracker, one call per env per step as in the single env; ``batch_encode=True`` encodes
+the N frames in one network call instead (:func:`~jitgym.tracking.model.runtime.update_batch`;
+the rest of each tracker's step per env), to float rounding.
+
 Autoreset follows Gymnasium 1.x's default (next step): the step after an env's episode ended
 returns that env's reset observation with reward 0, not terminated, not truncated, and the reset
 info. Env ``i``'s episodes are seeded from ``seed + i`` (``reset(seed=s)``) as
