@@ -349,3 +349,22 @@ def test_the_shipped_policys_hyperparameter_file_holds_its_card_settings(train_r
         "learning_rate": 3e-4, "gamma": 0.98, "batch_size": 512, "n_steps": 256,
         "policy_kwargs": {"net_arch": [128, 128]},
     }  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("stage", "steps", "lr", "collision", "proximity"),
+    [(2, 1_400_000, 2e-4, 10.0, 1.0), (3, 2_000_000, 1e-4, 20.0, 2.0)],
+)
+def test_the_shipped_policys_later_stages_hold_their_card_settings(
+    train_rl, stage, steps, lr, collision, proximity
+):
+    """policies/hyperparams/ppo-follow-stage<k>.yml: the fine-tuning stages the model card
+    names (the first stage's network, the proximity term on, perception strength drawn)."""
+    path = ROOT / "policies" / "hyperparams" / f"ppo-follow-stage{stage}.yml"
+    s = _settings(train_rl, hyperparams=str(path))
+    assert (s.total_timesteps, s.n_envs, s.frame_stack) == (steps, 32, 1)
+    assert s.algo_kwargs["learning_rate"] == lr
+    assert s.algo_kwargs["policy_kwargs"] == {"net_arch": [128, 128]}
+    weights = s.env_kwargs["reward_weights"]
+    assert (weights["collision"], weights["proximity"]) == (collision, proximity)
+    assert s.env_kwargs["domain_randomization"] == {"perception_strength": [1.0, 1.5]}
