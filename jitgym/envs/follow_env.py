@@ -52,8 +52,10 @@ class SensorFaults:
     when a drop probability is > 0 and drawn from only for a probability > 0: the camera's
     draw, then the LiDAR's), so the env's other generators draw what they draw without faults.
     :meth:`deliver` is the perception pipeline's delay: a FIFO of the last
-    ``perception_latency_steps + 1`` backend outputs, of which the oldest is delivered (the
-    episode's first frame's until the FIFO is full). The counters are the episode's.
+    ``perception_latency_steps + 1`` perception results (the tracks, the locked track and the
+    fused estimate, each computed on its own frame, pose and scan), of which the oldest is
+    delivered to the observation and the sensor accessor (the episode's first until the FIFO
+    is full). The counters are the episode's.
     """
 
     def __init__(self, config: FollowConfig, seed: int) -> None:
@@ -84,8 +86,8 @@ class SensorFaults:
         return camera, lidar
 
     def deliver(self, output: tuple) -> tuple:
-        """What the perception pipeline delivers this step, given this step's backend
-        ``output``: the output itself without latency, else that of ``latency_steps`` steps
+        """What the perception pipeline delivers this step, given this step's result
+        ``output``: the result itself without latency, else that of ``latency_steps`` steps
         earlier (the oldest one held while the episode is younger)."""
         if self._fifo is None:
             return output
@@ -487,6 +489,9 @@ class FollowEnv(gym.Env):
             cfg, drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked,
             self._obstacle_distance(drone.position),
         )  # fmt: skip
+        # With perception_latency_steps the policy and the planner get the result of k steps
+        # earlier; the truth judges the lock as it is now.
+        tracks, locked, estimate = self.sensor_faults.deliver((tracks, locked, estimate))
         self._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
         obs = self._observation(odo, estimate, locked, scan, action)
         self.timing["task"] += time.perf_counter() - t0
@@ -495,8 +500,7 @@ class FollowEnv(gym.Env):
     def _perceive(self, frame: Frame, camera_lost: bool) -> tuple[list[Track], np.ndarray | None]:
         """The tracks the lock, the fusion and the observation get this step, and the target's
         true visible box in the frame they come from (what the operator designates on). The
-        backend steps on ``frame`` unless the frame was lost (then no tracks, no box);
-        :meth:`SensorFaults.deliver` delays the result by ``perception_latency_steps``. The
+        backend steps on ``frame`` unless the frame was lost (then no tracks, no box). The
         single and the batched env share it."""
         if camera_lost:
             output: tuple[list[Track], np.ndarray | None] = ([], None)
@@ -504,7 +508,7 @@ class FollowEnv(gym.Env):
             tracks = self.backend.update(frame)
             target_gt = next(g for g in frame.ground_truth if g.role == "target")
             output = (tracks, target_gt.visible_box)
-        return self.sensor_faults.deliver(output)
+        return output
 
     def _lidar_roi(self, odo: OdometryReading, dt: float) -> tuple[np.ndarray, float] | None:
         """Cone around where the fusion expects the target (full sensor density there).

@@ -624,8 +624,7 @@ class FollowVectorEnv(VectorEnv):
             tracks, target_box = env._perceive(frame, camera_lost)
         else:  # FollowEnv._perceive on the tracks update_batch returned
             target = next(g for g in gts if g.role == "target")
-            output = ([], None) if camera_lost else (new_tracks, target.visible_box)
-            tracks, target_box = env.sensor_faults.deliver(output)
+            tracks, target_box = ([], None) if camera_lost else (new_tracks, target.visible_box)
         t2 = time.perf_counter()
         odo_pose = env.camera.pose(odo.position, odo.rotation)
         designation = target_box if env.lock.frame < cfg.lock.designation_frames else None
@@ -644,6 +643,7 @@ class FollowVectorEnv(VectorEnv):
             cfg, sim.drone.position, sim.drone_yaw, sim.target.position, gts, tracks, locked,
             env._obstacle_distance(sim.drone.position),
         )  # fmt: skip
+        tracks, locked, estimate = env.sensor_faults.deliver((tracks, locked, estimate))
         env._sensor_data = SensorData(scan, odo, estimate, tracks, locked, odo_pose, sim.time)
         obs = self._observation(env, odo, estimate, locked, pts, action)
         t4 = time.perf_counter()
@@ -753,7 +753,7 @@ class FollowVectorEnv(VectorEnv):
             env._lock_time,
             env._time_since_seen,
             estimate.initialized,
-            env.fusion.kf.x,
+            np.concatenate((estimate.position, estimate.velocity)),  # the delivered state
             estimate.covariance,
             odo.position,
             odo.velocity,

@@ -86,6 +86,7 @@ def _fly(env, steps: int, seed: int = 3):
                 "box": obs[layout["box"]].copy(),
                 "sectors": obs[layout["lidar_sectors"]].copy(),
                 "tracks": [(t.id, tuple(t.box_xywh_px), t.score) for t in sd.tracks],
+                "estimate": tuple(sd.estimate.position) + (sd.estimate.initialized,),
                 "points": len(sd.lidar.points),
                 "camera_lost": u.sensor_faults.camera_lost,
                 "lidar_lost": u.sensor_faults.lidar_lost,
@@ -175,8 +176,9 @@ def test_lidar_drop_prob_1_gives_no_points_free_sectors_and_no_lidar_fusion():
 
 
 def test_perception_latency_delivers_the_tracks_of_k_steps_earlier():
-    """Latency 2 against no latency, same seed and actions (the backend sees the same frames
-    in both): step j delivers the tracks of step j - 2, the first frame's before step 2."""
+    """Latency 2 against no latency, same seed and actions (the backend, the lock and the
+    fusion see the same frames, poses and scans in both): step j delivers the tracks and the
+    fused estimate of step j - 2, the first frame's before step 2."""
     base = _fly(gym.make("jitgym/Follow-v1", perception="oracle"), 20)
     env = gym.make("jitgym/Follow-v1", perception="oracle", perception_latency_steps=2)
     calls = _counting(env)
@@ -185,6 +187,7 @@ def test_perception_latency_delivers_the_tracks_of_k_steps_earlier():
     assert any(r["tracks"] != b["tracks"] for r, b in zip(rows, base, strict=True))
     for j, r in enumerate(rows):
         assert r["tracks"] == base[max(0, j - 2)]["tracks"], j
+        assert r["estimate"] == base[max(0, j - 2)]["estimate"], j
     assert rows[0]["visible"] == 1.0  # designated on the first frame's tracks
     env.close()
 
