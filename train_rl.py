@@ -115,7 +115,8 @@ class Args:
     (default 1: none)"""
     vec_env: str = "subproc"
     """subproc, dummy (one process; what the tests use) or batched (the native batched env,
-    N envs stepped as one batch in this process; image-free perception only)"""
+    N envs stepped as one batch in this process; a tracker backend steps each env's own
+    tracker)"""
     seed: int = 0
     """seed of the envs, the networks and SB3"""
     eval_freq: int = 20_000
