@@ -173,7 +173,10 @@ def train_ppo(
         .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=hidden))
         .debugging(seed=seed)
     )
-    with OutputFolder(out, overwrite=overwrite, resume_flag=None) as folder, ray_connection(address):
+    with (
+        OutputFolder(out, overwrite=overwrite, resume_flag=None) as folder,
+        ray_connection(address),
+    ):
         register()
         algo = config.build_algo()
         try:
