@@ -375,14 +375,7 @@ class FollowEnv(gym.Env):
         rgb = self._last_rgb
         if rgb is None:  # perception needed no image this step: render the view now, once
             pose = self.camera.pose(sim.drone.position, sim.drone.rotation)
-            rgb, _ = self.camera.render(
-                sim.client,
-                pose,
-                self.scenario.light_direction,
-                self.scenario.light_ambient,
-                segmentation=False,
-                ground=sim.world.analytic_ground,
-            )
+            rgb, _ = self.render_view(pose, segmentation=False)
             self._last_rgb = rgb
         frame = upscale(rgb, 2)
         sd = self._sensor_data
@@ -450,13 +443,7 @@ class FollowEnv(gym.Env):
         t0 = time.perf_counter()
         rgb = None
         if self.backend.needs_image:  # render() draws the view only when it is called
-            rgb, seg = self.camera.render(
-                sim.client,
-                true_pose,
-                self.scenario.light_direction,
-                self.scenario.light_ambient,
-                ground=sim.world.analytic_ground,
-            )
+            rgb, seg = self.render_view(true_pose)
             t1 = time.perf_counter()
             self.timing["render"] += t1 - t0
             gts = self.camera.ground_truth(sim.people, true_pose, seg)
@@ -496,6 +483,20 @@ class FollowEnv(gym.Env):
         obs = self._observation(odo, estimate, locked, scan, action)
         self.timing["task"] += time.perf_counter() - t0
         return obs
+
+    def render_view(self, pose, segmentation: bool = True):
+        """The onboard camera's (rgb, segmentation) at ``pose`` in this env's world (the
+        scenario's light, the analytic ground); what the perception, ``render()`` and the
+        batched env's frames draw."""
+        sim = self.sim
+        return self.camera.render(
+            sim.client,
+            pose,
+            self.scenario.light_direction,
+            self.scenario.light_ambient,
+            segmentation=segmentation,
+            ground=sim.world.analytic_ground,
+        )
 
     def _perceive(self, frame: Frame, camera_lost: bool) -> tuple[list[Track], np.ndarray | None]:
         """The tracks the lock, the fusion and the observation get this step, and the target's

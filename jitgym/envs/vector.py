@@ -689,13 +689,7 @@ class FollowVectorEnv(VectorEnv):
         sim = env.sim
         t0 = time.perf_counter()
         sim.world.pose_people()
-        rgb, seg = env.camera.render(
-            sim.client,
-            pose,
-            env.scenario.light_direction,
-            env.scenario.light_ambient,
-            ground=sim.world.analytic_ground,
-        )
+        rgb, seg = env.render_view(pose)
         render_s = time.perf_counter() - t0
         env.timing["render"] += render_s
         gts = env.camera.ground_truth(sim.people, pose, seg)

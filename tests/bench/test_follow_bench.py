@@ -95,7 +95,9 @@ def test_cli_writes_the_table_csv_chart_and_json(tmp_path, capsys):
     assert (out / "pursuit_straight_seed0.mp4").stat().st_size > 1000
 
 
-def test_paper_preset_fills_only_what_is_not_given(monkeypatch, tmp_path):
+@pytest.fixture
+def benchmark_kwargs(monkeypatch):
+    """What ``jitgym benchmark follow`` passes to ``run_benchmark`` (which then exits 0)."""
     import jitgym.bench.follow as follow
 
     seen = {}
@@ -105,6 +107,11 @@ def test_paper_preset_fills_only_what_is_not_given(monkeypatch, tmp_path):
         raise SystemExit(0)
 
     monkeypatch.setattr(follow, "run_benchmark", fake_run_benchmark)
+    return seen
+
+
+def test_paper_preset_fills_only_what_is_not_given(benchmark_kwargs, tmp_path):
+    seen = benchmark_kwargs
     with pytest.raises(SystemExit):
         main(
             ["benchmark", "follow", "--preset", "paper", "--episodes", "3", "--out", str(tmp_path)]
@@ -296,17 +303,10 @@ def test_without_env_kwargs_the_table_has_no_setting_column(tmp_path, capsys):
     )
 
 
-def test_faults_preset_fills_only_what_is_not_given(monkeypatch, tmp_path):
-    import jitgym.bench.follow as follow
+def test_faults_preset_fills_only_what_is_not_given(benchmark_kwargs, tmp_path):
     from jitgym.cli import FAULT_SETTINGS
 
-    seen = {}
-
-    def fake_run_benchmark(**kwargs):
-        seen.update(kwargs)
-        raise SystemExit(0)
-
-    monkeypatch.setattr(follow, "run_benchmark", fake_run_benchmark)
+    seen = benchmark_kwargs
     with pytest.raises(SystemExit):
         main(["benchmark", "follow", "--preset", "faults", "--out", str(tmp_path)])
     assert seen["policies"] == ["planner", "ppo-follow"]
