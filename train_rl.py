@@ -587,12 +587,12 @@ def cut_tensorboard_events(path: Path, steps: int) -> int:
 def _zip_timesteps(model_zip: Path) -> int:
     """The step count an SB3 ``.zip`` was saved at, from its ``data`` JSON (nothing
     unpickled); -1 when the file does not tell."""
-    import zipfile
+    from jitgym.errors import JitGymUserError
+    from jitgym.policies.sb3 import sb3_zip_data
 
     try:
-        with zipfile.ZipFile(model_zip) as archive:
-            return int(json.loads(archive.read("data")).get("num_timesteps", -1))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return int(sb3_zip_data(model_zip).get("num_timesteps", -1))
+    except (JitGymUserError, TypeError, ValueError):
         return -1
 
 

@@ -480,14 +480,23 @@ def algorithm_classes() -> dict[str, type]:
     return algos
 
 
-def _algo_of_zip(model_zip: Path) -> str:
-    """The algorithm of an SB3 ``.zip`` from its ``data`` JSON (read as JSON, nothing
-    unpickled): the policy class's module, and the hyperparameters PPO / A2C / TRPO keep."""
+def sb3_zip_data(model_zip: Path) -> dict:
+    """The ``data`` JSON of an SB3 ``.zip`` (read as JSON, nothing unpickled).
+
+    Raises:
+        JitGymUserError: the file is not an SB3 model ``.zip``.
+    """
     try:
         with zipfile.ZipFile(model_zip) as archive:
-            data = json.loads(archive.read("data"))
+            return json.loads(archive.read("data"))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise JitGymUserError(f"{model_zip} is not an SB3 model .zip ({exc})") from None
+
+
+def _algo_of_zip(model_zip: Path) -> str:
+    """The algorithm of an SB3 ``.zip`` from its ``data`` JSON (:func:`sb3_zip_data`): the
+    policy class's module, and the hyperparameters PPO / A2C / TRPO keep."""
+    data = sb3_zip_data(model_zip)
     module = str((data.get("policy_class") or {}).get("__module__", ""))
     by_module = {
         "sb3_contrib.common.recurrent.policies": "recurrentppo",
